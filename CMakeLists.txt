@@ -159,6 +159,8 @@ add_library(keypose_nn STATIC
   cpp/src/nn/kernels.cpp
   cpp/src/nn/layers.cpp
   cpp/src/nn/predictor.cpp
+  cpp/src/nn/scheduler.cpp
+  cpp/src/nn/policy.cpp
 )
 target_include_directories(keypose_nn PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp/include)
 target_link_libraries(keypose_nn PUBLIC OpenMP::OpenMP_CXX)

@@ -259,7 +259,9 @@ TEST_SUITE("nn") {
       for (std::size_t i = 0; i < x.size(); ++i) {
         INFO(kernels::activation_name(a), " at x = ", x[i]);
         REQUIRE(std::isfinite(fast[i]));
-        CHECK(std::fabs(fast[i] - ref[i]) <= 2e-7 * std::max(1.0f, std::fabs(ref[i])));
+        // GELU's fast erf is within 1.5e-7, scaled by up to |x| / 2 where erf is not saturated.
+        const double tol = a == kernels::Activation::GELU ? 4e-7 : 2e-7;
+        CHECK(std::fabs(fast[i] - ref[i]) <= tol * std::max(1.0f, std::fabs(ref[i])));
       }
     }
     CHECK(kernels::activation_from_name("mish") == kernels::Activation::Mish);

@@ -107,6 +107,29 @@ KP_INLINE vf16 mish_fast(vf16 x) {
   return x > cap ? x : x * n / (n + 2.0f);
 }
 
+// erf(x) by Abramowitz & Stegun 7.1.26 (absolute error below 1.5e-7) with the fast exp; the
+// sign is applied last, so one template serves the scalar tail and the vector body.
+template <typename V>
+KP_INLINE V erf_abs(V a) {
+  const V t = 1.0f / (1.0f + 0.3275911f * a);
+  V p = t * 1.061405429f - 1.453152027f;
+  p = p * t + 1.421413741f;
+  p = p * t - 0.284496736f;
+  p = p * t + 0.254829592f;
+  return 1.0f - p * t * fast_exp(-(a * a));
+}
+KP_INLINE float gelu_fast(float x) {
+  const float z = x * 0.70710678118654752f;
+  const float e = erf_abs(z < 0.0f ? -z : z);
+  return 0.5f * x * (1.0f + (z < 0.0f ? -e : e));
+}
+KP_INLINE vf16 gelu_fast(vf16 x) {
+  const vf16 z = x * 0.70710678118654752f;
+  const vf16 zero = {};
+  const vf16 e = erf_abs(z < zero ? -z : z);
+  return 0.5f * x * (1.0f + (z < zero ? -e : e));
+}
+
 // One activation over a contiguous run: 16-lane body, scalar tail.
 KP_INLINE void activate_run(Activation a, float* x, std::int64_t n) {
   const std::int64_t nv = n / kLanes * kLanes;
@@ -124,32 +147,48 @@ KP_INLINE void activate_run(Activation a, float* x, std::int64_t n) {
       for (std::int64_t i = nv; i < n; ++i) x[i] = mish_fast(x[i]);
       return;
     case Activation::GELU:
-      for (std::int64_t i = 0; i < n; ++i) x[i] = 0.5f * x[i] * (1.0f + std::erf(x[i] * 0.70710678118654752f));
+      for (std::int64_t i = 0; i < nv; i += kLanes) store16(x + i, gelu_fast(load16(x + i)));
+      for (std::int64_t i = nv; i < n; ++i) x[i] = gelu_fast(x[i]);
       return;
   }
 }
 
 // ----------------------------------------------------------------------------------------
-// Linear: MR rows x (NC * 16) columns per micro-tile, accumulators in registers.
+// Linear: MR rows x (NC * lanes) columns per micro-tile, accumulators in registers. The tile is
+// chosen per instruction set so that MR * NC accumulators + NC weight vectors + 1 broadcast fit
+// the register file: AVX-512 6 x 4 zmm (28 of 32), AVX2 6 x 2 ymm (15 of 16), SSE2 / NEON 4 x 3
+// xmm (15 of 16). A 16-float vector on AVX2 would be two ymm registers and the AVX-512 tile
+// would spill (measured: 3 GFLOP/s instead of about 40 on an AVX2-only EPYC).
 // ----------------------------------------------------------------------------------------
 
-constexpr int kMR = 6;
-constexpr int kMaxNC = 4;
+typedef float vf8 __attribute__((vector_size(32)));
+typedef float vf4 __attribute__((vector_size(16)));
+template <typename V>
+constexpr int lanes_of() { return static_cast<int>(sizeof(V) / sizeof(float)); }
+template <typename V>
+KP_INLINE V loadv(const float* p) {
+  V v;
+  std::memcpy(&v, p, sizeof(v));
+  return v;
+}
+template <typename V>
+KP_INLINE void storev(float* p, V v) { std::memcpy(p, &v, sizeof(v)); }
 
-template <int MR, int NC>
+template <typename V, int MR, int NC>
 KP_INLINE void micro_tile(const float* x, int ldx, const float* wt, int ld, const float* bias, float* y, int ldy,
                           int K, int ncols, bool accumulate) {
-  vf16 acc[MR][NC];
+  constexpr int L = lanes_of<V>();
+  V acc[MR][NC];
 #pragma GCC unroll 8
   for (int r = 0; r < MR; ++r) {
 #pragma GCC unroll 4
-    for (int c = 0; c < NC; ++c) acc[r][c] = load16(bias + c * kLanes);
+    for (int c = 0; c < NC; ++c) acc[r][c] = loadv<V>(bias + c * L);
   }
   for (int k = 0; k < K; ++k) {
-    vf16 w[NC];
+    V w[NC];
     const float* wk = wt + static_cast<std::ptrdiff_t>(k) * ld;
 #pragma GCC unroll 4
-    for (int c = 0; c < NC; ++c) w[c] = load16(wk + c * kLanes);
+    for (int c = 0; c < NC; ++c) w[c] = loadv<V>(wk + c * L);
 #pragma GCC unroll 8
     for (int r = 0; r < MR; ++r) {
       const float a = x[static_cast<std::ptrdiff_t>(r) * ldx + k];
@@ -157,56 +196,97 @@ KP_INLINE void micro_tile(const float* x, int ldx, const float* wt, int ld, cons
       for (int c = 0; c < NC; ++c) acc[r][c] += w[c] * a;
     }
   }
-  if (ncols == NC * kLanes) {
+  if (ncols == NC * L) {
 #pragma GCC unroll 8
     for (int r = 0; r < MR; ++r) {
       float* yr = y + static_cast<std::ptrdiff_t>(r) * ldy;
 #pragma GCC unroll 4
-      for (int c = 0; c < NC; ++c) store16(yr + c * kLanes, accumulate ? acc[r][c] + load16(yr + c * kLanes) : acc[r][c]);
+      for (int c = 0; c < NC; ++c) storev(yr + c * L, accumulate ? acc[r][c] + loadv<V>(yr + c * L) : acc[r][c]);
     }
   } else {
-    alignas(64) float tile[NC * kLanes];
+    alignas(64) float tile[NC * L];
     for (int r = 0; r < MR; ++r) {
       float* yr = y + static_cast<std::ptrdiff_t>(r) * ldy;
-      for (int c = 0; c < NC; ++c) store16(tile + c * kLanes, acc[r][c]);
+      for (int c = 0; c < NC; ++c) storev(tile + c * L, acc[r][c]);
       for (int j = 0; j < ncols; ++j) yr[j] = accumulate ? yr[j] + tile[j] : tile[j];
     }
   }
 }
 
-template <int MR>
+template <typename V, int MR, int NCMAX>
 KP_INLINE void micro_rows(int nc, const float* x, int ldx, const float* wt, int ld, const float* bias, float* y,
                           int ldy, int K, int ncols, bool accumulate) {
-  switch (nc) {
-    case 1: micro_tile<MR, 1>(x, ldx, wt, ld, bias, y, ldy, K, ncols, accumulate); break;
-    case 2: micro_tile<MR, 2>(x, ldx, wt, ld, bias, y, ldy, K, ncols, accumulate); break;
-    case 3: micro_tile<MR, 3>(x, ldx, wt, ld, bias, y, ldy, K, ncols, accumulate); break;
-    default: micro_tile<MR, 4>(x, ldx, wt, ld, bias, y, ldy, K, ncols, accumulate); break;
+  if constexpr (NCMAX >= 4) {
+    if (nc >= 4) return micro_tile<V, MR, 4>(x, ldx, wt, ld, bias, y, ldy, K, ncols, accumulate);
+  }
+  if constexpr (NCMAX >= 3) {
+    if (nc == 3) return micro_tile<V, MR, 3>(x, ldx, wt, ld, bias, y, ldy, K, ncols, accumulate);
+  }
+  if (nc >= 2) return micro_tile<V, MR, 2>(x, ldx, wt, ld, bias, y, ldy, K, ncols, accumulate);
+  micro_tile<V, MR, 1>(x, ldx, wt, ld, bias, y, ldy, K, ncols, accumulate);
+}
+
+template <typename V, int MR, int NCMAX>
+KP_INLINE void linear_body(const float* x, int ldx, const float* wt, int ld, const float* bias, float* y, int ldy,
+                           int M, int K, int N, bool accumulate) {
+  constexpr int L = lanes_of<V>();
+  // Column panels outermost: one K x (NCMAX * L) panel of W stays in cache while every row
+  // block uses it.
+  for (int j0 = 0; j0 < N; j0 += NCMAX * L) {
+    const int ncols = std::min(NCMAX * L, N - j0);
+    const int nc = (ncols + L - 1) / L;
+    const float* wp = wt + j0;
+    const float* bp = bias + j0;
+    int i0 = 0;
+    for (; i0 + MR <= M; i0 += MR) {
+      micro_rows<V, MR, NCMAX>(nc, x + static_cast<std::ptrdiff_t>(i0) * ldx, ldx, wp, ld, bp,
+                               y + static_cast<std::ptrdiff_t>(i0) * ldy + j0, ldy, K, ncols, accumulate);
+    }
+    const float* xp = x + static_cast<std::ptrdiff_t>(i0) * ldx;
+    float* yp = y + static_cast<std::ptrdiff_t>(i0) * ldy + j0;
+    switch (M - i0) {
+      case 0: break;
+      case 1: micro_rows<V, 1, NCMAX>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
+      case 2: micro_rows<V, 2, NCMAX>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
+      case 3: micro_rows<V, 3, NCMAX>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
+      case 4: micro_rows<V, 4, NCMAX>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
+      default: micro_rows<V, 5, NCMAX>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
+    }
   }
 }
 
-KP_CLONES void linear_impl(const float* x, int ldx, const float* wt, int ld, const float* bias, float* y, int ldy,
-                           int M, int K, int N, bool accumulate) {
-  // Column panels outermost: one K x 64 panel of W stays in cache while every row block uses it.
-  for (int j0 = 0; j0 < N; j0 += kMaxNC * kLanes) {
-    const int ncols = std::min(kMaxNC * kLanes, N - j0);
-    const int nc = (ncols + kLanes - 1) / kLanes;
-    const float* wp = wt + j0;
-    const float* bp = bias + j0;
-    for (int i0 = 0; i0 < M; i0 += kMR) {
-      const int mr = std::min(kMR, M - i0);
-      const float* xp = x + static_cast<std::ptrdiff_t>(i0) * ldx;
-      float* yp = y + static_cast<std::ptrdiff_t>(i0) * ldy + j0;
-      switch (mr) {
-        case 1: micro_rows<1>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
-        case 2: micro_rows<2>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
-        case 3: micro_rows<3>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
-        case 4: micro_rows<4>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
-        case 5: micro_rows<5>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
-        default: micro_rows<6>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
-      }
-    }
-  }
+using LinearFn = void (*)(const float*, int, const float*, int, const float*, float*, int, int, int, int, bool);
+
+#if KP_HAVE_CLONES
+__attribute__((target("arch=x86-64-v4"))) void linear_avx512(const float* x, int ldx, const float* wt, int ld,
+                                                              const float* bias, float* y, int ldy, int M, int K,
+                                                              int N, bool accumulate) {
+  linear_body<vf16, 6, 4>(x, ldx, wt, ld, bias, y, ldy, M, K, N, accumulate);
+}
+__attribute__((target("arch=x86-64-v3"))) void linear_avx2(const float* x, int ldx, const float* wt, int ld,
+                                                            const float* bias, float* y, int ldy, int M, int K, int N,
+                                                            bool accumulate) {
+  linear_body<vf8, 6, 2>(x, ldx, wt, ld, bias, y, ldy, M, K, N, accumulate);
+}
+#endif
+void linear_portable(const float* x, int ldx, const float* wt, int ld, const float* bias, float* y, int ldy, int M,
+                     int K, int N, bool accumulate) {
+  linear_body<vf4, 4, 3>(x, ldx, wt, ld, bias, y, ldy, M, K, N, accumulate);
+}
+
+LinearFn select_linear() {
+#if KP_HAVE_CLONES
+  const std::string level = simd_level();
+  if (level == "avx512") return linear_avx512;
+  if (level == "avx2") return linear_avx2;
+#endif
+  return linear_portable;
+}
+
+void linear_impl(const float* x, int ldx, const float* wt, int ld, const float* bias, float* y, int ldy, int M, int K,
+                 int N, bool accumulate) {
+  static const LinearFn fn = select_linear();
+  fn(x, ldx, wt, ld, bias, y, ldy, M, K, N, accumulate);
 }
 
 // ----------------------------------------------------------------------------------------
@@ -246,6 +326,71 @@ KP_CLONES void film_norm_act_impl(const float* x, int ldx, const float* scale1, 
   }
 }
 
+KP_CLONES void layer_norm_impl(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M,
+                               int N, float eps) {
+  const int nv = N / kLanes * kLanes;
+  const float inv_n = 1.0f / static_cast<float>(N);
+  for (int m = 0; m < M; ++m) {
+    const float* xr = x + static_cast<std::ptrdiff_t>(m) * ldx;
+    float* yr = y + static_cast<std::ptrdiff_t>(m) * ldy;
+    vf16 s = {};
+    for (int j = 0; j < nv; j += kLanes) s += load16(xr + j);
+    float sum = hsum(s);
+    for (int j = nv; j < N; ++j) sum += xr[j];
+    const float mean = sum * inv_n;
+    vf16 q = {};
+    for (int j = 0; j < nv; j += kLanes) {
+      const vf16 d = load16(xr + j) - mean;
+      q += d * d;
+    }
+    float sq = hsum(q);
+    for (int j = nv; j < N; ++j) sq += (xr[j] - mean) * (xr[j] - mean);
+    const float rstd = 1.0f / std::sqrt(sq * inv_n + eps);
+    for (int j = 0; j < nv; j += kLanes) {
+      const vf16 v = (load16(xr + j) - mean) * rstd;
+      store16(yr + j, gamma ? v * load16(gamma + j) + load16(beta + j) : v);
+    }
+    for (int j = nv; j < N; ++j) {
+      const float v = (xr[j] - mean) * rstd;
+      yr[j] = gamma ? v * gamma[j] + beta[j] : v;
+    }
+  }
+}
+
+KP_CLONES void attention_impl(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out,
+                              int ldo, int Tq, int Tk, int heads, int head_dim, const int* key_limit) {
+  const float scale = 1.0f / std::sqrt(static_cast<float>(head_dim));
+  std::vector<float> p(static_cast<std::size_t>(Tk));
+  for (int h = 0; h < heads; ++h) {
+    const int c0 = h * head_dim;
+    for (int i = 0; i < Tq; ++i) {
+      const int nk = key_limit ? key_limit[i] : Tk;
+      const float* qi = q + static_cast<std::ptrdiff_t>(i) * ldq + c0;
+      float top = -3.0e38f;
+      for (int j = 0; j < nk; ++j) {
+        const float* kj = k + static_cast<std::ptrdiff_t>(j) * ldk + c0;
+        float dot = 0.0f;
+        for (int d = 0; d < head_dim; ++d) dot += qi[d] * kj[d];
+        p[j] = dot * scale;
+        top = std::max(top, p[j]);
+      }
+      float total = 0.0f;
+      for (int j = 0; j < nk; ++j) {
+        p[j] = fast_exp(p[j] - top);
+        total += p[j];
+      }
+      const float inv = 1.0f / total;
+      float* oi = out + static_cast<std::ptrdiff_t>(i) * ldo + c0;
+      for (int d = 0; d < head_dim; ++d) oi[d] = 0.0f;
+      for (int j = 0; j < nk; ++j) {
+        const float w = p[j] * inv;
+        const float* vj = v + static_cast<std::ptrdiff_t>(j) * ldv + c0;
+        for (int d = 0; d < head_dim; ++d) oi[d] += w * vj[d];
+      }
+    }
+  }
+}
+
 KP_CLONES void activate_impl(Activation a, float* x, std::int64_t n) { activate_run(a, x, n); }
 
 double act_ref(Activation a, double x) {
@@ -259,19 +404,45 @@ double act_ref(Activation a, double x) {
   return x;
 }
 
-// 24 independent FMA chains of 16 lanes: enough to cover the FMA latency on two ports.
-KP_CLONES double fma_loop(std::int64_t iterations, float seed) {
-  vf16 acc[24];
-  for (int i = 0; i < 24; ++i) acc[i] = splat(seed + static_cast<float>(i));
-  const vf16 a = splat(0.999999f);
-  const vf16 b = splat(1e-7f);
+// Independent FMA chains, enough to cover the FMA latency on two ports, all in registers:
+// 24 zmm on AVX-512, 12 ymm on AVX2, 12 xmm on SSE2 / NEON. Returns a checksum; *flops gets the
+// floating-point operations done.
+template <typename V, int CHAINS>
+KP_INLINE double fma_chains(std::int64_t iterations, float seed, double* flops) {
+  V acc[CHAINS];
+  const V zero = {};
+  for (int i = 0; i < CHAINS; ++i) acc[i] = zero + (seed + static_cast<float>(i));
+  const V a = zero + 0.999999f;
+  const V b = zero + 1e-7f;
   for (std::int64_t it = 0; it < iterations; ++it) {
 #pragma GCC unroll 24
-    for (int i = 0; i < 24; ++i) acc[i] = acc[i] * a + b;
+    for (int i = 0; i < CHAINS; ++i) acc[i] = acc[i] * a + b;
   }
-  vf16 s = {};
-  for (int i = 0; i < 24; ++i) s += acc[i];
-  return static_cast<double>(hsum(s));
+  double s = 0.0;
+  for (int i = 0; i < CHAINS; ++i) {
+    for (int l = 0; l < lanes_of<V>(); ++l) s += acc[i][l];
+  }
+  *flops = 2.0 * lanes_of<V>() * CHAINS * static_cast<double>(iterations);
+  return s;
+}
+
+#if KP_HAVE_CLONES
+__attribute__((target("arch=x86-64-v4"))) double fma_avx512(std::int64_t n, float seed, double* flops) {
+  return fma_chains<vf16, 24>(n, seed, flops);
+}
+__attribute__((target("arch=x86-64-v3"))) double fma_avx2(std::int64_t n, float seed, double* flops) {
+  return fma_chains<vf8, 12>(n, seed, flops);
+}
+#endif
+double fma_portable(std::int64_t n, float seed, double* flops) { return fma_chains<vf4, 12>(n, seed, flops); }
+
+double fma_loop(std::int64_t iterations, float seed, double* flops) {
+#if KP_HAVE_CLONES
+  static const std::string level = simd_level();
+  if (level == "avx512") return fma_avx512(iterations, seed, flops);
+  if (level == "avx2") return fma_avx2(iterations, seed, flops);
+#endif
+  return fma_portable(iterations, seed, flops);
 }
 
 }  // namespace
@@ -370,6 +541,60 @@ void layer_norm_ref(const float* x, int ldx, const float* gamma, const float* be
   }
 }
 
+void layer_norm(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M, int N,
+                float eps) {
+  if (M <= 0 || N <= 0) return;
+  layer_norm_impl(x, ldx, gamma, beta, y, ldy, M, N, eps);
+}
+
+void check_attention_sizes(int Tq, int Tk, int heads, int head_dim, const int* key_limit) {
+  if (Tq < 0 || Tk < 1 || heads < 1 || head_dim < 1) {
+    throw std::invalid_argument("attention: need Tq >= 0, Tk >= 1, heads >= 1 and head_dim >= 1");
+  }
+  for (int i = 0; key_limit && i < Tq; ++i) {
+    if (key_limit[i] < 1 || key_limit[i] > Tk) {
+      throw std::invalid_argument("attention: query " + std::to_string(i) + " sees " + std::to_string(key_limit[i]) +
+                                  " keys; must be 1.." + std::to_string(Tk));
+    }
+  }
+}
+
+void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo, int Tq,
+               int Tk, int heads, int head_dim, const int* key_limit) {
+  check_attention_sizes(Tq, Tk, heads, head_dim, key_limit);
+  attention_impl(q, ldq, k, ldk, v, ldv, out, ldo, Tq, Tk, heads, head_dim, key_limit);
+}
+
+void attention_ref(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo,
+                   int Tq, int Tk, int heads, int head_dim, const int* key_limit) {
+  check_attention_sizes(Tq, Tk, heads, head_dim, key_limit);
+  // The textbook form: scores for every key, -infinity where masked, softmax, weighted sum.
+  std::vector<double> score(static_cast<std::size_t>(Tk));
+  for (int h = 0; h < heads; ++h) {
+    for (int i = 0; i < Tq; ++i) {
+      for (int j = 0; j < Tk; ++j) {
+        double dot = 0.0;
+        for (int d = 0; d < head_dim; ++d) {
+          dot += static_cast<double>(q[static_cast<std::ptrdiff_t>(i) * ldq + h * head_dim + d]) *
+                 k[static_cast<std::ptrdiff_t>(j) * ldk + h * head_dim + d];
+        }
+        const bool visible = !key_limit || j < key_limit[i];
+        score[j] = visible ? dot / std::sqrt(static_cast<double>(head_dim)) : -INFINITY;
+      }
+      const double top = *std::max_element(score.begin(), score.end());
+      double total = 0.0;
+      for (int j = 0; j < Tk; ++j) total += std::exp(score[j] - top);
+      for (int d = 0; d < head_dim; ++d) {
+        double acc = 0.0;
+        for (int j = 0; j < Tk; ++j) {
+          acc += std::exp(score[j] - top) / total * v[static_cast<std::ptrdiff_t>(j) * ldv + h * head_dim + d];
+        }
+        out[static_cast<std::ptrdiff_t>(i) * ldo + h * head_dim + d] = static_cast<float>(acc);
+      }
+    }
+  }
+}
+
 void film_norm_act(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy, int M, int N,
                    float eps, Activation act) {
   if (M <= 0 || N <= 0) return;
@@ -399,13 +624,14 @@ double measure_fma_peak_gflops(double seconds) {
   const auto start = std::chrono::steady_clock::now();
   while (seconds_since(start) < seconds) {
     const auto t0 = std::chrono::steady_clock::now();
-    sink = sink + fma_loop(iterations, 1.0f);
+    double flops = 0.0;
+    sink = sink + fma_loop(iterations, 1.0f, &flops);
     const double dt = seconds_since(t0);
     if (dt < 1e-3) {
       iterations *= 2;
       continue;
     }
-    best = std::max(best, 2.0 * 16 * 24 * static_cast<double>(iterations) / dt * 1e-9);
+    best = std::max(best, flops / dt * 1e-9);
   }
   return best;
 }

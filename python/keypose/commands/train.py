@@ -1,4 +1,4 @@
-"""`keypose train predictor`, `keypose export predictor`, `keypose assess predictor`."""
+"""`keypose train|export|assess predictor` and `keypose train|export|assess policy`."""
 from __future__ import annotations
 
 import argparse
@@ -13,7 +13,7 @@ SMALL_PRESET = {"embed_dim": 64, "hidden_dim": 128, "num_blocks": 2, "steps": 30
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("train", help="train a network (the keypose predictor)",
+    p = subparsers.add_parser("train", help="train a network (the keypose predictor, a diffusion policy)",
                               description="Train a network from a label file and its dataset.")
     sub = p.add_subparsers(dest="network", metavar="NETWORK", required=True)
     t = sub.add_parser(
@@ -54,6 +54,7 @@ def register(subparsers) -> None:
                    help="accept a dataset whose SHA-256 differs from the one the labels record")
     t.add_argument("--quiet", action="store_true", help="no progress bar (log lines instead)")
     t.set_defaults(func=run_train)
+    _register_train_policy(sub)
 
     e = subparsers.add_parser("export", help="export a trained network to the C++ weight file")
     esub = e.add_subparsers(dest="network", metavar="NETWORK", required=True)
@@ -67,6 +68,13 @@ def register(subparsers) -> None:
     ep.add_argument("--confidence-sigma", type=float, default=None,
                     help="override the confidence noise level stored in the header")
     ep.set_defaults(func=run_export)
+    epp = esub.add_parser("policy", help="a diffusion policy",
+                          description="Write a policy checkpoint's EMA weights as a weight file (docs/policy.md).")
+    epp.add_argument("checkpoint")
+    epp.add_argument("-o", "--output", required=True, help="weight file to write, e.g. square_kp.kpw")
+    epp.add_argument("--which", choices=("ema", "model"), default="ema",
+                     help="ema: the averaged weights (default); model: the raw network")
+    epp.set_defaults(func=run_export_policy)
 
     a = subparsers.add_parser("assess", help="measure a trained network on held-out demos")
     asub = a.add_subparsers(dest="network", metavar="NETWORK", required=True)
@@ -88,6 +96,26 @@ def register(subparsers) -> None:
     ap.add_argument("--no-hash-check", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     ap.set_defaults(func=run_assess)
+    pp = asub.add_parser("policy", help="a diffusion policy",
+                         description="Chunk errors (position cm, rotation degrees, gripper) per stage on held-out "
+                                     "demos, a figure of predicted against demonstrated chunks, and for KP on "
+                                     "Square the mode-following check (docs/policy.md).")
+    pp.add_argument("weights", help="policy weight file")
+    pp.add_argument("labels", help="label file")
+    pp.add_argument("--dataset", default=None, help="source dataset (default: beside the label file)")
+    pp.add_argument("--split", choices=("valid", "train"), default="valid",
+                    help="valid: the held-out demos recorded in the weight file (default)")
+    pp.add_argument("--stride", type=int, default=8, help="assess every STRIDE-th step (default 8, one per chunk)")
+    pp.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim")
+    pp.add_argument("--steps", type=int, default=10, help="sampling steps (default 10 DDIM steps)")
+    pp.add_argument("--seed", type=int, default=0)
+    pp.add_argument("--plot", default=None, help="write the chunk figure of one demo here (.png, .pdf, .svg)")
+    pp.add_argument("--modes", type=int, default=200,
+                    help="held-out Square states for the mode-following check (KP only; 0: skip)")
+    pp.add_argument("--json", default=None, help="also write the metrics as JSON here")
+    pp.add_argument("--no-hash-check", action="store_true")
+    pp.add_argument("--quiet", action="store_true")
+    pp.set_defaults(func=run_assess_policy)
 
 
 def _configs(args):
@@ -188,6 +216,146 @@ def run_assess(args: argparse.Namespace) -> int:
                               seed=args.seed, stride=args.stride, split=args.split,
                               check_hash=not args.no_hash_check, progress=not args.quiet)
     print(result.table())
+    if args.json:
+        Path(args.json).write_text(result.to_json() + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------
+# Policies
+# ------------------------------------------------------------------------------------------
+
+def _register_train_policy(sub) -> None:
+    from ..policy.config import PRESETS
+
+    t = sub.add_parser(
+        "policy", help="a diffusion policy (DP baseline or keypose-guided KP)",
+        description="Train diffusion_policy's low-dim transformer (DDPM noise prediction, AdamW, cosine schedule "
+                    "with warm-up, EMA) on the unflagged demos of a label file. KP conditions on the labelled next "
+                    "keypose, DP on the observation only. Checkpoints go to OUTPUT every --checkpoint-every "
+                    "epochs; --resume continues a run exactly; the C++ weight file goes to --weights "
+                    "(docs/policy.md).")
+    t.add_argument("labels", help="label file written by `keypose label`")
+    t.add_argument("-o", "--output", required=True, help="checkpoint to write (PyTorch), e.g. square_kp.ckpt")
+    t.add_argument("--kind", choices=("dp", "kp"), required=True,
+                   help="dp: the plain Diffusion Policy; kp: conditioned on the next keypose")
+    t.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
+                   help="cpu: 4 layers x 128 (0.9 M parameters, about an hour for Can on 2 cores); "
+                        "paper: diffusion_policy's 8 layers x 256 (9 M parameters; a GPU)")
+    t.add_argument("--dataset", default=None, help="robomimic dataset (default: the label file's source_file)")
+    t.add_argument("--weights", default=None, help="weight file for the C++ engine (default: OUTPUT with suffix .kpw)")
+    t.add_argument("--epochs", type=int, default=None, help="training epochs (default: the preset's)")
+    t.add_argument("--batch-size", type=int, default=None, help="windows per step (default 256)")
+    t.add_argument("--lr", type=float, default=None, help="peak learning rate (default: the preset's)")
+    t.add_argument("--checkpoint-every", type=int, default=None, help="epochs between checkpoints")
+    t.add_argument("--keep-epochs", default=None,
+                   help="comma-separated epochs whose EMA weights are also written as OUTPUT_STEM.eNNNN.kpw")
+    t.add_argument("--max-minutes", type=float, default=0.0,
+                   help="stop cleanly (with a checkpoint) at the first epoch end after this many minutes; "
+                        "--resume continues (default: no limit)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--device", default="auto", help="auto (CUDA when present, else CPU), cpu, cuda, cuda:1 ...")
+    t.add_argument("--threads", type=int, default=0, help="PyTorch CPU threads (default: PyTorch's choice)")
+    t.add_argument("--resume", default=None, help="continue from this checkpoint")
+    t.add_argument("--no-hash-check", action="store_true",
+                   help="accept a dataset whose SHA-256 differs from the one the labels record")
+    t.add_argument("--quiet", action="store_true", help="no progress bar (one log line per epoch)")
+    t.set_defaults(func=run_train_policy)
+
+
+def _policy_configs(args):
+    from ..errors import KeyposeError
+    from ..policy.config import PRESETS, PolicyConfig
+    from ..policy.training import PolicyTrainConfig
+
+    preset = PRESETS[args.preset]
+    train = dict(preset["train"])
+    overrides = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
+                 "checkpoint_every": args.checkpoint_every}
+    train.update({k: v for k, v in overrides.items() if v is not None})
+    if args.keep_epochs:
+        try:
+            train["keep_epochs"] = sorted({int(v) for v in args.keep_epochs.split(",") if v.strip()})
+        except ValueError:
+            raise KeyposeError(f"--keep-epochs must be comma-separated integers, got {args.keep_epochs!r}") from None
+    train.update(seed=args.seed, device=args.device, max_minutes=args.max_minutes)
+    try:
+        return PolicyConfig(kind=args.kind, **preset["model"]), PolicyTrainConfig(**train)
+    except ValueError as error:
+        raise KeyposeError(str(error)) from None
+
+
+def kept_weight_path(checkpoint: Path, epoch: int) -> Path:
+    """Where --keep-epochs writes the weights of `epoch`."""
+    return checkpoint.with_name(f"{checkpoint.stem}.e{epoch:04d}.kpw")
+
+
+def run_train_policy(args: argparse.Namespace) -> int:
+    import torch
+
+    from ..errors import KeyposeError
+    from ..policy.dataset import load_policy_dataset
+    from ..policy.export import export_checkpoint
+    from ..policy.training import load_policy_checkpoint, train_policy
+
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    output = Path(args.output)
+    if output.is_dir():
+        raise KeyposeError(f"{output} is a directory; give a checkpoint file name")
+    weights = Path(args.weights) if args.weights else output.with_suffix(".kpw")
+    if weights.resolve() == output.resolve():
+        raise KeyposeError(f"the checkpoint and the weight file would both be {output}; "
+                           f"name the checkpoint *.ckpt or pass --weights")
+    model_config, train_config = _policy_configs(args)
+    seed = train_config.seed
+    if args.resume:
+        resumed = load_policy_checkpoint(args.resume)
+        if resumed["model_config"]["kind"] != args.kind:
+            raise KeyposeError(f"{args.resume} is a {resumed['model_config']['kind']} policy, not {args.kind}")
+        seed = resumed["train_config"]["seed"]
+        if args.epochs is None:
+            train_config.epochs = resumed["train_config"]["epochs"]
+    data = load_policy_dataset(args.labels, args.dataset, check_hash=not args.no_hash_check, seed=seed)
+    print(data.summary())
+    start = time.perf_counter()
+    state = train_policy(data, output, model_config=model_config, train_config=train_config, resume=args.resume,
+                         progress=not args.quiet,
+                         on_keep=lambda s, e: export_checkpoint(s, kept_weight_path(output, e)))
+    elapsed = time.perf_counter() - start
+    export_checkpoint(state, weights)
+    last = state["history"][-1] if state["history"] else {}
+    done = state["epoch"] >= state["train_config"]["epochs"]
+    print(f"{'trained' if done else 'paused'} {args.kind} policy: epoch {state['epoch']}/"
+          f"{state['train_config']['epochs']}, {state['step']} steps, {elapsed:.0f} s this run; "
+          f"wrote {output} and {weights}")
+    if last:
+        print(f"last epoch: train loss {last['train_loss']:.5f}, validation loss "
+              f"{last['valid_loss'] if last['valid_loss'] is None else round(last['valid_loss'], 5)}")
+    return 0
+
+
+def run_export_policy(args: argparse.Namespace) -> int:
+    from ..policy.export import export_checkpoint
+    from ..policy.training import load_policy_checkpoint
+
+    state = load_policy_checkpoint(args.checkpoint)
+    export_checkpoint(state, Path(args.output), args.which)
+    print(f"wrote {args.output} ({state['model_config']['kind']} policy, epoch {state['epoch']})")
+    return 0
+
+
+def run_assess_policy(args: argparse.Namespace) -> int:
+    from ..policy.assess import assess_policy
+
+    result = assess_policy(args.weights, args.labels, args.dataset, split=args.split, stride=args.stride,
+                           sampler=args.sampler, steps=args.steps, seed=args.seed, mode_states=args.modes,
+                           check_hash=not args.no_hash_check, progress=not args.quiet)
+    print(result.table())
+    if args.plot:
+        result.plot(args.plot)
+        print(f"wrote {args.plot}")
     if args.json:
         Path(args.json).write_text(result.to_json() + "\n")
         print(f"wrote {args.json}")

@@ -5,7 +5,9 @@
 //! baseline) and the best one the CPU supports is chosen at load time, so one build runs on
 //! any x86-64 machine; elsewhere the portable code is used.
 //!
-//! Matrices are row-major float32 with explicit row strides (ld*, in elements).
+//! Matrices are row-major float32 with explicit row strides (ld*, in elements). The linear
+//! kernel's register tile is chosen per instruction set (see kernels.cpp), so AVX2 machines do
+//! not run the AVX-512 tile in spilled halves.
 
 #include "keypose/nn/tensor.hpp"
 
@@ -39,7 +41,8 @@ enum class Activation { Identity, ReLU, SiLU, Mish, GELU };
 Activation activation_from_name(const std::string& name);  //!< "silu", "mish", "gelu", "relu", "identity"
 const char* activation_name(Activation a);
 
-//! In-place activation of n values, and its reference (double precision, std::exp/erf).
+//! In-place activation of n values, and its reference (double precision, std::exp/erf). The
+//! fast GELU uses an erf approximation with absolute error below 1.5e-7.
 void activate(Activation a, float* x, std::int64_t n);
 void activate_ref(Activation a, float* x, std::int64_t n);
 
@@ -47,6 +50,21 @@ void activate_ref(Activation a, float* x, std::int64_t n);
 //! (biased variance, as PyTorch). gamma/beta may be null (no affine part).
 void layer_norm_ref(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M, int N,
                     float eps);
+
+//! The same, optimised (vectorised reductions); gamma and beta both given or both null.
+void layer_norm(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M, int N,
+                float eps);
+
+//! Multi-head scaled dot-product attention over one sequence. q is (Tq, heads * head_dim) with
+//! row stride ldq, k and v (Tk, heads * head_dim), out (Tq, heads * head_dim); head h uses
+//! columns [h * head_dim, (h + 1) * head_dim). Query i sees keys j < key_limit[i] (a prefix
+//! mask: the causal mask is key_limit[i] = i + 1); key_limit null: every key. Each limit must be
+//! in 1..Tk (std::invalid_argument otherwise). The reference forms every score, masks with
+//! -infinity and takes the softmax in double.
+void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo, int Tq,
+               int Tk, int heads, int head_dim, const int* key_limit);
+void attention_ref(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo,
+                   int Tq, int Tk, int heads, int head_dim, const int* key_limit);
 
 //! The fused FiLM step of a residual block, row by row:
 //!   y = act(LN(x) * scale1 + shift)    with scale1 = 1 + FiLM scale (precomputed),

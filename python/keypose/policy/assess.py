@@ -1,0 +1,255 @@
+"""Offline assessment of a trained policy on held-out demos (docs/policy.md, "Assessment").
+
+Chunk errors: at every ``stride``-th step t of each held-out demo, the policy sees the
+observation history of steps t - 1, t (the first step repeated at t = 0) and, for KP, the
+labelled next keypose of those steps; the Ta executed actions of its chunk are compared with
+the demonstrated actions of steps t .. t + Ta - 1 (clipped at the demo's end): position error
+(cm), rotation error (degrees, the geodesic angle between the 6-D rotations orthonormalised)
+and gripper error (absolute difference of the commands in [-1, 1]), per stage and overall.
+
+Mode following (KP on Square, demos with an ``insertion_mode`` attribute): for held-out states
+whose next keypose is one where the insertion modes differ (per-mode medians of the training
+demos' keyposes of that stage more than 5 cm or 20 degrees apart), the policy is conditioned in
+turn on the keypose of each mode (the training keypose of that stage and mode nearest the
+mode's median position). A trial follows when the chunk heads toward the given keypose: its
+last executed position is closer to the keypose's position than the current end effector is,
+by at least a quarter of the chunk's path length. Trials whose keypose is within 2 cm of the
+current position are skipped. Also reported: how often the chunk for mode m ends nearer the
+mode-m keypose than the chunks for the other modes do (discrimination).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import KeyposeError
+from .dataset import load_policy_dataset
+from .engine import Policy
+
+MODE_SPLIT_CM = 5.0
+MODE_SPLIT_DEG = 20.0
+MODE_SKIP_CM = 2.0
+MODE_PROGRESS = 0.25
+
+
+def r6d_to_matrix(r6d: np.ndarray) -> np.ndarray:
+    """(..., 6) -> (..., 3, 3) by Gram-Schmidt (columns b1, b2, b1 x b2)."""
+    a1, a2 = r6d[..., :3], r6d[..., 3:6]
+    b1 = a1 / np.linalg.norm(a1, axis=-1, keepdims=True)
+    a2 = a2 - (b1 * a2).sum(-1, keepdims=True) * b1
+    b2 = a2 / np.linalg.norm(a2, axis=-1, keepdims=True)
+    return np.stack([b1, b2, np.cross(b1, b2)], axis=-1)
+
+
+def rotation_error_deg(r6d_a: np.ndarray, r6d_b: np.ndarray) -> np.ndarray:
+    ra, rb = r6d_to_matrix(r6d_a), r6d_to_matrix(r6d_b)
+    trace = np.einsum("...ij,...ij->...", ra, rb)
+    return np.degrees(np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def obs_histories(obs: np.ndarray, steps: np.ndarray, n_obs_steps: int) -> np.ndarray:
+    """(len(steps), To, D) histories ending at each step, the first step repeated before 0."""
+    idx = np.clip(steps[:, None] + np.arange(-(n_obs_steps - 1), 1)[None, :], 0, len(obs) - 1)
+    return obs[idx]
+
+
+@dataclass
+class PolicyAssessment:
+    weights: str
+    kind: str
+    split: str
+    sampler: str
+    steps: int
+    states: int
+    overall: dict
+    per_stage: dict
+    mode_following: dict | None = None
+    plot_data: dict = field(default_factory=dict, repr=False)
+
+    def table(self) -> str:
+        o = self.overall
+        lines = [f"{self.kind} policy {self.weights}: {self.states} {self.split} states, {self.sampler} {self.steps} steps",
+                 f"  overall: position {o['position_cm']:.2f} cm, rotation {o['rotation_deg']:.2f} deg, "
+                 f"gripper {o['gripper']:.3f} (mean over the executed chunk)",
+                 f"  {'stage':>5} {'states':>7} {'pos cm':>8} {'rot deg':>8} {'gripper':>8}"]
+        for stage, m in self.per_stage.items():
+            lines.append(f"  {stage:>5} {m['states']:>7} {m['position_cm']:>8.2f} {m['rotation_deg']:>8.2f} "
+                         f"{m['gripper']:>8.3f}")
+        if self.mode_following:
+            f = self.mode_following
+            lines.append(f"  mode following: {f['following']:.1%} of {f['trials']} trials head toward the given mode's "
+                         f"keypose ({f['states']} states, stages {f['stages']}); discrimination "
+                         f"{f['discrimination']:.1%}")
+        return "\n".join(lines)
+
+    def to_json(self) -> str:
+        d = {k: v for k, v in self.__dict__.items() if k != "plot_data"}
+        return json.dumps(d, indent=2)
+
+    def plot(self, path: str | Path) -> Path:
+        """Predicted executed chunks against the demonstrated actions of one demo."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from ..plotting import save_figure
+
+        p = self.plot_data
+        fig, axes = plt.subplots(4, 1, figsize=(10, 8), sharex=True)
+        labels = ("x (m)", "y (m)", "z (m)", "gripper")
+        columns = (0, 1, 2, 9)
+        for ax, label, c in zip(axes, labels, columns):
+            ax.plot(np.arange(len(p["demo_actions"])), p["demo_actions"][:, c], color="0.3", lw=1.5,
+                    label="demonstrated")
+            for i, (t, chunk) in enumerate(zip(p["starts"], p["chunks"])):
+                ax.plot(t + np.arange(len(chunk)), chunk[:, c], color="tab:orange", lw=1.2,
+                        label="predicted chunks" if i == 0 else None)
+            ax.set_ylabel(label)
+        axes[0].legend(loc="upper right", fontsize=8)
+        axes[0].set_title(f"{self.kind.upper()} policy on {p['demo']}: executed chunks every {p['stride']} steps")
+        axes[-1].set_xlabel("step (20 Hz)")
+        fig.tight_layout()
+        out = save_figure(fig, path)
+        plt.close(fig)
+        return out
+
+
+def _chunk_errors(pred: np.ndarray, demo_actions: np.ndarray, starts: np.ndarray, ta: int):
+    idx = np.clip(starts[:, None] + np.arange(ta)[None, :], 0, len(demo_actions) - 1)
+    target = demo_actions[idx]
+    pos = np.linalg.norm(pred[..., :3] - target[..., :3], axis=-1).mean(axis=1) * 100.0
+    rot = rotation_error_deg(pred[..., 3:9], target[..., 3:9]).mean(axis=1)
+    grip = np.abs(pred[..., 9] - target[..., 9]).mean(axis=1)
+    return pos, rot, grip
+
+
+def _mode_keyposes(data, stage: int) -> dict[int, np.ndarray] | None:
+    """Per insertion mode, the training keypose of `stage` nearest the mode's median position;
+    None when the modes do not differ at this stage."""
+    by_mode: dict[int, list[np.ndarray]] = {}
+    for name in data.train:
+        demo = data.base.demos[name]
+        mode = demo.attrs.get("insertion_mode")
+        if mode is None or stage >= len(demo.keyposes):
+            continue
+        by_mode.setdefault(int(mode), []).append(demo.keyposes[stage])
+    if len(by_mode) < 2:
+        return None
+    chosen = {}
+    for mode, kps in by_mode.items():
+        kps = np.asarray(kps)
+        median = np.median(kps[:, :3], axis=0)
+        chosen[mode] = kps[np.argmin(np.linalg.norm(kps[:, :3] - median, axis=1))]
+    modes = sorted(chosen)
+    apart = False
+    for i in modes:
+        for j in modes:
+            if i < j:
+                d_cm = 100 * np.linalg.norm(chosen[i][:3] - chosen[j][:3])
+                d_deg = float(rotation_error_deg(chosen[i][3:9], chosen[j][3:9]))
+                apart |= d_cm > MODE_SPLIT_CM or d_deg > MODE_SPLIT_DEG
+    return chosen if apart else None
+
+
+def _mode_following(policy: Policy, data, names: list[str], max_states: int, seed: int, sampler: str,
+                    steps: int) -> dict | None:
+    to, ta = policy.n_obs_steps, policy.n_action_steps
+    stage_modes = {}
+    candidates = []
+    for name in names:
+        demo = data.base.demos[name]
+        for t in range(len(demo)):
+            s = int(demo.stage[t])
+            if s not in stage_modes:
+                stage_modes[s] = _mode_keyposes(data, s)
+            if stage_modes[s] is not None:
+                candidates.append((name, t, s))
+    if not candidates:
+        return None
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(candidates), min(max_states, len(candidates)), replace=False)
+    states = [candidates[i] for i in sorted(pick)]
+    histories, keyposes, owners = [], [], []
+    for k, (name, t, s) in enumerate(states):
+        demo = data.base.demos[name]
+        hist = obs_histories(demo.obs, np.array([t]), to)[0]
+        for mode, kp in sorted(stage_modes[s].items()):
+            histories.append(hist)
+            keyposes.append(kp)
+            owners.append((k, mode))
+    histories, keyposes = np.asarray(histories), np.asarray(keyposes)
+    chunks = policy.act(histories, keyposes, seed=seed, sampler=sampler, steps=steps)
+    start_pos = histories[:, -1, 14:17]   # robot0_eef_pos, the grip site
+    end = chunks[:, -1, :3]
+    path = np.linalg.norm(np.diff(np.concatenate([start_pos[:, None], chunks[..., :3]], axis=1), axis=1),
+                          axis=-1).sum(axis=1)
+    d0 = np.linalg.norm(keyposes[:, :3] - start_pos, axis=1)
+    d1 = np.linalg.norm(keyposes[:, :3] - end, axis=1)
+    valid = d0 * 100 >= MODE_SKIP_CM
+    follows = (d0 - d1) >= MODE_PROGRESS * path
+    # Discrimination: among the chunks of one state, the one conditioned on mode m ends
+    # nearest to the mode-m keypose.
+    wins, total = 0, 0
+    for k in range(len(states)):
+        rows = [i for i, (kk, _) in enumerate(owners) if kk == k]
+        for i in rows:
+            dist = [np.linalg.norm(end[j] - keyposes[i, :3]) for j in rows]
+            wins += int(np.argmin(dist) == rows.index(i))
+            total += 1
+    return {"trials": int(valid.sum()), "following": float(follows[valid].mean()) if valid.any() else float("nan"),
+            "states": len(states), "stages": sorted(s for s, m in stage_modes.items() if m is not None),
+            "discrimination": wins / total if total else float("nan"),
+            "criterion": f"end of the executed chunk nearer the keypose by >= {MODE_PROGRESS} x path length; "
+                         f"trials with the keypose within {MODE_SKIP_CM} cm skipped"}
+
+
+def assess_policy(weights: str | Path, labels: str | Path, dataset: str | Path | None = None, *,
+                  split: str = "valid", stride: int = 8, sampler: str = "ddim", steps: int = 10, seed: int = 0,
+                  mode_states: int = 200, check_hash: bool = True, progress: bool = True) -> PolicyAssessment:
+    """Chunk errors per stage on the held-out demos named in the weight file, and for KP the
+    mode-following check (see the module docstring)."""
+    from tqdm import tqdm
+
+    if stride < 1:
+        raise KeyposeError(f"stride must be >= 1, got {stride}")
+    policy = Policy(weights)
+    training = policy.header.get("training", {})
+    data = load_policy_dataset(labels, dataset, check_hash=check_hash, seed=training.get("train_config", {}).get("seed", 0))
+    names = training.get(f"{split}_demos") or (data.valid if split == "valid" else data.train)
+    missing = [n for n in names if n not in data.base.demos]
+    if missing:
+        raise KeyposeError(f"{labels}: the weight file's {split} demos {missing[:3]} are not usable demos of this label file")
+    if not names:
+        raise KeyposeError(f"no {split} demos to assess")
+    to, ta = policy.n_obs_steps, policy.n_action_steps
+    per_stage: dict[int, list] = {}
+    all_errors = []
+    plot_data = {}
+    for name in tqdm(names, disable=not progress, desc="assess policy", unit="demo"):
+        demo = data.base.demos[name]
+        actions = data.actions[name]
+        starts = np.arange(0, len(demo), stride)
+        hist = obs_histories(demo.obs, starts, to)
+        kp = obs_histories(demo.next_keypose, starts, to) if policy.kind == "kp" else None
+        pred = policy.act(hist, kp, seed=seed, sampler=sampler, steps=steps)
+        pos, rot, grip = _chunk_errors(pred, actions, starts, ta)
+        for s, p, r, g in zip(demo.stage[starts], pos, rot, grip):
+            per_stage.setdefault(int(s), []).append((p, r, g))
+            all_errors.append((p, r, g))
+        if not plot_data:
+            plot_data = {"demo": name, "demo_actions": actions, "starts": starts, "chunks": pred, "stride": stride}
+    errors = np.asarray(all_errors)
+
+    def summary(e: np.ndarray) -> dict:
+        return {"states": int(len(e)), "position_cm": float(e[:, 0].mean()), "rotation_deg": float(e[:, 1].mean()),
+                "gripper": float(e[:, 2].mean()), "position_cm_p90": float(np.percentile(e[:, 0], 90))}
+
+    modes = None
+    if policy.kind == "kp" and mode_states > 0:
+        modes = _mode_following(policy, data, list(names), mode_states, seed, sampler, steps)
+    return PolicyAssessment(str(weights), policy.kind, split, sampler, steps, len(errors), summary(errors),
+                            {s: summary(np.asarray(v)) for s, v in sorted(per_stage.items())}, modes, plot_data)
