@@ -162,6 +162,9 @@ add_library(keypose_nn STATIC
   cpp/src/nn/scheduler.cpp
   cpp/src/nn/policy.cpp
 )
+# The sampler steps follow diffusers' float32 arithmetic operation by operation.
+set_source_files_properties(cpp/src/nn/scheduler.cpp PROPERTIES COMPILE_OPTIONS
+  "$<$<CXX_COMPILER_ID:GNU,Clang>:-ffp-contract=off>")
 target_include_directories(keypose_nn PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp/include)
 target_link_libraries(keypose_nn PUBLIC OpenMP::OpenMP_CXX)
 target_compile_options(keypose_nn PRIVATE

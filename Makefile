@@ -43,7 +43,7 @@ $(PY):
 
 $(STAMPS)/deps: $(STAMPS)/apt $(PY) pyproject.toml
 	$(PY) -m pip install -q "scikit-build-core>=0.10" "pybind11>=2.12" "cmake>=3.18" ninja \
-	  "torch==2.13.0" "robosuite==1.5.2" "mujoco==3.3.7" \
+	  "torch==2.13.0" "diffusers>=0.27" "robosuite==1.5.2" "mujoco==3.3.7" \
 	  "pytest>=7" "nbclient>=0.8" "nbformat>=5.9" "ipykernel>=6" "jsonschema>=4.0" $(QUIET_PIP)
 	@touch $@
 

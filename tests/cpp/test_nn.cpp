@@ -247,6 +247,104 @@ TEST_SUITE("nn") {
     }
   }
 
+  TEST_CASE("linear: the register tile of every instruction set this CPU runs") {
+    const std::vector<std::string> levels = kernels::supported_simd_levels();
+    REQUIRE(!levels.empty());
+    CHECK(levels.front() == kernels::simd_level());
+    for (const std::string& level : levels) {
+      for (int M : {1, 4, 6, 10, 13, 20}) {
+        for (int N : {1, 8, 12, 16, 24, 40, 64, 100, 384}) {
+          const int K = 37;
+          INFO(level, " M ", M, " N ", N);
+          const auto x = random_floats(static_cast<std::size_t>(M) * K, 40 + M);
+          const auto w = random_floats(static_cast<std::size_t>(N) * K, 50 + N, 0.3f);
+          const auto b = random_floats(static_cast<std::size_t>(N), 60);
+          std::vector<float> y_ref(static_cast<std::size_t>(M) * N), y(y_ref.size(), 2.0f);
+          kernels::linear_ref(x.data(), K, w.data(), b.data(), y_ref.data(), N, M, K, N);
+          const auto p = kernels::pack_linear(w.data(), b.data(), N, K);
+          kernels::linear_at_level(level, x.data(), K, p, y.data(), N, M, true);
+          for (float& v : y) v -= 2.0f;
+          CHECK(max_abs_diff(y.data(), y_ref.data(), y.size()) < 1e-5 * std::sqrt(static_cast<double>(K)));
+        }
+      }
+    }
+    std::vector<float> y(4);
+    const auto p = kernels::pack_linear(y.data(), nullptr, 1, 1);
+    CHECK_THROWS_AS(kernels::linear_at_level("sve", y.data(), 1, p, y.data(), 1, 1, false), std::invalid_argument);
+  }
+
+  TEST_CASE("layer norm and attention: fast kernels against the references") {
+    for (int N : {4, 16, 37, 128}) {
+      const int M = 7;
+      const auto x = random_floats(static_cast<std::size_t>(M) * N, 70 + N, 3.0f);
+      const auto g = random_floats(static_cast<std::size_t>(N), 71);
+      const auto b = random_floats(static_cast<std::size_t>(N), 72);
+      std::vector<float> ref(x.size()), fast(x.size());
+      kernels::layer_norm_ref(x.data(), N, g.data(), b.data(), ref.data(), N, M, N, 1e-5f);
+      kernels::layer_norm(x.data(), N, g.data(), b.data(), fast.data(), N, M, N, 1e-5f);
+      CHECK(max_abs_diff(ref.data(), fast.data(), ref.size()) < 1e-5);
+    }
+    // Independent check of the reference: one head, two keys, the causal mask by hand.
+    {
+      const float q[2] = {1.0f, 2.0f}, k[2] = {0.5f, -1.0f}, v[2] = {3.0f, 7.0f};
+      const int limit[2] = {1, 2};
+      float out[2];
+      kernels::attention_ref(q, 1, k, 1, v, 1, out, 1, 2, 2, 1, 1, limit);
+      CHECK(out[0] == doctest::Approx(3.0));  // query 0 sees key 0 only
+      const double w0 = std::exp(2.0 * 0.5), w1 = std::exp(2.0 * -1.0);
+      CHECK(out[1] == doctest::Approx((3.0 * w0 + 7.0 * w1) / (w0 + w1)));
+    }
+    for (int heads : {1, 4}) {
+      for (int dh : {8, 32}) {
+        const int Tq = 10, Tk = 3, E = heads * dh;
+        const auto q = random_floats(static_cast<std::size_t>(Tq) * (E + 5), 80, 2.0f);
+        const auto kv = random_floats(static_cast<std::size_t>(Tk) * 2 * E, 81, 2.0f);
+        std::vector<int> limit(Tq);
+        for (int i = 0; i < Tq; ++i) limit[i] = std::min(i + 2, Tk);
+        for (const int* lim : {static_cast<const int*>(nullptr), static_cast<const int*>(limit.data())}) {
+          std::vector<float> ref(static_cast<std::size_t>(Tq) * E), fast(ref.size());
+          kernels::attention_ref(q.data(), E + 5, kv.data(), 2 * E, kv.data() + E, 2 * E, ref.data(), E, Tq, Tk, heads,
+                                 dh, lim);
+          kernels::attention(q.data(), E + 5, kv.data(), 2 * E, kv.data() + E, 2 * E, fast.data(), E, Tq, Tk, heads, dh,
+                             lim);
+          CHECK(max_abs_diff(ref.data(), fast.data(), ref.size()) < 2e-6);
+        }
+      }
+    }
+    std::vector<float> z(8);
+    const int bad[1] = {3};
+    CHECK_THROWS_AS(kernels::attention(z.data(), 1, z.data(), 1, z.data(), 1, z.data(), 1, 1, 2, 1, 1, bad),
+                    std::invalid_argument);
+  }
+
+  TEST_CASE("noise schedule: squared-cosine values, timesteps, a DDIM step by hand, errors") {
+    NoiseSchedule s;
+    s.compute();
+    REQUIRE(s.alphas_cumprod.size() == 100);
+    // alpha_bar_t = prod (1 - beta_i), beta_i = 1 - f((i + 1) / T) / f(i / T): the product
+    // telescopes to f((t + 1) / T) / f(0) (before the 0.999 cap, which is not reached here).
+    auto f = [](double t) { return std::pow(std::cos((t + 0.008) / 1.008 * 3.14159265358979323846 / 2), 2); };
+    for (int t : {0, 10, 50, 98}) CHECK(s.alphas_cumprod[t] == doctest::Approx(f((t + 1) / 100.0) / f(0)).epsilon(1e-5));
+    CHECK(s.timesteps(10) == std::vector<int>{90, 80, 70, 60, 50, 40, 30, 20, 10, 0});
+    CHECK(s.timesteps(100).front() == 99);
+    CHECK_THROWS_AS(s.timesteps(0), std::invalid_argument);
+    CHECK_THROWS_AS(s.timesteps(101), std::invalid_argument);
+    // DDIM, eta 0: x_prev = sqrt(a_prev) x0 + sqrt(1 - a_prev) eps, x0 = (x - sqrt(1 - a) eps) / sqrt(a).
+    const float eps = 0.3f, x = 0.2f;
+    float out = 0.0f;
+    s.step(Sampler::DDIM, &eps, 50, 40, &x, nullptr, &out, 1);
+    const double a = s.alphas_cumprod[50], ap = s.alphas_cumprod[40];
+    const double x0 = (0.2 - std::sqrt(1 - a) * 0.3) / std::sqrt(a);
+    CHECK(out == doctest::Approx(std::sqrt(ap) * x0 + std::sqrt(1 - ap) * 0.3).epsilon(1e-6));
+    CHECK_THROWS_AS(s.step(Sampler::DDPM, &eps, 50, 49, &x, nullptr, &out, 1), std::invalid_argument);
+    CHECK_THROWS_AS(s.step(Sampler::DDIM, &eps, 50, 60, &x, nullptr, &out, 1), std::invalid_argument);
+    NoiseSchedule bad;
+    bad.beta_schedule = "sigmoid";
+    CHECK_THROWS_AS(bad.compute(), std::invalid_argument);
+    CHECK(sampler_from_name("ddpm") == Sampler::DDPM);
+    CHECK_THROWS_AS(sampler_from_name("euler"), std::invalid_argument);
+  }
+
   TEST_CASE("activations: fast against double-precision references") {
     std::vector<float> x;
     for (int i = -4000; i <= 4000; ++i) x.push_back(static_cast<float>(i) * 0.025f);  // [-100, 100]

@@ -274,14 +274,15 @@ void linear_portable(const float* x, int ldx, const float* wt, int ld, const flo
   linear_body<vf4, 4, 3>(x, ldx, wt, ld, bias, y, ldy, M, K, N, accumulate);
 }
 
-LinearFn select_linear() {
+LinearFn linear_for_level(const std::string& level) {
 #if KP_HAVE_CLONES
-  const std::string level = simd_level();
   if (level == "avx512") return linear_avx512;
   if (level == "avx2") return linear_avx2;
 #endif
   return linear_portable;
 }
+
+LinearFn select_linear() { return linear_for_level(simd_level()); }
 
 void linear_impl(const float* x, int ldx, const float* wt, int ld, const float* bias, float* y, int ldy, int M, int K,
                  int N, bool accumulate) {
@@ -485,6 +486,25 @@ PackedLinear pack_linear(const float* w, const float* b, int out, int in) {
 void linear(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, int M) {
   if (M <= 0) return;
   linear_impl(x, ldx, p.wt.data(), p.ld, p.bias.data(), y, ldy, M, p.in, p.out, false);
+}
+
+std::vector<std::string> supported_simd_levels() {
+  std::vector<std::string> levels;
+  const std::string best = simd_level();
+  if (best == "avx512") levels.push_back("avx512");
+  if (best == "avx512" || best == "avx2") levels.push_back("avx2");
+  levels.push_back(best == "portable" ? "portable" : "baseline");
+  return levels;
+}
+
+void linear_at_level(const std::string& level, const float* x, int ldx, const PackedLinear& p, float* y, int ldy,
+                     int M, bool accumulate) {
+  const std::vector<std::string> ok = supported_simd_levels();
+  if (std::find(ok.begin(), ok.end(), level) == ok.end()) {
+    throw std::invalid_argument("linear_at_level: this CPU cannot run level '" + level + "'");
+  }
+  if (M <= 0) return;
+  linear_for_level(level)(x, ldx, p.wt.data(), p.ld, p.bias.data(), y, ldy, M, p.in, p.out, accumulate);
 }
 
 void linear_accumulate(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, int M) {

@@ -67,33 +67,35 @@ void NoiseSchedule::step(Sampler sampler, const float* eps, int t, int prev_t, c
     throw std::invalid_argument("scheduler step: bad timesteps t " + std::to_string(t) + ", prev " +
                                 std::to_string(prev_t));
   }
-  const double a_t = alphas_cumprod[static_cast<std::size_t>(t)];
-  const double a_prev = prev_t >= 0 ? alphas_cumprod[static_cast<std::size_t>(prev_t)] : 1.0;
-  const double beta_t = 1.0 - a_t, beta_prev = 1.0 - a_prev;
-  const double sqrt_a_t = std::sqrt(a_t), sqrt_beta_t = std::sqrt(beta_t);
-  const double r = clip_sample_range;
+  if (sampler == Sampler::DDPM && t > 0 && noise == nullptr) {
+    throw std::invalid_argument("scheduler step: DDPM needs noise when t > 0");
+  }
+  // float32 throughout, in diffusers' order of operations (this file is compiled without FMA
+  // contraction), so that the steps agree to a few float32 ulps.
+  const float a_t = alphas_cumprod[static_cast<std::size_t>(t)];
+  const float a_prev = prev_t >= 0 ? alphas_cumprod[static_cast<std::size_t>(prev_t)] : 1.0f;
+  const float beta_t = 1.0f - a_t, beta_prev = 1.0f - a_prev;
+  const float sqrt_a_t = std::sqrt(a_t), sqrt_beta_t = std::sqrt(beta_t);
+  const float r = static_cast<float>(clip_sample_range);
+  auto x0_of = [&](std::int64_t i) {
+    float x0 = (sample[i] - sqrt_beta_t * eps[i]) / sqrt_a_t;
+    return clip_sample ? std::clamp(x0, -r, r) : x0;
+  };
   if (sampler == Sampler::DDIM) {
-    // x_prev = sqrt(a_prev) x0 + sqrt(1 - a_prev) eps, with x0 clipped (eps is not re-derived).
-    const double ca = std::sqrt(a_prev), cb = std::sqrt(beta_prev);
-    for (std::int64_t i = 0; i < n; ++i) {
-      double x0 = (sample[i] - sqrt_beta_t * eps[i]) / sqrt_a_t;
-      if (clip_sample) x0 = std::clamp(x0, -r, r);
-      out[i] = static_cast<float>(ca * x0 + cb * eps[i]);
-    }
+    // x_prev = sqrt(a_prev) x0 + sqrt(1 - a_prev) eps (eta = 0; eps is not re-derived after clipping).
+    const float ca = std::sqrt(a_prev), cb = std::sqrt(1.0f - a_prev);
+    for (std::int64_t i = 0; i < n; ++i) out[i] = ca * x0_of(i) + cb * eps[i];
     return;
   }
-  // DDPM (Ho et al. 2020, eq. 7): posterior mean from x0 and x_t, plus fixed_small noise.
-  const double alpha_t = a_t / a_prev, cur_beta = 1.0 - alpha_t;
-  const double c_x0 = std::sqrt(a_prev) * cur_beta / beta_t;
-  const double c_xt = std::sqrt(alpha_t) * beta_prev / beta_t;
-  const double sigma = t > 0 ? std::sqrt(std::max(beta_prev / beta_t * cur_beta, 1e-20)) : 0.0;
-  if (t > 0 && noise == nullptr) throw std::invalid_argument("scheduler step: DDPM needs noise when t > 0");
+  // DDPM (Ho et al. 2020, eq. 7): posterior mean from x0 and x_t, plus the fixed_small noise.
+  const float alpha_t = a_t / a_prev, cur_beta = 1.0f - alpha_t;
+  const float c_x0 = std::sqrt(a_prev) * cur_beta / beta_t;
+  const float c_xt = std::sqrt(alpha_t) * beta_prev / beta_t;
+  const float sigma = t > 0 ? std::sqrt(std::max(beta_prev / beta_t * cur_beta, 1e-20f)) : 0.0f;
   for (std::int64_t i = 0; i < n; ++i) {
-    double x0 = (sample[i] - sqrt_beta_t * eps[i]) / sqrt_a_t;
-    if (clip_sample) x0 = std::clamp(x0, -r, r);
-    double x = c_x0 * x0 + c_xt * sample[i];
-    if (t > 0) x += sigma * noise[i];
-    out[i] = static_cast<float>(x);
+    float x = c_x0 * x0_of(i) + c_xt * sample[i];
+    if (t > 0) x = x + sigma * noise[i];
+    out[i] = x;
   }
 }
 

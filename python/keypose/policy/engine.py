@@ -39,6 +39,9 @@ def _inputs(obs, keypose, n_obs_steps: int, obs_dim: int, keypose_dim: int, kind
     if keypose is None:
         raise ValueError("a KP policy needs a keypose (11,), (B, 11) or (B, To, 11)")
     k = np.asarray(keypose, dtype=np.float64)
+    if k.ndim == 0 or k.ndim > 3 or k.shape[-1] != keypose_dim:
+        raise ValueError(f"keypose must have shape ({keypose_dim},), (B, {keypose_dim}) or (B, {n_obs_steps}, "
+                         f"{keypose_dim}), got {np.shape(keypose)}")
     if k.ndim == 1:
         k = np.broadcast_to(k, (len(o), keypose_dim))
     if k.ndim == 2:

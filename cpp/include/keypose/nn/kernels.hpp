@@ -13,6 +13,7 @@
 
 #include <cstdint>
 #include <string>
+#include <vector>
 
 namespace keypose::nn::kernels {
 
@@ -36,6 +37,13 @@ PackedLinear pack_linear(const float* w, const float* b, int out, int in);
 void linear(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, int M);
 //! y += x W^T + b (the residual form).
 void linear_accumulate(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, int M);
+
+//! The instruction-set levels this CPU can run, best first ("avx512", "avx2", then "baseline";
+//! "portable" off x86-64), and the linear kernel of a given level: the tests check every tile
+//! the CPU can run against the reference, not only the one dispatch picks.
+std::vector<std::string> supported_simd_levels();
+void linear_at_level(const std::string& level, const float* x, int ldx, const PackedLinear& p, float* y, int ldy,
+                     int M, bool accumulate);
 
 enum class Activation { Identity, ReLU, SiLU, Mish, GELU };
 Activation activation_from_name(const std::string& name);  //!< "silu", "mish", "gelu", "relu", "identity"
