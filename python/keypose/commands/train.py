@@ -241,7 +241,7 @@ def _register_train_policy(sub) -> None:
     t.add_argument("--kind", choices=("dp", "kp"), required=True,
                    help="dp: the plain Diffusion Policy; kp: conditioned on the next keypose")
     t.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
-                   help="cpu: 4 layers x 128 (0.9 M parameters, about an hour for Can on 2 cores); "
+                   help="cpu: 4 layers x 96 (0.68 M parameters, about an hour for Can on 2 cores); "
                         "paper: diffusion_policy's 8 layers x 256 (9 M parameters; a GPU)")
     t.add_argument("--dataset", default=None, help="robomimic dataset (default: the label file's source_file)")
     t.add_argument("--weights", default=None, help="weight file for the C++ engine (default: OUTPUT with suffix .kpw)")

@@ -105,6 +105,6 @@ class PolicyConfig:
 PRESETS = {
     "paper": {"model": {"n_layer": 8, "n_head": 4, "n_emb": 256, "p_drop_attn": 0.3},
               "train": {"epochs": 3000, "lr": 1e-4, "warmup_steps": 1000, "checkpoint_every": 50}},
-    "cpu": {"model": {"n_layer": 4, "n_head": 4, "n_emb": 128, "p_drop_attn": 0.1},
-            "train": {"epochs": 100, "lr": 5e-4, "warmup_steps": 500, "checkpoint_every": 2}},
+    "cpu": {"model": {"n_layer": 4, "n_head": 4, "n_emb": 96, "p_drop_attn": 0.1},
+            "train": {"epochs": 50, "lr": 5e-4, "warmup_steps": 500, "checkpoint_every": 2}},
 }
