@@ -18,6 +18,7 @@ from keypose import _core
 from keypose.policy import (PRESETS, DiffusionTransformer, Policy, PolicyConfig, PolicyWindows, TorchPolicy,
                             load_policy_dataset, window_indices)
 from keypose.policy.dataset import axis_angle_to_r6d
+from keypose.policy.engine import diffusers_step_noise
 from keypose.policy.export import export_checkpoint, export_policy
 from keypose.policy.training import PolicyTrainConfig, ema_decay, load_policy_checkpoint, train_policy
 from keypose.predictor.dataset import MinMax
@@ -220,11 +221,7 @@ def test_full_chunk_parity_with_given_noise(trained, labelled, kind, sampler, st
     noise = np.random.default_rng(2).normal(size=(3, 10, 10)).astype(np.float32)
     generator = torch.Generator().manual_seed(3)
     expected = torch_policy.sample_with_noise(obs, kp, noise, sampler, steps, generator=generator)
-    step_noise = None
-    if sampler == "ddpm":  # the noise diffusers drew: one (B, H, Da) draw per step with t > 0
-        g = torch.Generator().manual_seed(3)
-        step_noise = np.stack([torch.randn((3, 10, 10), generator=g).numpy() for _ in range(steps - 1)]
-                              + [np.zeros((3, 10, 10), np.float32)])
+    step_noise = diffusers_step_noise(3, steps, noise.shape) if sampler == "ddpm" else None
     for reference in (False, True):
         got = policy.sample_with_noise(obs, kp, noise, step_noise, sampler, steps, reference=reference)
         np.testing.assert_allclose(got, expected, rtol=0, atol=1e-4)
@@ -336,6 +333,7 @@ def test_train_export_assess_commands(labelled, tmp_path, capsys, monkeypatch):
                      "--json", str(report), "--quiet"]) == 0
     result = json.loads(report.read_text())
     assert result["kind"] == "kp" and result["states"] > 0 and result["overall"]["position_cm"] >= 0
+    assert result["parity"]["ddim_max_abs"] < 1e-4 and result["parity"]["ddpm_max_abs"] < 1e-4
     assert (tmp_path / "chunks.png").stat().st_size > 1000
     # Resuming with the wrong kind is a clear error.
     capsys.readouterr()

@@ -67,6 +67,7 @@ class PolicyAssessment:
     overall: dict
     per_stage: dict
     mode_following: dict | None = None
+    parity: dict | None = None
     plot_data: dict = field(default_factory=dict, repr=False)
 
     def table(self) -> str:
@@ -83,11 +84,15 @@ class PolicyAssessment:
             lines.append(f"  mode following: {f['following']:.1%} of {f['trials']} trials head toward the given mode's "
                          f"keypose ({f['states']} states, stages {f['stages']}); discrimination "
                          f"{f['discrimination']:.1%}")
+        if self.parity:
+            p = self.parity
+            lines.append(f"  C++ against PyTorch (given noise, {p['states']} states): DDIM {p['ddim_max_abs']:.1e}, "
+                         f"DDPM {p['ddpm_max_abs']:.1e} max abs difference of the chunk in world units")
         return "\n".join(lines)
 
     def to_json(self) -> str:
         d = {k: v for k, v in self.__dict__.items() if k != "plot_data"}
-        return json.dumps(d, indent=2)
+        return json.dumps(d, indent=2, default=float)
 
     def plot(self, path: str | Path) -> Path:
         """Predicted executed chunks against the demonstrated actions of one demo."""
@@ -207,6 +212,28 @@ def _mode_following(policy: Policy, data, names: list[str], max_states: int, see
                          f"trials with the keypose within {MODE_SKIP_CM} cm skipped"}
 
 
+def _parity(policy: Policy, weights, data, names: list[str], seed: int, states: int = 8) -> dict:
+    """Largest difference between the C++ chunk and diffusers' in PyTorch, given the same noise."""
+    import torch
+
+    from .engine import TorchPolicy, diffusers_step_noise
+
+    ref = TorchPolicy(weights)
+    to, h, da = policy.n_obs_steps, policy.horizon, ref.config.action_dim
+    demo = data.base.demos[names[0]]
+    t = np.linspace(0, len(demo) - 1, states).astype(int)
+    obs = obs_histories(demo.obs, t, to)
+    kp = obs_histories(demo.next_keypose, t, to) if policy.kind == "kp" else None
+    noise = np.random.default_rng(seed).standard_normal((states, h, da)).astype(np.float32)
+    out = {"states": states}
+    for sampler, steps in (("ddim", 10), ("ddpm", ref.config.num_train_timesteps)):
+        expected = ref.sample_with_noise(obs, kp, noise, sampler, steps, generator=torch.Generator().manual_seed(seed))
+        step_noise = diffusers_step_noise(seed, steps, noise.shape) if sampler == "ddpm" else None
+        got = policy.sample_with_noise(obs, kp, noise, step_noise, sampler, steps)
+        out[f"{sampler}_max_abs"] = float(np.abs(got - expected).max())
+    return out
+
+
 def assess_policy(weights: str | Path, labels: str | Path, dataset: str | Path | None = None, *,
                   split: str = "valid", stride: int = 8, sampler: str = "ddim", steps: int = 10, seed: int = 0,
                   mode_states: int = 200, check_hash: bool = True, progress: bool = True) -> PolicyAssessment:
@@ -248,8 +275,10 @@ def assess_policy(weights: str | Path, labels: str | Path, dataset: str | Path |
         return {"states": int(len(e)), "position_cm": float(e[:, 0].mean()), "rotation_deg": float(e[:, 1].mean()),
                 "gripper": float(e[:, 2].mean()), "position_cm_p90": float(np.percentile(e[:, 0], 90))}
 
+    parity = _parity(policy, weights, data, list(names), seed)
     modes = None
     if policy.kind == "kp" and mode_states > 0:
         modes = _mode_following(policy, data, list(names), mode_states, seed, sampler, steps)
     return PolicyAssessment(str(weights), policy.kind, split, sampler, steps, len(errors), summary(errors),
-                            {s: summary(np.asarray(v)) for s, v in sorted(per_stage.items())}, modes, plot_data)
+                            {s: summary(np.asarray(v)) for s, v in sorted(per_stage.items())}, modes, parity,
+                            plot_data)

@@ -61,6 +61,18 @@ def _check_sampler(sampler: str, steps: int, train_steps: int) -> None:
         raise ValueError(f"steps must be in 1..{train_steps}, got {steps}")
 
 
+def diffusers_step_noise(seed: int, steps: int, shape: tuple) -> np.ndarray:
+    """The variance noise diffusers' DDPMScheduler draws over `steps` steps from
+    ``torch.Generator().manual_seed(seed)`` (one draw of `shape` per step with t > 0, none at the
+    last), as the (steps, *shape) array :meth:`Policy.sample_with_noise` takes: the same noise
+    for both engines in the parity checks."""
+    import torch
+
+    g = torch.Generator().manual_seed(int(seed))
+    draws = [torch.randn(tuple(shape), generator=g).numpy() for _ in range(steps - 1)]
+    return np.stack(draws + [np.zeros(tuple(shape), np.float32)])
+
+
 class Policy:
     """A trained DP or KP policy on the C++ engine.
 
