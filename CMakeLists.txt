@@ -33,6 +33,7 @@ add_library(keypose_core STATIC
   cpp/src/keypose.cpp
   cpp/src/label.cpp
   cpp/src/align.cpp
+  cpp/src/select.cpp
 )
 target_include_directories(keypose_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp/include)
 target_link_libraries(keypose_core PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX)
@@ -49,6 +50,7 @@ if(KEYPOSE_BUILD_PYTHON)
     bindings/gripper.cpp
     bindings/keypose.cpp
     bindings/label.cpp
+    bindings/select.cpp
   )
   target_link_libraries(_core PRIVATE keypose_core)
   install(TARGETS _core DESTINATION keypose)

@@ -7,6 +7,7 @@ void register_segment(py::module_& m);
 void register_gripper(py::module_& m);
 void register_keypose(py::module_& m);
 void register_label(py::module_& m);
+void register_select(py::module_& m);
 void register_reach(py::module_& m);
 void register_nn(py::module_& m);
 
@@ -16,6 +17,7 @@ PYBIND11_MODULE(_core, m) {
   register_gripper(m);
   register_keypose(m);
   register_label(m);
+  register_select(m);
   register_reach(m);
   register_nn(m);
 }

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import KeyposeError
+from ..geometry import r6d_to_matrix, rotation_angle_deg
 from .dataset import load_policy_dataset
 from .engine import Policy
 
@@ -35,19 +36,8 @@ MODE_SKIP_CM = 2.0
 MODE_PROGRESS = 0.25
 
 
-def r6d_to_matrix(r6d: np.ndarray) -> np.ndarray:
-    """(..., 6) -> (..., 3, 3) by Gram-Schmidt (columns b1, b2, b1 x b2)."""
-    a1, a2 = r6d[..., :3], r6d[..., 3:6]
-    b1 = a1 / np.linalg.norm(a1, axis=-1, keepdims=True)
-    a2 = a2 - (b1 * a2).sum(-1, keepdims=True) * b1
-    b2 = a2 / np.linalg.norm(a2, axis=-1, keepdims=True)
-    return np.stack([b1, b2, np.cross(b1, b2)], axis=-1)
-
-
 def rotation_error_deg(r6d_a: np.ndarray, r6d_b: np.ndarray) -> np.ndarray:
-    ra, rb = r6d_to_matrix(r6d_a), r6d_to_matrix(r6d_b)
-    trace = np.einsum("...ij,...ij->...", ra, rb)
-    return np.degrees(np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)))
+    return rotation_angle_deg(r6d_to_matrix(r6d_a), r6d_to_matrix(r6d_b))
 
 
 def obs_histories(obs: np.ndarray, steps: np.ndarray, n_obs_steps: int) -> np.ndarray:

@@ -30,36 +30,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import KeyposeError
+from ..geometry import quat_to_matrix, r6d_to_matrix, rotation_angle_deg  # noqa: F401 (re-exported)
 
 #: Handle headings (radians) of the Square insertion modes (keypose.sim.modes.SQUARE_MODES).
 SQUARE_MODE_HEADINGS = {0: math.pi, 1: 0.5 * math.pi, 2: -0.5 * math.pi}
-
-
-def r6d_to_matrix(r6d: np.ndarray) -> np.ndarray:
-    """(..., 6) -> (..., 3, 3) by Gram-Schmidt (DESIGN section 3)."""
-    a, b = r6d[..., :3], r6d[..., 3:6]
-    x = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b - (x * b).sum(-1, keepdims=True) * x
-    y = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    z = np.cross(x, y)
-    return np.stack([x, y, z], axis=-1)
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """(..., 4) xyzw -> (..., 3, 3)."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
-
-
-def rotation_angle_deg(ra: np.ndarray, rb: np.ndarray) -> np.ndarray:
-    """Geodesic angle between rotation matrices, degrees."""
-    tr = np.einsum("...ij,...ij->...", ra, rb)
-    return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
 
 
 def heading(r: np.ndarray) -> np.ndarray:
