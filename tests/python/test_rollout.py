@@ -1,0 +1,100 @@
+"""The closed loop: the 10-D to 7-D action conversion against the scripted demos' own actions,
+evaluation seeds, and short episodes of every method in robosuite with tiny trained networks."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+import keypose
+from keypose import KeyposeError, reach
+from keypose.policy import Policy, PolicyConfig, load_policy_dataset
+from keypose.policy.export import export_checkpoint
+from keypose.policy.training import PolicyTrainConfig, train_policy
+from keypose.predictor import Predictor
+from keypose.predictor.model import PredictorConfig
+from keypose.predictor.training import TrainConfig, model_from_checkpoint, train_predictor
+from keypose.commands.train import _export as export_predictor_checkpoint
+from keypose.robomimic import RobomimicDataset
+from keypose.sim import env as simenv
+from keypose.sim.generate import generate
+from keypose.transfer.rollout import Planner, action_to_env, episode_seed, obs_vector, run_episode
+
+
+@pytest.fixture(scope="module")
+def can(tmp_path_factory):
+    """Two scripted Can demos, their labels and tiny networks trained on them."""
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("rollout")
+    data = root / "can.hdf5"
+    generate("can", 2, seed=5, out=data, workers=1, progress=False, valid_fraction=0.5)
+    labels = keypose.write_labels(keypose.label(data, task="can", progress=False), root / "labels.hdf5")
+    policies = {}
+    pdata = load_policy_dataset(labels)
+    for kind in ("dp", "kp"):
+        state = train_policy(pdata, root / f"{kind}.ckpt", model_config=PolicyConfig(kind=kind, n_layer=1, n_emb=16,
+                                                                                       n_head=2),
+                             train_config=PolicyTrainConfig(epochs=1, batch_size=64, warmup_steps=1, device="cpu"),
+                             progress=False, log=lambda m: None)
+        policies[kind] = Policy(export_checkpoint(state, root / f"{kind}.kpw"))
+    state = train_predictor(labels, root / "pred.ckpt",
+                            model_config=PredictorConfig(embed_dim=16, hidden_dim=32, num_blocks=1, fourier_dim=8),
+                            train_config=TrainConfig(steps=5, batch_size=32, warmup_steps=1, eval_every=5,
+                                                     checkpoint_every=5, device="cpu"),
+                            progress=False, log=lambda m: None)
+    export_predictor_checkpoint(model_from_checkpoint(state), state, root / "pred.kpw")
+    panda = reach.build("Panda", "can", resolution=0.1, orientation_steps=3, samples=100_000, ik_rounds=1,
+                        progress=False, cache_dir=str(root / "cache"))
+    return {"data": data, "policies": policies, "predictor": Predictor(root / "pred.kpw"), "map": panda}
+
+
+def test_action_conversion_reproduces_the_demos_actions(can):
+    with RobomimicDataset(can["data"]) as ds:
+        a10 = ds._array("demo_0", "actions_abs10", 10)
+        a7 = ds._array("demo_0", "actions", 7)
+    got = action_to_env(a10)
+    np.testing.assert_allclose(got[:, :3], a7[:, :3])
+    np.testing.assert_allclose(got[:, 6], a7[:, 6])
+    angle = (Rotation.from_rotvec(got[:, 3:6]).inv() * Rotation.from_rotvec(a7[:, 3:6])).magnitude()
+    assert angle.max() < 1e-9
+    assert action_to_env(a10[:3][None]).shape == (1, 3, 7)
+    with pytest.raises(ValueError, match="10 columns"):
+        action_to_env(np.zeros((2, 7)))
+
+
+def test_episode_seeds_are_shared_and_new():
+    assert episode_seed(0, 3) == episode_seed(0, 3) != episode_seed(0, 4) != episode_seed(1, 3)
+    from keypose.sim.episode import attempt_seeds
+
+    demo_seeds = {attempt_seeds(0, a)[0] for a in range(2000)}
+    assert not demo_seeds & {episode_seed(0, e) for e in range(2000)}
+
+
+@pytest.mark.parametrize("method", ["dp", "kp", "kp+reach"])
+def test_short_episodes_run_every_method(can, method):
+    env = simenv.make_env("can")
+    policy = can["policies"]["dp" if method == "dp" else "kp"]
+    planner = Planner(method, policy, can["predictor"], can["map"])
+    result = run_episode(env, planner, task="can", robot="Panda", seed=0, episode=1, max_steps=17)
+    assert result.steps == 17 and result.plans == 3 and not result.success
+    assert result.seconds.policy > 0 and result.seconds.simulation > 0
+    if method == "kp+reach":
+        assert 0.0 <= result.acceptance <= 1.0 and 0.0 <= result.fallback_rate <= 1.0
+        assert result.seconds.filter > 0
+    else:
+        assert result.acceptance is None
+    # The same episode again ends in the same state: seeds decide everything.
+    first = obs_vector(simenv.observe(env))
+    again = run_episode(env, planner, task="can", robot="Panda", seed=0, episode=1, max_steps=17)
+    np.testing.assert_array_equal(obs_vector(simenv.observe(env)), first)
+    assert again.env_seed == result.env_seed
+
+
+def test_planner_checks(can):
+    with pytest.raises(KeyposeError, match="needs a KP policy"):
+        Planner("kp", can["policies"]["dp"], can["predictor"])
+    with pytest.raises(KeyposeError, match="needs the target robot's reachability map"):
+        Planner("kp+reach", can["policies"]["kp"], can["predictor"])
+    with pytest.raises(KeyposeError, match="method must be one of"):
+        Planner("bc", can["policies"]["kp"])
