@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "keypose.commands.plot",
     "keypose.commands.train",
     "keypose.commands.reach",
+    "keypose.commands.eval",
 )
 
 

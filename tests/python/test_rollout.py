@@ -2,6 +2,8 @@
 evaluation seeds, and short episodes of every method in robosuite with tiny trained networks."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -98,3 +100,28 @@ def test_planner_checks(can):
         Planner("kp+reach", can["policies"]["kp"], can["predictor"])
     with pytest.raises(KeyposeError, match="method must be one of"):
         Planner("bc", can["policies"]["kp"])
+
+
+def test_eval_command_logs_caches_and_resumes(can, tmp_path, capsys):
+    from keypose import cli
+
+    out = tmp_path / "episodes.jsonl"
+    base = ["eval", "--task", "can", "--robot", "Panda", "--method", "kp", "--policy", str(can["policies"]["kp"].path),
+            "--predictor", str(can["predictor"].path), "--max-steps", "9", "-o", str(out), "--quiet"]
+    args = base + ["--episodes", "2", "--workers", "2", "--summary", str(tmp_path / "summary.json")]
+    assert cli.main(args) == 0
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert sorted(r["episode"] for r in rows) == [0, 1] and all(r["steps"] == 9 for r in rows)
+    assert "can Panda kp: success 0.000 over 2 episodes" in capsys.readouterr().out
+    # A longer run reuses the two logged episodes and adds one (in this process).
+    assert cli.main(base + ["--episodes", "3"]) == 0
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert sorted(r["episode"] for r in rows) == [0, 1, 2]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["episodes"] == 2 and summary["spec"]["method"] == "kp"
+    # Another evaluation's log is not mixed in.
+    other = args.copy()
+    other[other.index("kp")] = "dp"
+    other[other.index(str(can["policies"]["kp"].path))] = str(can["policies"]["dp"].path)
+    assert cli.main(other) == 2
+    assert "belongs to another evaluation" in capsys.readouterr().err
