@@ -125,3 +125,4 @@ def test_eval_command_logs_caches_and_resumes(can, tmp_path, capsys):
     other[other.index(str(can["policies"]["kp"].path))] = str(can["policies"]["dp"].path)
     assert cli.main(other) == 2
     assert "belongs to another evaluation" in capsys.readouterr().err
+
