@@ -340,3 +340,29 @@ def test_train_export_assess_commands(labelled, tmp_path, capsys, monkeypatch):
     assert cli.main(["train", "policy", str(labels), "--kind", "dp", "-o", str(tmp_path / "dp.ckpt"),
                      "--resume", str(ckpt), "--quiet"]) != 0
     assert "is a kp policy, not dp" in capsys.readouterr().err
+
+
+def test_mode_keyposes_need_tight_and_separate_modes():
+    from types import SimpleNamespace
+
+    from keypose.policy.assess import _mode_keyposes, _pose_distance
+
+    def keypose(x, yaw_deg):
+        r = Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix()
+        return np.r_[x, 0.0, 0.9, r[:, 0], r[:, 1], 0.02, 0.02]
+
+    rng = np.random.default_rng(0)
+    demos, train = {}, []
+    for i in range(30):
+        mode = i % 3
+        # stage 0 varies freely (a grasp), stage 1 is set by the mode
+        kps = np.stack([keypose(rng.uniform(-0.3, 0.3), rng.uniform(-180, 180)),
+                        keypose(0.1 * mode + rng.normal(0, 0.003), [0, 90, 90][mode] + rng.normal(0, 2))])
+        demos[f"demo_{i}"] = SimpleNamespace(keyposes=kps, attrs={"insertion_mode": mode})
+        train.append(f"demo_{i}")
+    data = SimpleNamespace(train=train, base=SimpleNamespace(demos=demos))
+    assert _mode_keyposes(data, 0) is None
+    chosen = _mode_keyposes(data, 1)
+    assert sorted(chosen) == [0, 1, 2]
+    assert abs(chosen[2][0] - 0.2) < 0.01
+    assert _pose_distance(np.zeros(3), 0.0, np.array([0.05, 0, 0]), np.radians(20)) == pytest.approx(2.0)

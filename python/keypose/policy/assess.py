@@ -8,14 +8,17 @@ the demonstrated actions of steps t .. t + Ta - 1 (clipped at the demo's end): p
 and gripper error (absolute difference of the commands in [-1, 1]), per stage and overall.
 
 Mode following (KP on Square, demos with an ``insertion_mode`` attribute): for held-out states
-whose next keypose is one where the insertion modes differ (per-mode medians of the training
-demos' keyposes of that stage more than 5 cm or 20 degrees apart), the policy is conditioned in
-turn on the keypose of each mode (the training keypose of that stage and mode nearest the
-mode's median position). A trial follows when the chunk heads toward the given keypose: its
-last executed position is closer to the keypose's position than the current end effector is,
-by at least a quarter of the chunk's path length. Trials whose keypose is within 2 cm of the
-current position are skipped. Also reported: how often the chunk for mode m ends nearer the
-mode-m keypose than the chunks for the other modes do (discrimination).
+whose next keypose is one the insertion mode sets (within each mode the stage's keyposes lie
+mostly within a mode threshold of the mode's medoid, and the medoids of different modes are
+pairwise more than a threshold apart: 5 cm or 20 degrees of heading, the filter's), the
+policy is conditioned in turn on the keypose of each mode (the training keypose of that stage
+and mode nearest the mode's median position). With the normalised pose distance
+D = |dp| / 5 cm + |d heading| / 20 degrees (heading: yaw of the grip site), a trial follows
+when the chunk's last executed action is nearer the given keypose than the end effector was at
+the start (D decreases). Trials starting within D < 0.5 are skipped. On Square the front
+insertion differs from the others by 90 degrees of heading, left and right by 11 cm of
+position. Also reported: how often, among one state's chunks, the one conditioned on mode m
+ends nearest mode m's keypose (discrimination; chance is one in three).
 """
 from __future__ import annotations
 
@@ -30,10 +33,7 @@ from ..geometry import r6d_to_matrix, rotation_angle_deg
 from .dataset import load_policy_dataset
 from .engine import Policy
 
-MODE_SPLIT_CM = 5.0
-MODE_SPLIT_DEG = 20.0
-MODE_SKIP_CM = 2.0
-MODE_PROGRESS = 0.25
+MODE_SKIP_DISTANCE = 0.5
 
 
 def rotation_error_deg(r6d_a: np.ndarray, r6d_b: np.ndarray) -> np.ndarray:
@@ -122,9 +122,21 @@ def _chunk_errors(pred: np.ndarray, demo_actions: np.ndarray, starts: np.ndarray
     return pos, rot, grip
 
 
+def _pose_distance(p_a, yaw_a, p_b, yaw_b):
+    """|dp| / distance threshold + |d heading| / angle threshold (the filter's mode scale); 1 or
+    less in both terms means the same mode."""
+    from ..predictor.evaluate import wrap
+    from ..transfer.filter import ANGLE_THRESHOLD_DEG, DISTANCE_THRESHOLD_M
+
+    dp = np.linalg.norm(np.asarray(p_a) - np.asarray(p_b), axis=-1)
+    return dp / DISTANCE_THRESHOLD_M + np.abs(wrap(np.asarray(yaw_a) - np.asarray(yaw_b))) / np.radians(ANGLE_THRESHOLD_DEG)
+
+
 def _mode_keyposes(data, stage: int) -> dict[int, np.ndarray] | None:
     """Per insertion mode, the training keypose of `stage` nearest the mode's median position;
-    None when the modes do not differ at this stage."""
+    None unless every two modes are more than a mode threshold apart (position or heading)."""
+    from ..predictor.evaluate import heading
+
     by_mode: dict[int, list[np.ndarray]] = {}
     for name in data.train:
         demo = data.base.demos[name]
@@ -138,23 +150,25 @@ def _mode_keyposes(data, stage: int) -> dict[int, np.ndarray] | None:
     for mode, kps in by_mode.items():
         kps = np.asarray(kps)
         median = np.median(kps[:, :3], axis=0)
-        chosen[mode] = kps[np.argmin(np.linalg.norm(kps[:, :3] - median, axis=1))]
+        medoid = kps[np.argmin(np.linalg.norm(kps[:, :3] - median, axis=1))]
+        yaw = heading(r6d_to_matrix(kps[:, 3:9]))
+        spread = _pose_distance(kps[:, :3], yaw, medoid[:3], heading(r6d_to_matrix(medoid[3:9])))
+        if np.median(spread) > 1.0:  # the stage's keypose is not set by the mode (e.g. the grasp)
+            return None
+        chosen[mode] = medoid
     modes = sorted(chosen)
-    apart = False
-    for i in modes:
-        for j in modes:
-            if i < j:
-                d_cm = 100 * np.linalg.norm(chosen[i][:3] - chosen[j][:3])
-                d_deg = float(rotation_error_deg(chosen[i][3:9], chosen[j][3:9]))
-                apart |= d_cm > MODE_SPLIT_CM or d_deg > MODE_SPLIT_DEG
+    apart = all(_pose_distance(chosen[i][:3], heading(r6d_to_matrix(chosen[i][3:9])), chosen[j][:3],
+                               heading(r6d_to_matrix(chosen[j][3:9]))) > 1.0 for i in modes for j in modes if i < j)
     return chosen if apart else None
 
 
 def _mode_following(policy: Policy, data, names: list[str], max_states: int, seed: int, sampler: str,
                     steps: int) -> dict | None:
-    to, ta = policy.n_obs_steps, policy.n_action_steps
-    stage_modes = {}
-    candidates = []
+    from ..predictor.evaluate import heading
+    from ..transfer.frames import r6d_hand_to_site
+
+    to = policy.n_obs_steps
+    stage_modes, candidates = {}, []
     for name in names:
         demo = data.base.demos[name]
         for t in range(len(demo)):
@@ -170,36 +184,37 @@ def _mode_following(policy: Policy, data, names: list[str], max_states: int, see
     states = [candidates[i] for i in sorted(pick)]
     histories, keyposes, owners = [], [], []
     for k, (name, t, s) in enumerate(states):
-        demo = data.base.demos[name]
-        hist = obs_histories(demo.obs, np.array([t]), to)[0]
+        hist = obs_histories(data.base.demos[name].obs, np.array([t]), to)[0]
         for mode, kp in sorted(stage_modes[s].items()):
             histories.append(hist)
             keyposes.append(kp)
-            owners.append((k, mode))
-    histories, keyposes = np.asarray(histories), np.asarray(keyposes)
+            owners.append(k)
+    histories, keyposes, owners = np.asarray(histories), np.asarray(keyposes), np.asarray(owners)
     chunks = policy.act(histories, keyposes, seed=seed, sampler=sampler, steps=steps)
-    start_pos = histories[:, -1, 14:17]   # robot0_eef_pos, the grip site
-    end = chunks[:, -1, :3]
-    path = np.linalg.norm(np.diff(np.concatenate([start_pos[:, None], chunks[..., :3]], axis=1), axis=1),
-                          axis=-1).sum(axis=1)
-    d0 = np.linalg.norm(keyposes[:, :3] - start_pos, axis=1)
-    d1 = np.linalg.norm(keyposes[:, :3] - end, axis=1)
-    valid = d0 * 100 >= MODE_SKIP_CM
-    follows = (d0 - d1) >= MODE_PROGRESS * path
-    # Discrimination: among the chunks of one state, the one conditioned on mode m ends
-    # nearest to the mode-m keypose.
-    wins, total = 0, 0
-    for k in range(len(states)):
-        rows = [i for i, (kk, _) in enumerate(owners) if kk == k]
-        for i in rows:
-            dist = [np.linalg.norm(end[j] - keyposes[i, :3]) for j in rows]
-            wins += int(np.argmin(dist) == rows.index(i))
-            total += 1
+    # Headings in the grip-site frame, the frame of the actions: the keypose and the current
+    # hand orientation converted once (keypose.transfer.frames).
+    from ..geometry import quat_to_r6d
+
+    target = heading(r6d_to_matrix(r6d_hand_to_site(keyposes[:, 3:9])))
+    start = heading(r6d_to_matrix(r6d_hand_to_site(quat_to_r6d(histories[:, -1, 17:21]))))
+    end = heading(r6d_to_matrix(chunks[:, -1, 3:9]))
+    d0 = _pose_distance(histories[:, -1, 14:17], start, keyposes[:, :3], target)
+    d1 = _pose_distance(chunks[:, -1, :3], end, keyposes[:, :3], target)
+    valid = d0 > MODE_SKIP_DISTANCE
+    follows = d1 < d0
+    # Discrimination: among the chunks of one state, the one conditioned on mode m ends nearest
+    # the mode-m keypose.
+    wins = 0
+    for i in range(len(owners)):
+        rows = np.flatnonzero(owners == owners[i])
+        dist = _pose_distance(chunks[rows, -1, :3], end[rows], keyposes[i, :3], target[i])
+        wins += int(rows[np.argmin(dist)] == i)
     return {"trials": int(valid.sum()), "following": float(follows[valid].mean()) if valid.any() else float("nan"),
             "states": len(states), "stages": sorted(s for s, m in stage_modes.items() if m is not None),
-            "discrimination": wins / total if total else float("nan"),
-            "criterion": f"end of the executed chunk nearer the keypose by >= {MODE_PROGRESS} x path length; "
-                         f"trials with the keypose within {MODE_SKIP_CM} cm skipped"}
+            "discrimination": wins / len(owners),
+            "criterion": f"pose distance |dp| / 5 cm + |d heading| / 20 deg to the given keypose smaller at "
+                         f"the chunk's last executed action than at the start; trials starting below "
+                         f"{MODE_SKIP_DISTANCE} skipped"}
 
 
 def _parity(policy: Policy, weights, data, names: list[str], seed: int, states: int = 8) -> dict:
