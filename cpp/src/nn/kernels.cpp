@@ -11,6 +11,7 @@
 #include <chrono>
 #include <vector>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <stdexcept>
 
@@ -488,9 +489,13 @@ void linear(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, i
   linear_impl(x, ldx, p.wt.data(), p.ld, p.bias.data(), y, ldy, M, p.in, p.out, false);
 }
 
+namespace {
+std::string cpu_simd_level();
+}  // namespace
+
 std::vector<std::string> supported_simd_levels() {
   std::vector<std::string> levels;
-  const std::string best = simd_level();
+  const std::string best = cpu_simd_level();
   if (best == "avx512") levels.push_back("avx512");
   if (best == "avx512" || best == "avx2") levels.push_back("avx2");
   levels.push_back(best == "portable" ? "portable" : "baseline");
@@ -677,7 +682,8 @@ double measure_linear_gflops(int M, int K, int N, double seconds) {
   return best;
 }
 
-std::string simd_level() {
+namespace {
+std::string cpu_simd_level() {
 #if KP_HAVE_CLONES
   __builtin_cpu_init();
   if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq") &&
@@ -688,6 +694,22 @@ std::string simd_level() {
 #else
   return "portable";
 #endif
+}
+}  // namespace
+
+std::string simd_level() {
+  // KEYPOSE_SIMD may lower the level (to compare instruction sets on one machine); a level the
+  // CPU cannot run is ignored.
+  static const std::string level = [] {
+    const std::string best = cpu_simd_level();
+    const char* asked = std::getenv("KEYPOSE_SIMD");
+    if (asked == nullptr || best == "portable") return best;
+    const std::string a = asked;
+    const std::vector<std::string> order = {"baseline", "avx2", "avx512"};
+    const auto want = std::find(order.begin(), order.end(), a), have = std::find(order.begin(), order.end(), best);
+    return want != order.end() && want <= have ? a : best;
+  }();
+  return level;
 }
 
 }  // namespace keypose::nn::kernels

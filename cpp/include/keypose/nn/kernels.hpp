@@ -38,7 +38,7 @@ void linear(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, i
 //! y += x W^T + b (the residual form).
 void linear_accumulate(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, int M);
 
-//! The instruction-set levels this CPU can run, best first ("avx512", "avx2", then "baseline";
+//! The instruction-set levels this CPU can run (whatever KEYPOSE_SIMD says), best first ("avx512", "avx2", then "baseline";
 //! "portable" off x86-64), and the linear kernel of a given level: the tests check every tile
 //! the CPU can run against the reference, not only the one dispatch picks.
 std::vector<std::string> supported_simd_levels();
@@ -89,8 +89,10 @@ void film_norm_act_ref(const float* x, int ldx, const float* scale1, const float
 double measure_fma_peak_gflops(double seconds);
 double measure_linear_gflops(int M, int K, int N, double seconds);
 
-//! Name of the instruction set the fast kernels run with on this CPU ("avx512", "avx2",
-//! "baseline" or "portable").
+//! Name of the instruction set the linear kernel and the peak loop run with ("avx512", "avx2",
+//! "baseline" or "portable"): the best this CPU has, or a lower one named by the environment
+//! variable KEYPOSE_SIMD (read once; to compare instruction sets on one machine). The
+//! element-wise kernels always take the best clone the CPU runs.
 std::string simd_level();
 
 }  // namespace keypose::nn::kernels
