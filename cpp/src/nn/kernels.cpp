@@ -303,26 +303,33 @@ KP_INLINE float hsum(vf16 v) {
   return s;
 }
 
-KP_CLONES void film_norm_act_impl(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy,
-                                  int M, int N, float eps, Activation act) {
+// Mean and 1 / sqrt(biased variance + eps) of one row: 16 partial sums, then a fixed-order tree.
+KP_INLINE void row_moments(const float* xr, int N, float eps, float* mean_out, float* rstd_out) {
   const int nv = N / kLanes * kLanes;
   const float inv_n = 1.0f / static_cast<float>(N);
+  vf16 s = {};
+  for (int j = 0; j < nv; j += kLanes) s += load16(xr + j);
+  float sum = hsum(s);
+  for (int j = nv; j < N; ++j) sum += xr[j];
+  const float mean = sum * inv_n;
+  vf16 q = {};
+  for (int j = 0; j < nv; j += kLanes) {
+    const vf16 d = load16(xr + j) - mean;
+    q += d * d;
+  }
+  float sq = hsum(q);
+  for (int j = nv; j < N; ++j) sq += (xr[j] - mean) * (xr[j] - mean);
+  *mean_out = mean;
+  *rstd_out = 1.0f / std::sqrt(sq * inv_n + eps);
+}
+
+KP_CLONES void film_norm_act_impl(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy,
+                                  int M, int N, float eps, Activation act) {
   for (int m = 0; m < M; ++m) {
     const float* xr = x + static_cast<std::ptrdiff_t>(m) * ldx;
     float* yr = y + static_cast<std::ptrdiff_t>(m) * ldy;
-    vf16 s = {};
-    for (int j = 0; j < nv; j += kLanes) s += load16(xr + j);
-    float sum = hsum(s);
-    for (int j = nv; j < N; ++j) sum += xr[j];
-    const float mean = sum * inv_n;
-    vf16 q = {};
-    for (int j = 0; j < nv; j += kLanes) {
-      const vf16 d = load16(xr + j) - mean;
-      q += d * d;
-    }
-    float sq = hsum(q);
-    for (int j = nv; j < N; ++j) sq += (xr[j] - mean) * (xr[j] - mean);
-    const float rstd = 1.0f / std::sqrt(sq * inv_n + eps);
+    float mean, rstd;
+    row_moments(xr, N, eps, &mean, &rstd);
     for (int j = 0; j < N; ++j) yr[j] = ((xr[j] - mean) * rstd) * scale1[j] + shift[j];
     activate_run(act, yr, N);
   }
@@ -331,23 +338,11 @@ KP_CLONES void film_norm_act_impl(const float* x, int ldx, const float* scale1, 
 KP_CLONES void layer_norm_impl(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M,
                                int N, float eps) {
   const int nv = N / kLanes * kLanes;
-  const float inv_n = 1.0f / static_cast<float>(N);
   for (int m = 0; m < M; ++m) {
     const float* xr = x + static_cast<std::ptrdiff_t>(m) * ldx;
     float* yr = y + static_cast<std::ptrdiff_t>(m) * ldy;
-    vf16 s = {};
-    for (int j = 0; j < nv; j += kLanes) s += load16(xr + j);
-    float sum = hsum(s);
-    for (int j = nv; j < N; ++j) sum += xr[j];
-    const float mean = sum * inv_n;
-    vf16 q = {};
-    for (int j = 0; j < nv; j += kLanes) {
-      const vf16 d = load16(xr + j) - mean;
-      q += d * d;
-    }
-    float sq = hsum(q);
-    for (int j = nv; j < N; ++j) sq += (xr[j] - mean) * (xr[j] - mean);
-    const float rstd = 1.0f / std::sqrt(sq * inv_n + eps);
+    float mean, rstd;
+    row_moments(xr, N, eps, &mean, &rstd);
     for (int j = 0; j < nv; j += kLanes) {
       const vf16 v = (load16(xr + j) - mean) * rstd;
       store16(yr + j, gamma ? v * load16(gamma + j) + load16(beta + j) : v);

@@ -118,6 +118,21 @@ def register(subparsers) -> None:
     pp.set_defaults(func=run_assess_policy)
 
 
+def _output_paths(args) -> tuple[Path, Path]:
+    """The checkpoint (-o) and the weight file (--weights, default: the checkpoint's name with
+    suffix .kpw) of a training command."""
+    from ..errors import KeyposeError
+
+    output = Path(args.output)
+    if output.is_dir():
+        raise KeyposeError(f"{output} is a directory; give a checkpoint file name")
+    weights = Path(args.weights) if args.weights else output.with_suffix(".kpw")
+    if weights.resolve() == output.resolve():
+        raise KeyposeError(f"the checkpoint and the weight file would both be {output}; "
+                           f"name the checkpoint *.ckpt or pass --weights")
+    return output, weights
+
+
 def _configs(args):
     from ..predictor.model import PredictorConfig
     from ..predictor.training import TrainConfig
@@ -147,13 +162,7 @@ def run_train(args: argparse.Namespace) -> int:
 
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    output = Path(args.output)
-    if output.is_dir():
-        raise KeyposeError(f"{output} is a directory; give a checkpoint file name")
-    weights = Path(args.weights) if args.weights else output.with_suffix(".kpw")
-    if weights.resolve() == output.resolve():
-        raise KeyposeError(f"the checkpoint and the weight file would both be {output}; "
-                           f"name the checkpoint *.ckpt or pass --weights")
+    output, weights = _output_paths(args)
     try:
         model_config, train_config = _configs(args)
     except ValueError as error:
@@ -301,13 +310,7 @@ def run_train_policy(args: argparse.Namespace) -> int:
 
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    output = Path(args.output)
-    if output.is_dir():
-        raise KeyposeError(f"{output} is a directory; give a checkpoint file name")
-    weights = Path(args.weights) if args.weights else output.with_suffix(".kpw")
-    if weights.resolve() == output.resolve():
-        raise KeyposeError(f"the checkpoint and the weight file would both be {output}; "
-                           f"name the checkpoint *.ckpt or pass --weights")
+    output, weights = _output_paths(args)
     model_config, train_config = _policy_configs(args)
     seed = train_config.seed
     if args.resume:

@@ -28,7 +28,7 @@ import torch
 from torch.nn import functional as F
 
 from ..errors import KeyposeError
-from ..predictor.training import _device, save_checkpoint
+from ..predictor.training import _device, read_checkpoint, save_checkpoint
 from .config import PolicyConfig
 from .dataset import PolicyDataset, load_policy_dataset
 from .model import DiffusionTransformer
@@ -91,19 +91,7 @@ def ema_decay(step: int, power: float, inv_gamma: float, max_decay: float) -> fl
 
 
 def load_policy_checkpoint(path: str | Path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise KeyposeError(f"{path}: no such checkpoint file")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as error:  # torch raises many kinds on a corrupt file
-        raise KeyposeError(f"{path}: not a readable checkpoint ({error})") from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise KeyposeError(f"{path}: not a keypose policy checkpoint")
-    if state.get("version") != CHECKPOINT_VERSION:
-        raise KeyposeError(f"{path}: checkpoint version {state.get('version')}, this keypose reads "
-                           f"{CHECKPOINT_VERSION}")
-    return state
+    return read_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, "policy")
 
 
 def policy_from_checkpoint(state: dict, which: str = "ema") -> DiffusionTransformer:

@@ -132,20 +132,24 @@ def save_checkpoint(path: Path, state: dict) -> Path:
     return path
 
 
-def load_checkpoint(path: str | Path) -> dict:
+def read_checkpoint(path: str | Path, fmt: str, version: int, what: str) -> dict:
+    """A checkpoint written by save_checkpoint, checked to be of format `fmt` and `version`."""
     path = Path(path)
-    if not path.exists():
-        raise KeyposeError(f"{path}: no such checkpoint")
+    if not path.is_file():
+        raise KeyposeError(f"{path}: no such checkpoint file")
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as error:  # torch raises many kinds on a corrupt file
         raise KeyposeError(f"{path}: not a readable checkpoint ({error})") from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise KeyposeError(f"{path}: not a keypose predictor checkpoint")
-    if state.get("version") != CHECKPOINT_VERSION:
-        raise KeyposeError(f"{path}: checkpoint version {state.get('version')}, this keypose reads "
-                           f"{CHECKPOINT_VERSION}")
+    if not isinstance(state, dict) or state.get("format") != fmt:
+        raise KeyposeError(f"{path}: not a keypose {what} checkpoint")
+    if state.get("version") != version:
+        raise KeyposeError(f"{path}: checkpoint version {state.get('version')}, this keypose reads {version}")
     return state
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    return read_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, "predictor")
 
 
 def model_from_checkpoint(state: dict, which: str = "ema") -> KeyposeConsistencyModel:
