@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "keypose.commands.train",
     "keypose.commands.reach",
     "keypose.commands.eval",
+    "keypose.commands.experiment",
 )
 
 

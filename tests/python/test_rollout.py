@@ -126,3 +126,20 @@ def test_eval_command_logs_caches_and_resumes(can, tmp_path, capsys):
     assert cli.main(other) == 2
     assert "belongs to another evaluation" in capsys.readouterr().err
 
+
+
+def test_experiment_table_aggregates_checkpoints(tmp_path):
+    from keypose.transfer.experiment import PRESETS, Experiment
+
+    exp = Experiment(tmp_path, PRESETS["cpu"], tasks=("can",), robots=("UR5e",), methods=("kp+reach",))
+    outcomes = {20: [1, 1, 0, 0], 25: [1, 1, 1, 0], 30: [1, 1, 1, 1]}
+    for epoch, successes in outcomes.items():
+        path = exp.episodes_log("can", "UR5e", "kp+reach", 0, epoch)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("".join(json.dumps({"episode": e, "success": bool(s), "acceptance": 0.5, "fallback_rate": 0.25})
+                                + "\n" for e, s in enumerate(successes)))
+    cell = exp.table()[("can", "UR5e", "kp+reach")]
+    assert cell["checkpoints"] == 3 and cell["episodes"] == 12
+    assert cell["mean"] == pytest.approx(0.75) and cell["std"] == pytest.approx(np.std([0.5, 0.75, 1.0]))
+    assert cell["acceptance"] == 0.5 and cell["fallback"] == 0.25
+    assert exp.episodes_log("can", "UR5e", "kp+reach", 0, 20).name == "can_UR5e_kp-reach_s0_e0020.jsonl"

@@ -1,0 +1,59 @@
+"""`keypose experiment transfer`: the cached, resumable transfer experiment (docs/transfer.md)."""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    from ..transfer.experiment import PRESETS, ROBOTS, TASKS
+    from ..transfer.rollout import METHODS
+
+    p = subparsers.add_parser("experiment", help="run a whole experiment, every stage cached",
+                              description="Experiments made of keypose commands, each stage cached.")
+    sub = p.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True)
+    t = sub.add_parser(
+        "transfer", help="the paper's Table II: DP, KP, KP+Reach on Panda, Kinova3, UR5e",
+        description="Scripted Panda demos, labels, predictors, DP and KP policies, reachability maps and the "
+                    "evaluation grid; a stage whose output exists is skipped (training resumes, evaluation "
+                    "continues its episode log), so an interrupted run continues where it stopped. Writes "
+                    "OUTPUT/table.json with the success rates (mean and std over checkpoints).")
+    t.add_argument("-o", "--output", required=True, help="experiment folder (the cache)")
+    t.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
+                   help="cpu: 1 training seed x 3 checkpoints x 20 episodes per cell; paper: 3 x 3 x 50")
+    t.add_argument("--tasks", default=",".join(TASKS))
+    t.add_argument("--robots", default=",".join(ROBOTS))
+    t.add_argument("--methods", default=",".join(METHODS))
+    t.add_argument("--max-minutes", type=float, default=0.0,
+                   help="stop between stages (training: at an epoch end) after this many minutes; rerun to continue")
+    t.set_defaults(func=run)
+
+
+def _names(text: str, allowed: tuple, what: str) -> tuple:
+    from ..errors import KeyposeError
+
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in allowed]
+    if bad or not names:
+        raise KeyposeError(f"--{what}: {', '.join(bad) or 'nothing given'}; choose from {', '.join(allowed)}")
+    return names
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..transfer.experiment import ROBOTS, TASKS, run_experiment
+    from ..transfer.rollout import METHODS
+
+    exp = run_experiment(args.output, args.preset, tasks=_names(args.tasks, TASKS, "tasks"),
+                         robots=_names(args.robots, ROBOTS, "robots"), methods=_names(args.methods, METHODS, "methods"),
+                         max_minutes=args.max_minutes)
+    table = exp.table()
+    rows = [{"task": t, "robot": r, "method": m, **v} for (t, r, m), v in sorted(table.items())]
+    out = Path(args.output) / "table.json"
+    out.write_text(json.dumps(rows, indent=2) + "\n")
+    for row in rows:
+        extra = "" if row["acceptance"] is None else f", acceptance {row['acceptance']:.3f}, fallback {row['fallback']:.3f}"
+        print(f"{row['task']:<7}{row['robot']:<8}{row['method']:<9} success {row['mean']:.3f} +- {row['std']:.3f} "
+              f"({row['checkpoints']} checkpoints, {row['episodes']} episodes){extra}")
+    print(f"wrote {out}")
+    return 0

@@ -1,0 +1,210 @@
+"""`keypose experiment transfer`: the paper's Table II at this machine's scale, every stage
+cached (docs/transfer.md, "The experiment").
+
+Stages, each skipped when its output exists (training resumes from its checkpoint, evaluation
+from its episode log), so that an interrupted run continues where it stopped:
+
+1. scripted Panda demos of each task and their labels;
+2. the keypose predictor of each task;
+3. DP and KP policies of each task and training seed, with the weights of the kept epochs;
+4. a reachability map of each arm for each task;
+5. the evaluation grid: task x robot x method x (seed, kept epoch) x episodes;
+6. the report: per cell the mean and standard deviation of the success rate over the policy
+   checkpoints, the filter's acceptance and fallback per arm.
+
+Every stage runs the `keypose` command it stands for, in this process, so the experiment uses
+exactly the code paths a user does.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import KeyposeError
+from .rollout import METHODS
+
+TASKS = ("can", "square")
+ROBOTS = ("Panda", "Kinova3", "UR5e")
+
+
+@dataclass
+class ExperimentPreset:
+    demos: int
+    policy_preset: str
+    predictor_preset: str
+    seeds: list[int]
+    epochs: int
+    keep_epochs: list[int]
+    episodes: int
+    workers: int = 2
+    map_samples: int = 4_000_000
+
+
+PRESETS = {
+    "cpu": ExperimentPreset(demos=200, policy_preset="cpu", predictor_preset="small", seeds=[0], epochs=30,
+                            keep_epochs=[20, 25, 30], episodes=20),
+    "paper": ExperimentPreset(demos=200, policy_preset="paper", predictor_preset="default", seeds=[0, 1, 2],
+                              epochs=3000, keep_epochs=[2000, 2500, 3000], episodes=50, map_samples=20_000_000),
+}
+
+
+@dataclass
+class Experiment:
+    root: Path
+    preset: ExperimentPreset
+    tasks: tuple = TASKS
+    robots: tuple = ROBOTS
+    methods: tuple = METHODS
+    deadline: float | None = None
+    log: list = field(default_factory=list)
+
+    # Paths: one place that names every artefact.
+    def data(self, task):
+        return self.root / "data" / f"{task}.hdf5"
+
+    def labels(self, task):
+        return self.root / "data" / f"{task}_labels.hdf5"
+
+    def predictor(self, task):
+        return self.root / "predictor" / f"{task}.ckpt"
+
+    def policy(self, task, kind, seed):
+        return self.root / "policy" / f"{task}_{kind}_s{seed}.ckpt"
+
+    def kept(self, task, kind, seed, epoch):
+        from ..commands.train import kept_weight_path
+
+        return kept_weight_path(self.policy(task, kind, seed), epoch)
+
+    def reach_map(self, robot, task):
+        return self.root / "reach" / f"{robot}_{task}.kpreach"
+
+    def episodes_log(self, task, robot, method, seed, epoch):
+        return self.root / "eval" / f"{task}_{robot}_{method.replace('+', '-')}_s{seed}_e{epoch:04d}.jsonl"
+
+    # ----------------------------------------------------------------------------------
+    def _cli(self, argv: list[str]) -> None:
+        from .. import cli
+
+        self.log.append(" ".join(["keypose"] + argv))
+        print("$ keypose " + " ".join(argv), file=sys.stderr, flush=True)
+        if cli.main(argv) != 0:
+            raise KeyposeError(f"stage failed: keypose {' '.join(argv)}")
+
+    def _minutes_left(self) -> float | None:
+        return None if self.deadline is None else (self.deadline - time.time()) / 60.0
+
+    def _out_of_time(self) -> bool:
+        left = self._minutes_left()
+        return left is not None and left <= 0
+
+    def run(self) -> bool:
+        """Runs the stages not yet done; returns True when everything is done."""
+        p = self.preset
+        for task in self.tasks:
+            if self._out_of_time():
+                return False
+            if not self.data(task).exists():
+                self._cli(["demos", "--task", task, "-n", str(p.demos), "--seed", "0", "-o", str(self.data(task)),
+                           "--workers", str(p.workers), "--quiet"])
+            if not self.labels(task).exists():
+                self._cli(["label", str(self.data(task)), "--task", task, "-o", str(self.labels(task))])
+            if not self.predictor(task).with_suffix(".kpw").exists():
+                self._cli(["train", "predictor", str(self.labels(task)), "--preset", p.predictor_preset,
+                           "-o", str(self.predictor(task)), "--quiet"])
+        for task in self.tasks:
+            for kind in ("dp", "kp"):
+                for seed in p.seeds:
+                    if self._out_of_time():
+                        return False
+                    if not self._policy_done(task, kind, seed):
+                        self._train(task, kind, seed)
+                    if not self._policy_done(task, kind, seed):
+                        return False
+        for task in self.tasks:
+            for robot in self.robots:
+                if self._out_of_time():
+                    return False
+                if "kp+reach" in self.methods and not self.reach_map(robot, task).exists():
+                    self._cli(["reach", "build", "--robot", robot, "--task", task, "--samples", str(p.map_samples),
+                               "-o", str(self.reach_map(robot, task))])
+        for task, robot, method, seed, epoch in self.cells():
+            if self._out_of_time():
+                return False
+            self._eval(task, robot, method, seed, epoch)
+        return True
+
+    def _policy_done(self, task, kind, seed) -> bool:
+        return all(self.kept(task, kind, seed, e).exists() for e in self.preset.keep_epochs)
+
+    def _train(self, task, kind, seed) -> None:
+        p = self.preset
+        ckpt = self.policy(task, kind, seed)
+        argv = ["train", "policy", str(self.labels(task)), "--kind", kind, "--preset", p.policy_preset,
+                "--epochs", str(p.epochs), "--seed", str(seed), "-o", str(ckpt), "--quiet",
+                "--keep-epochs", ",".join(str(e) for e in p.keep_epochs)]
+        if ckpt.exists():
+            argv += ["--resume", str(ckpt)]
+        left = self._minutes_left()
+        if left is not None:
+            argv += ["--max-minutes", f"{max(left, 0.1):.2f}"]
+        self._cli(argv)
+
+    def cells(self):
+        for task in self.tasks:
+            for robot in self.robots:
+                for method in self.methods:
+                    for seed in self.preset.seeds:
+                        for epoch in self.preset.keep_epochs:
+                            yield task, robot, method, seed, epoch
+
+    def _eval(self, task, robot, method, seed, epoch) -> None:
+        kind = "dp" if method == "dp" else "kp"
+        argv = ["eval", "--task", task, "--robot", robot, "--method", method,
+                "--policy", str(self.kept(task, kind, seed, epoch)), "--episodes", str(self.preset.episodes),
+                "--workers", str(self.preset.workers), "-o", str(self.episodes_log(task, robot, method, seed, epoch)),
+                "--quiet"]
+        if method != "dp":
+            argv += ["--predictor", str(self.predictor(task).with_suffix(".kpw"))]
+        if method == "kp+reach":
+            argv += ["--reach", str(self.reach_map(robot, task))]
+        self._cli(argv)
+
+    # ----------------------------------------------------------------------------------
+    def table(self) -> dict:
+        """Per (task, robot, method): success mean and std over the checkpoints, and for
+        kp+reach the filter's acceptance and fallback rate; from the episode logs present."""
+        out = {}
+        for task, robot, method, seed, epoch in self.cells():
+            path = self.episodes_log(task, robot, method, seed, epoch)
+            if not path.exists():
+                continue
+            rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+            cell = out.setdefault((task, robot, method), {"success": [], "acceptance": [], "fallback": [],
+                                                          "episodes": 0, "timeouts": 0})
+            cell["success"].append(float(np.mean([r["success"] for r in rows])))
+            cell["episodes"] += len(rows)
+            cell["timeouts"] += sum(1 for r in rows if not r["success"])
+            cell["acceptance"] += [r["acceptance"] for r in rows if r["acceptance"] is not None]
+            cell["fallback"] += [r["fallback_rate"] for r in rows if r["fallback_rate"] is not None]
+        return {k: {"mean": float(np.mean(v["success"])), "std": float(np.std(v["success"])),
+                    "checkpoints": len(v["success"]), "episodes": v["episodes"],
+                    "acceptance": float(np.mean(v["acceptance"])) if v["acceptance"] else None,
+                    "fallback": float(np.mean(v["fallback"])) if v["fallback"] else None}
+                for k, v in out.items()}
+
+
+def run_experiment(root: str | Path, preset: str = "cpu", *, tasks=TASKS, robots=ROBOTS, methods=METHODS,
+                   max_minutes: float = 0.0) -> Experiment:
+    if preset not in PRESETS:
+        raise KeyposeError(f"--preset must be one of {', '.join(PRESETS)}, got {preset!r}")
+    exp = Experiment(Path(root), PRESETS[preset], tuple(tasks), tuple(robots), tuple(methods),
+                     deadline=time.time() + 60.0 * max_minutes if max_minutes > 0 else None)
+    exp.root.mkdir(parents=True, exist_ok=True)
+    exp.run()
+    return exp
