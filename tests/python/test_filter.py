@@ -164,3 +164,36 @@ def test_labelled_panda_keyposes_are_reachable_in_the_panda_map(square_demo, tmp
     confidence = np.zeros((1, len(keyposes)))
     result = filter_candidates(keyposes[None], confidence, panda)
     assert result.reachable.all() and not result.fallback[0]
+
+
+class TiltMap:
+    """A stand-in for a map with one rule: poses whose gripper axis is tilted at least 20 degrees
+    from the original's are reachable (the search logic is under test, not a map)."""
+
+    def __init__(self, axis):
+        self.axis = axis
+
+    def query(self, pos, quat, rule="any"):
+        z = Rotation.from_quat(quat).as_matrix()[:, :, 2]
+        tilt = np.degrees(np.arccos(np.clip(z @ self.axis, -1, 1)))
+        return (tilt >= 20 - 1e-6).astype(np.uint8), np.zeros(len(quat), np.float32)
+
+
+def test_projection_finds_the_nearest_reachable_tilt():
+    from keypose.transfer.filter import project_to_reachable
+    from keypose.transfer.frames import hand_to_site_rotation
+
+    hand = Rotation.from_euler("xyz", [180, 0, 30], degrees=True).as_matrix()
+    keypose = np.r_[0.1, 0.2, 0.9, hand[:, 0], hand[:, 1], 0.03, 0.03]
+    site = hand @ hand_to_site_rotation()
+    projected, found = project_to_reachable(keypose, TiltMap(site[:, 2]))
+    assert found
+    np.testing.assert_allclose(projected[:3], keypose[:3])            # no shift needed
+    np.testing.assert_allclose(projected[9:], keypose[9:])            # the gripper is kept
+    new_site = gram_schmidt(projected[3:9]) @ hand_to_site_rotation()
+    tilt = np.degrees(np.arccos(np.clip(new_site[:, 2] @ site[:, 2], -1, 1)))
+    assert tilt == pytest.approx(20.0, abs=1e-6)                       # the smallest reachable tilt
+    nothing = TiltMap(site[:, 2])
+    nothing.query = lambda pos, quat, rule="any": (np.zeros(len(quat), np.uint8), np.zeros(len(quat), np.float32))
+    unreachable, found = project_to_reachable(keypose, nothing)
+    assert not found and np.array_equal(unreachable, keypose)

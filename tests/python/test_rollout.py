@@ -73,7 +73,7 @@ def test_episode_seeds_are_shared_and_new():
     assert not demo_seeds & {episode_seed(0, e) for e in range(2000)}
 
 
-@pytest.mark.parametrize("method", ["dp", "kp", "kp+reach"])
+@pytest.mark.parametrize("method", ["dp", "kp", "kp+reach", "kp+reach+project"])
 def test_short_episodes_run_every_method(can, method):
     env = simenv.make_env("can")
     policy = can["policies"]["dp" if method == "dp" else "kp"]
@@ -81,7 +81,7 @@ def test_short_episodes_run_every_method(can, method):
     result = run_episode(env, planner, task="can", robot="Panda", seed=0, episode=1, max_steps=17)
     assert result.steps == 17 and result.plans == 3 and not result.success
     assert result.seconds.policy > 0 and result.seconds.simulation > 0
-    if method == "kp+reach":
+    if method.startswith("kp+reach"):
         assert 0.0 <= result.acceptance <= 1.0 and 0.0 <= result.fallback_rate <= 1.0
         assert result.seconds.filter > 0
     else:

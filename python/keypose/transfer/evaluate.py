@@ -45,8 +45,8 @@ class EvalSpec:
                 raise KeyposeError(f"--{name} {path}: no such file")
         if self.method != "dp" and self.predictor is None:
             raise KeyposeError(f"method {self.method} needs --predictor")
-        if self.method == "kp+reach" and self.reach is None:
-            raise KeyposeError("method kp+reach needs --reach (the target robot's map)")
+        if self.method.startswith("kp+reach") and self.reach is None:
+            raise KeyposeError(f"method {self.method} needs --reach (the target robot's map)")
         if self.max_steps < 1:
             raise KeyposeError(f"--max-steps must be positive, got {self.max_steps}")
 
@@ -65,7 +65,7 @@ def _worker_state(spec: EvalSpec):
 
         policy = Policy(spec.policy, threads=1)
         predictor = Predictor(spec.predictor, threads=1) if spec.predictor else None
-        reach_map = ReachMap.load(spec.reach) if spec.reach and spec.method == "kp+reach" else None
+        reach_map = ReachMap.load(spec.reach) if spec.reach and spec.method.startswith("kp+reach") else None
         planner = Planner(spec.method, policy, predictor, reach_map, candidates=spec.candidates,
                           sampler=spec.sampler, steps=spec.steps, gripper=spec.gripper)
         _WORKER.clear()

@@ -130,7 +130,7 @@ class Experiment:
             for robot in self.robots:
                 if self._out_of_time():
                     return False
-                if "kp+reach" in self.methods and not self.reach_map(robot, task).exists():
+                if any(m.startswith("kp+reach") for m in self.methods) and not self.reach_map(robot, task).exists():
                     self._cli(["reach", "build", "--robot", robot, "--task", task, "--samples", str(p.map_samples),
                                "-o", str(self.reach_map(robot, task))])
         for task, robot, method, seed, epoch in self.cells():
@@ -171,7 +171,7 @@ class Experiment:
                 "--quiet"]
         if method != "dp":
             argv += ["--predictor", str(self.predictor(task).with_suffix(".kpw"))]
-        if method == "kp+reach":
+        if method.startswith("kp+reach"):
             argv += ["--reach", str(self.reach_map(robot, task))]
         self._cli(argv)
 

@@ -72,3 +72,57 @@ def filter_candidates(keyposes, confidence, reach_map, *, gripper: str = "PandaG
     pos, quat = keyposes_to_site_poses(keyposes, gripper)
     reachable, _ = reach_map.query(pos, quat, rule=rule, interpolate=interpolate)
     return select_candidates(keyposes, confidence, reachable.astype(bool), **options)
+
+
+def projection_offsets(max_tilt_deg: float = 40.0, max_shift: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """The trial offsets of :func:`project_to_reachable`: rotations (M, 3, 3) applied on the
+    world side (tilts of 10 .. max_tilt degrees about 8 horizontal axes, yaw turns of 15 and 30
+    degrees, and their combinations with no turn) and position shifts (M, 3) of 0, 2.5 and 5 cm
+    along the world axes; the identity comes first."""
+    from scipy.spatial.transform import Rotation
+
+    rotations = [np.eye(3)]
+    for tilt in np.arange(10.0, max_tilt_deg + 1e-9, 10.0):
+        for a in np.radians(np.arange(0, 360, 45)):
+            axis = np.array([np.cos(a), np.sin(a), 0.0])
+            rotations.append(Rotation.from_rotvec(axis * np.radians(tilt)).as_matrix())
+    for yaw in (15.0, -15.0, 30.0, -30.0):
+        rotations.append(Rotation.from_euler("z", yaw, degrees=True).as_matrix())
+    shifts = [np.zeros(3)]
+    for d in (max_shift / 2, max_shift):
+        for axis in np.eye(3):
+            shifts += [d * axis, -d * axis]
+    rot = np.asarray(rotations)
+    sh = np.asarray(shifts)
+    # Every rotation with every shift.
+    return np.repeat(rot, len(sh), axis=0), np.tile(sh, (len(rot), 1))
+
+
+def project_to_reachable(keypose: np.ndarray, reach_map, *, gripper: str = "PandaGripper",
+                         rule: str = "any") -> tuple[np.ndarray, bool]:
+    """The reachable pose nearest a keypose (11-D, hand frame) among tilted, turned and shifted
+    versions of it (:func:`projection_offsets`), by the filter's pose distance |dp| / 5 cm +
+    angle / 20 degrees; returns (keypose, found). The gripper opening is kept. When no trial pose
+    is reachable the keypose comes back unchanged with found False."""
+    from ..geometry import r6d_to_matrix, r6d_to_quat
+    from .frames import hand_to_site_rotation
+
+    k = np.asarray(keypose, np.float64)
+    offset = hand_to_site_rotation(gripper)
+    r_site = r6d_to_matrix(k[3:9]) @ offset
+    rot, shift = projection_offsets()
+    trial_r = rot @ r_site
+    trial_p = k[:3] + shift
+    reachable, _ = reach_map.query(trial_p, r6d_to_quat(np.concatenate([trial_r[:, :, 0], trial_r[:, :, 1]], axis=1)),
+                                   rule=rule)
+    if not reachable.any():
+        return k.copy(), False
+    angles = np.arccos(np.clip((np.trace(rot, axis1=1, axis2=2) - 1) / 2, -1, 1))
+    cost = np.linalg.norm(shift, axis=1) / DISTANCE_THRESHOLD_M + angles / math.radians(ANGLE_THRESHOLD_DEG)
+    cost[~reachable.astype(bool)] = np.inf
+    best = int(np.argmin(cost))
+    r_hand = trial_r[best] @ offset.T
+    out = k.copy()
+    out[:3] = trial_p[best]
+    out[3:9] = np.concatenate([r_hand[:, 0], r_hand[:, 1]])
+    return out, True

@@ -4,7 +4,9 @@ Every ``n_action_steps`` (Ta = 8) control steps: **propose** (the predictor samp
 candidates for the current observation), **filter** (KP+Reach: the candidates against the
 target robot's map, :func:`keypose.transfer.filter_candidates`), **generate** (the policy's chunk
 conditioned on the chosen keypose), then the Ta actions are executed. DP generates without a
-keypose; KP takes the most confident candidate unfiltered. The observation is built exactly as
+keypose; KP takes the most confident candidate unfiltered; KP+Reach+Project replaces a
+fallback (no candidate reachable) by the nearest reachable tilt, turn or shift of it in the map
+(:func:`keypose.transfer.filter.project_to_reachable`). The observation is built exactly as
 in the training data (:func:`keypose.sim.env.observe`, the 23-D layout of
 :data:`keypose.predictor.OBS_KEYS`); the environment is the demos' (absolute world-frame OSC,
 the Panda gripper on every arm). Success is the environment's own check.
@@ -21,7 +23,7 @@ from ..errors import KeyposeError
 from ..geometry import r6d_to_matrix
 from ..predictor.dataset import OBS_KEYS
 
-METHODS = ("dp", "kp", "kp+reach")
+METHODS = ("dp", "kp", "kp+reach", "kp+reach+project")
 #: Tag mixed into evaluation seeds, so that no episode starts where a scripted demo did (the
 #: demos' environment seeds come from SeedSequence([run seed, attempt])).
 EVAL_SEED_TAG = 0x6B706576
@@ -72,6 +74,7 @@ class EpisodeResult:
     plans: int
     acceptance: float | None      # share of candidates the map called reachable (kp+reach)
     fallback_rate: float | None   # share of plans with no reachable candidate (kp+reach)
+    projected: int | None = None  # fallbacks replaced by a reachable projection (kp+reach+project)
     seconds: StageTimes = field(default_factory=StageTimes)
 
     def to_dict(self) -> dict:
@@ -90,17 +93,17 @@ class Planner:
                                f"got a {policy.kind.upper()} one")
         if method != "dp" and predictor is None:
             raise KeyposeError(f"method {method} needs the keypose predictor")
-        if method == "kp+reach" and reach_map is None:
-            raise KeyposeError("method kp+reach needs the target robot's reachability map")
+        if method.startswith("kp+reach") and reach_map is None:
+            raise KeyposeError(f"method {method} needs the target robot's reachability map")
         self.method, self.policy, self.predictor, self.reach_map = method, policy, predictor, reach_map
         self.candidates, self.sampler, self.steps = candidates, sampler, steps
         self.gripper, self.filter_rule = gripper, filter_rule
         self.times = StageTimes()
-        self.accepted, self.proposed, self.fallbacks, self.plans = 0, 0, 0, 0
+        self.accepted, self.proposed, self.fallbacks, self.plans, self.projected = 0, 0, 0, 0, 0
 
     def plan(self, history: np.ndarray, seed: int) -> np.ndarray:
         """(Ta, 10) actions for an observation history (To, 23), oldest first."""
-        from .filter import filter_candidates
+        from .filter import filter_candidates, project_to_reachable
 
         keypose = None
         if self.method != "dp":
@@ -114,6 +117,10 @@ class Planner:
                 result = filter_candidates(c.keyposes, c.confidence, self.reach_map, gripper=self.gripper,
                                            rule=self.filter_rule)
                 keypose = result.keyposes(c.keyposes)[0]
+                if self.method == "kp+reach+project" and result.fallback[0]:
+                    keypose, found = project_to_reachable(keypose, self.reach_map, gripper=self.gripper,
+                                                          rule=self.filter_rule)
+                    self.projected += int(found)
                 self.accepted += int(result.reachable.sum())
                 self.proposed += result.reachable.size
                 self.fallbacks += int(result.fallback[0])
@@ -133,7 +140,7 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
 
     env_seed = episode_seed(seed, episode)
     planner.times = StageTimes()
-    planner.accepted = planner.proposed = planner.fallbacks = planner.plans = 0
+    planner.accepted = planner.proposed = planner.fallbacks = planner.plans = planner.projected = 0
     t0 = time.perf_counter()
     obs = obs_vector(simenv.reset(env, env_seed))
     to = planner.policy.n_obs_steps
@@ -150,9 +157,9 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
         success = simenv.check_success(env)
         planner.times.simulation += time.perf_counter() - t1
         step += 1
-    reach = planner.method == "kp+reach"
+    reach = planner.method.startswith("kp+reach")
     return EpisodeResult(task, robot, planner.method, int(seed), int(episode), env_seed, bool(success), step,
                          planner.plans,
                          planner.accepted / planner.proposed if reach and planner.proposed else None,
                          planner.fallbacks / planner.plans if reach and planner.plans else None,
-                         planner.times)
+                         planner.projected if planner.method == "kp+reach+project" else None, planner.times)
