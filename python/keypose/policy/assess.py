@@ -18,7 +18,9 @@ when the chunk's last executed action is nearer the given keypose than the end e
 the start (D decreases). Trials starting within D < 0.5 are skipped. On Square the front
 insertion differs from the others by 90 degrees of heading, left and right by 11 cm of
 position. Also reported: how often, among one state's chunks, the one conditioned on mode m
-ends nearest mode m's keypose (discrimination; chance is one in three).
+ends nearest mode m's keypose (discrimination; chance is one in three), and a control: the
+same states conditioned on their own labelled keypose, measured against every mode's keypose
+(how often a chunk heads toward a mode it was not given).
 """
 from __future__ import annotations
 
@@ -73,7 +75,8 @@ class PolicyAssessment:
             f = self.mode_following
             lines.append(f"  mode following: {f['following']:.1%} of {f['trials']} trials head toward the given mode's "
                          f"keypose ({f['states']} states, stages {f['stages']}); discrimination "
-                         f"{f['discrimination']:.1%}")
+                         f"{f['discrimination']:.1%}; control (own keypose, not the mode's) "
+                         f"{f['control_following']:.1%}")
         if self.parity:
             p = self.parity
             lines.append(f"  C++ against PyTorch (given noise, {p['states']} states): DDIM {p['ddim_max_abs']:.1e}, "
@@ -182,15 +185,20 @@ def _mode_following(policy: Policy, data, names: list[str], max_states: int, see
     rng = np.random.default_rng(seed)
     pick = rng.choice(len(candidates), min(max_states, len(candidates)), replace=False)
     states = [candidates[i] for i in sorted(pick)]
-    histories, keyposes, owners = [], [], []
+    histories, keyposes, owners, own = [], [], [], []
     for k, (name, t, s) in enumerate(states):
-        hist = obs_histories(data.base.demos[name].obs, np.array([t]), to)[0]
+        demo = data.base.demos[name]
+        hist = obs_histories(demo.obs, np.array([t]), to)[0]
         for mode, kp in sorted(stage_modes[s].items()):
             histories.append(hist)
             keyposes.append(kp)
             owners.append(k)
-    histories, keyposes, owners = np.asarray(histories), np.asarray(keyposes), np.asarray(owners)
+            own.append(demo.next_keypose[t])
+    histories, keyposes, owners, own = (np.asarray(a) for a in (histories, keyposes, owners, own))
     chunks = policy.act(histories, keyposes, seed=seed, sampler=sampler, steps=steps)
+    # The control: the same states conditioned on their own labelled keypose, measured against
+    # every mode's keypose: how often a chunk that was not told the mode heads toward it anyway.
+    control = policy.act(histories, own, seed=seed, sampler=sampler, steps=steps)
     # Headings in the grip-site frame, the frame of the actions: the keypose and the current
     # hand orientation converted once (keypose.transfer.frames).
     from ..geometry import quat_to_r6d
@@ -202,6 +210,8 @@ def _mode_following(policy: Policy, data, names: list[str], max_states: int, see
     d1 = _pose_distance(chunks[:, -1, :3], end, keyposes[:, :3], target)
     valid = d0 > MODE_SKIP_DISTANCE
     follows = d1 < d0
+    d_control = _pose_distance(control[:, -1, :3], heading(r6d_to_matrix(control[:, -1, 3:9])), keyposes[:, :3], target)
+    control_follows = d_control < d0
     # Discrimination: among the chunks of one state, the one conditioned on mode m ends nearest
     # the mode-m keypose.
     wins = 0
@@ -212,6 +222,7 @@ def _mode_following(policy: Policy, data, names: list[str], max_states: int, see
     return {"trials": int(valid.sum()), "following": float(follows[valid].mean()) if valid.any() else float("nan"),
             "states": len(states), "stages": sorted(s for s, m in stage_modes.items() if m is not None),
             "discrimination": wins / len(owners),
+            "control_following": float(control_follows[valid].mean()) if valid.any() else float("nan"),
             "criterion": f"pose distance |dp| / 5 cm + |d heading| / 20 deg to the given keypose smaller at "
                          f"the chunk's last executed action than at the start; trials starting below "
                          f"{MODE_SKIP_DISTANCE} skipped"}
