@@ -46,9 +46,14 @@ LayerNorm LayerNorm::load(WeightRegistry& weights, const std::string& name, int 
   return ln;
 }
 
-void LayerNorm::forward(const float* x, int ldx, float* y, int ldy, int M) const {
-  kernels::layer_norm_ref(x, ldx, weight.empty() ? nullptr : weight.data(), bias.empty() ? nullptr : bias.data(), y,
-                          ldy, M, dim, eps);
+void LayerNorm::forward(const float* x, int ldx, float* y, int ldy, int M, bool reference) const {
+  const float* g = weight.empty() ? nullptr : weight.data();
+  const float* b = bias.empty() ? nullptr : bias.data();
+  if (reference) {
+    kernels::layer_norm_ref(x, ldx, g, b, y, ldy, M, dim, eps);
+  } else {
+    kernels::layer_norm(x, ldx, g, b, y, ldy, M, dim, eps);
+  }
 }
 
 Mlp Mlp::load(WeightRegistry& weights, const std::string& name, const std::vector<int>& sizes,

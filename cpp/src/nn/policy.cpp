@@ -51,8 +51,7 @@ int positive(const Json& a, const char* key, int max = 1 << 20) {
 }  // namespace
 
 struct DiffusionPolicy::Workspace {
-  Tensor x, h, qkv, att, q, ff, eps, mem_in, mem_hidden, memory, next;
-  std::vector<Tensor> kv;
+  Tensor x, h, qkv, att, q, ff, mem_in, mem_hidden;
 };
 
 DiffusionPolicy DiffusionPolicy::load(const std::string& path) { return DiffusionPolicy(read_weight_file(path)); }
@@ -242,13 +241,6 @@ void DiffusionPolicy::decoder(const float* x_in, int batch, const std::vector<Te
   const int E = arch_.n_emb, H = arch_.horizon, S = 1 + arch_.n_obs_steps, M = batch * H;
   const int heads = arch_.n_head, dh = E / heads;
   auto attention = reference ? kernels::attention_ref : kernels::attention;
-  auto norm = [&](const LayerNorm& ln, const float* in, float* out) {
-    if (reference) {
-      ln.forward(in, E, out, E, M);
-    } else {
-      kernels::layer_norm(in, E, ln.weight.data(), ln.bias.data(), out, E, M, E, ln.eps);
-    }
-  };
   ws.x.resize({M, E});
   ws.h.resize({M, E});
   ws.qkv.resize({M, 3 * E});
@@ -263,7 +255,7 @@ void DiffusionPolicy::decoder(const float* x_in, int batch, const std::vector<Te
   }
   for (std::size_t l = 0; l < layers_.size(); ++l) {
     const Layer& L = layers_[l];
-    norm(L.norm1, ws.x.data(), ws.h.data());
+    L.norm1.forward(ws.x.data(), E, ws.h.data(), E, M, reference);
     L.self_qkv.forward(ws.h.data(), E, ws.qkv.data(), 3 * E, M, reference);
     for (int b = 0; b < batch; ++b) {
       const float* q = ws.qkv.row(static_cast<std::int64_t>(b) * H);
@@ -272,7 +264,7 @@ void DiffusionPolicy::decoder(const float* x_in, int batch, const std::vector<Te
     }
     L.self_out.forward_accumulate(ws.att.data(), E, ws.x.data(), E, M, reference);
 
-    norm(L.norm2, ws.x.data(), ws.h.data());
+    L.norm2.forward(ws.x.data(), E, ws.h.data(), E, M, reference);
     L.cross_q.forward(ws.h.data(), E, ws.q.data(), E, M, reference);
     for (int b = 0; b < batch; ++b) {
       const float* m = kv[l].data() + static_cast<std::ptrdiff_t>(b) * S * 2 * E;
@@ -281,7 +273,7 @@ void DiffusionPolicy::decoder(const float* x_in, int batch, const std::vector<Te
     }
     L.cross_out.forward_accumulate(ws.att.data(), E, ws.x.data(), E, M, reference);
 
-    norm(L.norm3, ws.x.data(), ws.h.data());
+    L.norm3.forward(ws.x.data(), E, ws.h.data(), E, M, reference);
     L.linear1.forward(ws.h.data(), E, ws.ff.data(), 4 * E, M, reference);
     if (reference) {
       kernels::activate_ref(kernels::Activation::GELU, ws.ff.data(), ws.ff.numel());
@@ -290,7 +282,7 @@ void DiffusionPolicy::decoder(const float* x_in, int batch, const std::vector<Te
     }
     L.linear2.forward_accumulate(ws.ff.data(), 4 * E, ws.x.data(), E, M, reference);
   }
-  norm(ln_f_, ws.x.data(), ws.h.data());
+  ln_f_.forward(ws.x.data(), E, ws.h.data(), E, M, reference);
   head_.forward(ws.h.data(), E, eps, arch_.action_dim, M, reference);
 }
 

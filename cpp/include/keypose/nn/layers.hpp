@@ -40,7 +40,7 @@ struct LayerNorm {
   Tensor bias;
 
   static LayerNorm load(WeightRegistry& weights, const std::string& name, int dim, float eps, bool affine);
-  void forward(const float* x, int ldx, float* y, int ldy, int M) const;
+  void forward(const float* x, int ldx, float* y, int ldy, int M, bool reference = false) const;
 };
 
 //! A stack of Linear layers with the activation between them (none after the last).
