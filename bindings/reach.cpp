@@ -311,6 +311,43 @@ void register_reach(py::module_& m) {
           py::arg("score").noconvert(), py::arg("min_value") = 1, py::arg("rule") = "any", py::arg("interpolate") = false,
           py::arg("threshold") = 0.5)
       .def(
+          "query_exact",
+          [](const kr::ReachMap& map, const kr::RobotModel& robot, const F64& pos, const F64& quat,
+             U8 reachable, F32 score, int seeds, int max_iterations, double stall_ratio,
+             int threads) {
+            const py::ssize_t n = rows_of(pos, 3, "pos");
+            same_rows(n, rows_of(quat, 4, "quat"), "pos", "quat");
+            check_output(reachable, n, "reachable");
+            check_output(score, n, "score");
+            if (seeds < 1) throw py::value_error("seeds must be >= 1, got " + std::to_string(seeds));
+            if (max_iterations < 1) {
+              throw py::value_error("max_iterations must be >= 1, got " + std::to_string(max_iterations));
+            }
+            kr::ExactOptions o;
+            o.seeds = seeds;
+            o.ik.max_iterations = max_iterations;
+            o.neighbour_stall_ratio = stall_ratio;
+            o.threads = threads;
+            const double* p = pos.data();
+            const double* w = quat.data();
+            std::uint8_t* r = reachable.mutable_data();
+            float* s = score.mutable_data();
+            py::gil_scoped_release release;
+            map.query_exact(robot, p, w, static_cast<std::size_t>(n), r, s, o);
+          },
+          py::arg("robot"), py::arg("pos"), py::arg("quat"), py::arg("reachable").noconvert(),
+          py::arg("score").noconvert(), py::arg("seeds"), py::arg("max_iterations"),
+          py::arg("stall_ratio"), py::arg("threads"))
+      .def_static("exact_defaults",
+                  [] {
+                    const kr::ExactOptions o;
+                    py::dict d;
+                    d["seeds"] = o.seeds;
+                    d["max_iterations"] = o.ik.max_iterations;
+                    d["stall_ratio"] = o.neighbour_stall_ratio;
+                    return d;
+                  })
+      .def(
           "cell_of",
           [](const kr::ReachMap& map, const F64& pos, const F64& quat) {
             const py::ssize_t n = rows_of(pos, 3, "pos");

@@ -33,7 +33,7 @@ from .reach_mjcf import (COMPOSER_VERSION, ROBOTS, TASK_ENVS, ReachError, ReachM
 __all__ = [
     "ROBOTS", "TASKS", "ReachError", "ReachModelError", "ReachMapError", "PoseError",
     "RobotModel", "ReachMap", "build", "load", "model_path", "robot_model", "sample_poses",
-    "evaluate", "plot",
+    "evaluate", "evaluate_poses", "event_poses", "perturb_poses", "plot",
 ]
 
 #: Tasks with a robosuite arena to place the robot in.
@@ -42,8 +42,12 @@ TASKS = tuple(TASK_ENVS)
 MAP_SUFFIX = ".kpreach"
 
 
-#: Cell rules of :meth:`ReachMap.query`.
-CELL_RULES = ("any", "centre")
+#: Rules of :meth:`ReachMap.query`: "exact" (the default) asks IK for poses in reached cells;
+#: "any" and "centre" are one lookup each.
+CELL_RULES = ("exact", "any", "centre")
+#: Warm starts per pose, IK iterations and the neighbours' stall ratio of the exact rule: the
+#: C++ core's defaults (reach.hpp, ExactOptions), read from the binding.
+EXACT_DEFAULTS = _core.ReachMapCore.exact_defaults()
 #: Largest cell score value (bits 0-6 of a cell); bit 7 marks a reachable centre.
 SCORE_MAX = 127
 CENTRE_BIT = 0x80
@@ -276,11 +280,30 @@ def robot_model(robot: str, task: str, *, gripper: str | None = None,
 class ReachMap:
     """A reachability map (load with :func:`load`, make with :func:`build`)."""
 
-    def __init__(self, core, path: str | None = None, phases: list | None = None):
+    def __init__(self, core, path: str | None = None, phases: list | None = None,
+                 model: RobotModel | None = None):
         self._core = core
         self.path = path
         #: What each build phase did (name, work, reached, seconds); empty for loaded maps.
         self.phases = list(phases or [])
+        self._model = model
+
+    @property
+    def model(self) -> RobotModel:
+        """The arm the exact rule solves IK for: the model the map was built from, or for a
+        loaded map the composed model of its robot, task and gripper (set it for a map built
+        from another MJCF)."""
+        if self._model is None:
+            try:
+                self._model = RobotModel.from_robot(self.robot, self.task, gripper=self.gripper)
+            except ReachError as e:
+                raise ReachModelError(f"the exact rule needs this map's robot model: {e}; pass "
+                                      "rule='any' or set map.model = RobotModel(...)") from e
+        return self._model
+
+    @model.setter
+    def model(self, model: RobotModel) -> None:
+        self._model = model
 
     @classmethod
     def load(cls, path) -> "ReachMap":
@@ -333,17 +356,25 @@ class ReachMap:
         return self._core.cells.reshape(self.dims + (self.bins,))
 
     # Queries ----------------------------------------------------------------------------
-    def query(self, pos, quat, *, rule: str = "any", interpolate: bool = False,
-              threshold: float = 0.5,
-              min_score: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def query(self, pos, quat, *, rule: str = "exact", interpolate: bool = False,
+              threshold: float = 0.5, min_score: float | None = None, threads: int = 1,
+              seeds: int = EXACT_DEFAULTS["seeds"],
+              max_iterations: int = EXACT_DEFAULTS["max_iterations"],
+              stall_ratio: float = EXACT_DEFAULTS["stall_ratio"]) -> tuple[np.ndarray, np.ndarray]:
         """Reachability of site poses: ``(reachable, score)`` of the batch shape of
         ``pos`` (..., 3) and ``quat`` (..., 4, xyzw, any non-zero norm).
 
-        One lookup: the pose's cell decides. ``rule="any"`` (default, the map's definition):
-        reachable when some pose in the cell is; ``rule="centre"``: when the cell's centre pose
-        is (fewer false positives, lower recall). ``score`` is the cell's score in [0, 1]
-        (the share of its neighbours that are reachable; 0 unreachable or outside the map) and
-        ``min_score`` optionally demands a higher one.
+        ``rule="exact"`` (default): reachable when damped-least-squares IK from the stored
+        configurations of the pose's cell and of its reached neighbours (up to ``seeds``,
+        ``max_iterations`` each; the neighbours' stop early once their error stalls by less
+        than ``stall_ratio``) puts the site exactly there (1 mm, 0.01 rad), collision-free, on
+        :attr:`model` (docs/reach.md, "Exact queries"; ``threads`` OpenMP threads).
+
+        One lookup, the pose's cell decides: ``rule="any"`` (optimistic: reachable when some
+        pose in the cell is, the map's definition); ``rule="centre"``: when the cell's centre
+        pose is. ``score`` is the cell's score in [0, 1] (the share of its neighbours that are
+        reachable; 0 unreachable or outside the map) and ``min_score`` optionally demands a
+        higher one (lookups only).
 
         ``interpolate=True``: the centre bits of the 64 cells around the pose are interpolated
         (6-D multilinear) and compared with ``threshold``; ``score`` is then the interpolated
@@ -357,17 +388,25 @@ class ReachMap:
         score = np.empty(n, dtype=np.float32)
         if rule not in CELL_RULES:
             raise PoseError(f"rule must be one of {', '.join(CELL_RULES)}, got {rule!r}")
-        if interpolate and (rule != "any" or min_score is not None):
+        if interpolate and (rule != "exact" or min_score is not None):
             raise PoseError("rule and min_score choose the lookup's cell test; interpolate=True "
                             "uses the interpolated centre bits and threshold instead")
+        if rule == "exact" and not interpolate:
+            if min_score is not None:
+                raise PoseError("min_score belongs to the lookup rules ('any', 'centre')")
+            model = self.model
+            with _translate(PoseError):
+                self._core.query_exact(model._core, p, w, reachable, score, int(seeds),
+                                       int(max_iterations), float(stall_ratio), int(threads))
+            return reachable.view(bool).reshape(batch), score.reshape(batch)
         min_value = 1
         if min_score is not None:
             if not 0.0 <= float(min_score) <= 1.0:
                 raise PoseError(f"min_score must be in [0, 1], got {min_score}")
             min_value = max(1, int(np.ceil(float(min_score) * SCORE_MAX - 1e-9)))
         with _translate(PoseError):
-            self._core.query(p, w, reachable, score, min_value, rule, bool(interpolate),
-                             float(threshold))
+            self._core.query(p, w, reachable, score, min_value, "any" if interpolate else rule,
+                             bool(interpolate), float(threshold))
         return reachable.view(bool).reshape(batch), score.reshape(batch)
 
     def reachable(self, pos, quat, **options) -> np.ndarray:
@@ -523,7 +562,7 @@ def build(robot: str | None = None, task: str | None = None, *, model: RobotMode
             core, phases = _core.reach_build(model._core, options, bar)
     finally:
         bar.close()
-    result = ReachMap(core, phases=phases)
+    result = ReachMap(core, phases=phases, model=model)
     if output is not None:
         result.save(output)
     return result
@@ -599,26 +638,77 @@ def evaluate(reach_map: ReachMap, model: RobotModel | None = None, *, poses: int
              seed: int = 0, orientations: str = "uniform", restarts: int = 64,
              progress: bool = True) -> dict:
     """Measures a map against the careful IK of :meth:`RobotModel.ground_truth` on ``poses``
-    random poses in the map's box (:func:`sample_poses`), for each of :data:`QUERY_MODES`
-    (lookup with the "any" rule, lookup with the "centre" rule, interpolated). ``model`` defaults to the composed model of the map's robot and task."""
-    if model is None:
-        model = RobotModel.from_robot(reach_map.robot, reach_map.task,
-                                      gripper=reach_map.gripper)
+    random poses in the map's box (:func:`sample_poses`), for each of :data:`QUERY_MODES`.
+    ``model`` defaults to the composed model of the map's robot and task."""
     pos, quat = sample_poses(reach_map.bounds, poses, seed=seed, orientations=orientations)
-    start = time.perf_counter()
-    truth = model.ground_truth(pos, quat, restarts=restarts, seed=seed + 1, progress=progress)
-    truth_seconds = time.perf_counter() - start
-    report = {"robot": reach_map.robot, "task": reach_map.task, "gripper": reach_map.gripper,
-              "orientations": orientations, "seed": seed, "restarts": restarts,
-              "ground_truth_seconds": truth_seconds}
-    for name, options in QUERY_MODES.items():
-        predicted, _ = reach_map.query(pos, quat, **options)
-        report[name] = confusion(truth, predicted)
+    report = evaluate_poses(reach_map, pos, quat, model, restarts=restarts, seed=seed + 1,
+                            progress=progress)
+    report.update({"poses_from": orientations, "seed": seed})
     return report
 
 
+def evaluate_poses(reach_map: ReachMap, pos, quat, model: RobotModel | None = None, *,
+                   restarts: int = 64, seed: int = 1, progress: bool = True) -> dict:
+    """:func:`confusion` of each of :data:`QUERY_MODES` against the careful IK on the given
+    site poses (n, 3), (n, 4 xyzw), and the exact rule's time per pose on one thread."""
+    if model is None:
+        model = reach_map.model
+    start = time.perf_counter()
+    truth = model.ground_truth(pos, quat, restarts=restarts, seed=seed, progress=progress)
+    truth_seconds = time.perf_counter() - start
+    report = {"robot": reach_map.robot, "task": reach_map.task, "gripper": reach_map.gripper,
+              "restarts": restarts, "ground_truth_seconds": truth_seconds}
+    previous, reach_map.model = reach_map._model, model
+    try:
+        for name, options in QUERY_MODES.items():
+            start = time.perf_counter()
+            predicted, _ = reach_map.query(pos, quat, **options)
+            report[name] = confusion(truth, predicted)
+            report[name]["seconds_per_pose"] = (time.perf_counter() - start) / max(1, len(truth))
+    finally:
+        reach_map._model = previous
+    return report
+
+
+def event_poses(demos, *, robot_frames: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Site poses (robot0_eef_pos, robot0_eef_quat_site) at the ground-truth event frames
+    (the ``gt_*`` attributes that scripted demos record) of every demo of a robomimic file."""
+    from .robomimic import RobomimicDataset
+
+    pos, quat = [], []
+    with RobomimicDataset(demos) as ds:
+        for name in ds.demo_names:
+            p = ds._array(name, "obs/robot0_eef_pos", 3)
+            q = ds._array(name, "obs/robot0_eef_quat_site", 4)
+            frames = sorted({int(t) for k, v in ds.attrs(name).items() if k.startswith("gt_")
+                             for t in np.atleast_1d(v) if 0 <= int(t) < len(p)})
+            pos.append(p[frames])
+            quat.append(q[frames])
+    if not pos or not sum(len(p) for p in pos):
+        raise ReachError(f"{demos}: no ground-truth event frames (gt_* attributes of scripted "
+                         "demos)")
+    return np.concatenate(pos), np.concatenate(quat)
+
+
+def perturb_poses(pos, quat, copies: int, *, seed: int = 0, shift: float = 0.03,
+                  yaw_deg: float = 20.0) -> tuple[np.ndarray, np.ndarray]:
+    """``copies`` perturbations of each pose: positions moved uniformly within +-``shift``
+    metres per axis, orientations turned uniformly within +-``yaw_deg`` about the world z
+    axis (for a top-down gripper, a turn about its approach): a proxy for the candidate
+    keyposes that a predictor proposes around a real one."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    pos = np.repeat(np.asarray(pos, float), copies, axis=0)
+    quat = np.repeat(np.asarray(quat, float), copies, axis=0)
+    pos = pos + rng.uniform(-shift, shift, size=pos.shape)
+    yaw = Rotation.from_euler("z", rng.uniform(-yaw_deg, yaw_deg, size=(len(quat), 1)), degrees=True)
+    quat = (yaw * Rotation.from_quat(quat)).as_quat()  # scipy: xyzw
+    return pos, quat
+
+
 #: The query modes that evaluate() measures, by report key.
-QUERY_MODES = {"any": {"rule": "any"}, "centre": {"rule": "centre"},
+QUERY_MODES = {"exact": {"rule": "exact"}, "any": {"rule": "any"}, "centre": {"rule": "centre"},
                "interpolated": {"interpolate": True}}
 
 

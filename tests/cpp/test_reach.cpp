@@ -471,6 +471,8 @@ TEST_SUITE("reach") {
     CHECK(back.header().dims == map.header().dims);
     CHECK(back.header().base_pose == map.header().base_pose);
     CHECK(back.header().seed == map.header().seed);
+    CHECK(back.seeds().q == map.seeds().q);
+    CHECK(back.seeds().lower == map.seeds().lower);
     const std::vector<char> bytes = read_all(path);
     // The trailer is the CRC-32 of everything before it.
     std::uint32_t stored;
@@ -492,8 +494,11 @@ TEST_SUITE("reach") {
     magic[0] = 'X';
     expect(magic, "wrong magic");
     auto version = bytes;
-    version[8] = 2;
-    expect(version, "format version 2");
+    version[8] = 1;
+    expect(version, "format version 1");
+    auto seed_cut = bytes;  // one seed value short: the size no longer matches the cells
+    seed_cut.erase(seed_cut.end() - 6, seed_cut.end() - 4);
+    expect(seed_cut, "truncated");
     auto extra = bytes;
     extra.push_back(0);
     expect(extra, "unexpected bytes");
@@ -501,6 +506,78 @@ TEST_SUITE("reach") {
               .find("no such file") != std::string::npos);
     std::remove(bad.c_str());
     std::remove(path.c_str());
+  }
+
+  TEST_CASE("every reached cell stores a configuration that reaches it") {
+    const RobotModel& r = arm();
+    const ReachMap& map = small_map();
+    std::vector<double> q(r.dof());
+    std::int64_t reached = 0, inside = 0;
+    for (std::int64_t c = 0; c < static_cast<std::int64_t>(map.size()); ++c) {
+      const bool has = map.cell_seed(c, q.data());
+      CHECK(has == (map.cells()[c] != 0));
+      if (!has) continue;
+      ++reached;
+      // 16-bit quantisation moves the site by well under a millimetre: still in its cell unless
+      // the build's pose was right at the cell's border.
+      const Frame f = r.fk(q.data());
+      double qq[4];
+      matrix_to_quat(f.R, qq);
+      inside += map.cell_of(f.p.data(), qq) == c;
+    }
+    CHECK(reached > 100);
+    CHECK(inside >= reached * 95 / 100);
+  }
+
+  TEST_CASE("exact queries agree with the careful multi-start IK") {
+    // The reference: ground_truth (64 random restarts, no map). Poses: FK of collision-free
+    // configurations moved by a few centimetres and degrees (reachable or just not: the
+    // boundary, where a cell holds both answers) and far poses.
+    const RobotModel& r = arm();
+    const ReachMap& map = small_map();
+    std::mt19937_64 rng(21);
+    std::normal_distribution<double> shift(0.0, 0.15), turn(0.0, 1.0);
+    std::vector<double> pos, quat;
+    while (pos.size() < 3 * 300) {
+      const auto q = random_q(r, rng);
+      if (r.in_collision(q.data())) continue;
+      Frame f = r.fk(q.data());
+      f.p += Vec3(shift(rng), shift(rng), shift(rng));
+      f.R = f.R * Eigen::AngleAxisd(turn(rng), Vec3::UnitZ()).toRotationMatrix() *
+            Eigen::AngleAxisd(turn(rng), Vec3::UnitX()).toRotationMatrix();
+      double qq[4];
+      matrix_to_quat(f.R, qq);
+      if (map.cell_of(f.p.data(), qq) < 0) continue;  // outside the map: both say no
+      pos.insert(pos.end(), f.p.data(), f.p.data() + 3);
+      quat.insert(quat.end(), qq, qq + 4);
+    }
+    const std::size_t n = pos.size() / 3;
+    std::vector<std::uint8_t> truth(n), exact(n), any(n);
+    ground_truth(r, pos.data(), quat.data(), n, 64, 5, IkOptions{}, truth.data());
+    map.query_exact(r, pos.data(), quat.data(), n, exact.data(), nullptr);
+    map.query(pos.data(), quat.data(), n, any.data(), nullptr);
+    int agree = 0, agree_any = 0, positives = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      agree += exact[i] == truth[i];
+      agree_any += any[i] == truth[i];
+      positives += truth[i];
+    }
+    MESSAGE("exact agrees on " << agree << ", any on " << agree_any << " of " << n << " ("
+                               << positives << " reachable)");
+    CHECK(positives > static_cast<int>(n) / 5);
+    CHECK(positives < static_cast<int>(n) * 4 / 5);
+    CHECK(agree >= static_cast<int>(n) * 97 / 100);
+    CHECK(agree > agree_any);
+    // Threads do not change the answers.
+    ExactOptions two;
+    two.threads = 2;
+    std::vector<std::uint8_t> exact2(n);
+    map.query_exact(r, pos.data(), quat.data(), n, exact2.data(), nullptr, two);
+    CHECK(exact2 == exact);
+    // A map without configurations, or another arm, is a clear error.
+    const ReachMap bare(map.header(), map.cells());
+    CHECK(error_of([&] { bare.query_exact(r, pos.data(), quat.data(), 1, exact.data(), nullptr); })
+              .find("no cell configurations") != std::string::npos);
   }
 
   TEST_CASE("ground truth accepts reachable poses and rejects unreachable ones") {

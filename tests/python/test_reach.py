@@ -210,7 +210,7 @@ def test_query_matches_numpy_reference(small_map):
     lo, hi = m.bounds
     pos = rng.uniform(lo - 0.05, hi + 0.05, size=(20000, 3))
     quat = random_unit_quats(rng, 20000)
-    ok, score = m.query(pos, quat)
+    ok, score = m.query(pos, quat, rule="any")
     ref_ok, ref_score, ref_centre = numpy_query(m, pos, quat)
     np.testing.assert_array_equal(ok, ref_ok)
     np.testing.assert_allclose(score, ref_score, atol=1e-7)
@@ -219,13 +219,13 @@ def test_query_matches_numpy_reference(small_map):
     assert np.all(ok[centre]) and centre.sum() < ok.sum()
     assert 0.05 < ok.mean() < 0.95
     # Batch shapes are inferred; a single pose gives 0-d results.
-    ok2, score2 = m.query(pos.reshape(100, 200, 3), quat.reshape(100, 200, 4))
+    ok2, score2 = m.query(pos.reshape(100, 200, 3), quat.reshape(100, 200, 4), rule="any")
     assert ok2.shape == (100, 200)
     np.testing.assert_array_equal(ok2.ravel(), ok)
-    one, _ = m.query(pos[7], quat[7])
+    one, _ = m.query(pos[7], quat[7], rule="any")
     assert one.shape == () and bool(one) == bool(ok[7])
     # min_score and the interpolated query.
-    strict, _ = m.query(pos, quat, min_score=0.8)
+    strict, _ = m.query(pos, quat, rule="any", min_score=0.8)
     np.testing.assert_array_equal(strict, ref_score >= np.ceil(0.8 * 127 - 1e-9) / 127 - 1e-9)
     interp, value = m.query(pos, quat, interpolate=True)
     assert np.all((value >= 0) & (value <= 1))
@@ -233,6 +233,55 @@ def test_query_matches_numpy_reference(small_map):
     assert np.mean(interp == centre) > 0.7
     with pytest.raises(reach.PoseError, match="rule"):
         m.query(pos, quat, rule="maybe")
+
+
+def test_exact_query_agrees_with_careful_ik(small_map, arm):
+    """The exact rule (the default) against the ground truth (64 random IK restarts, no map) on
+    poses near reachable ones: FK of random collision-free configurations moved by up to 15 cm
+    and 60 degrees, where the lookups are wrong most often."""
+    m, path = small_map
+    rng = np.random.default_rng(12)
+    q = rng.uniform(arm.lower, arm.upper, size=(30000, arm.dof))
+    q = q[~arm.in_collision(q)]
+    pos, quat = arm.fk(q)
+    pos, quat = reach.perturb_poses(pos, quat, 1, seed=3, shift=0.15, yaw_deg=60.0)
+    inside = m.cell_of(pos, quat) >= 0
+    pos, quat = pos[inside][:300], quat[inside][:300]
+    truth = arm.ground_truth(pos, quat, restarts=64, seed=5)
+    exact, score = m.query(pos, quat)
+    any_rule, any_score = m.query(pos, quat, rule="any")
+    assert 0.2 < truth.mean() < 0.9
+    assert np.mean(exact == truth) >= 0.97
+    assert np.mean(exact == truth) > np.mean(any_rule == truth)
+    np.testing.assert_array_equal(score, any_score)
+    np.testing.assert_array_equal(m.query(pos, quat, threads=2)[0], exact)
+    report = reach.evaluate_poses(m, pos, quat, arm, progress=False)
+    assert report["exact"]["accuracy"] == pytest.approx(np.mean(exact == truth))
+    # A loaded map of an arm robosuite does not know needs its model for the exact rule.
+    loaded = reach.load(path)
+    with pytest.raises(reach.ReachModelError, match="exact rule needs this map's robot model"):
+        loaded.query(pos, quat)
+    loaded.model = arm
+    np.testing.assert_array_equal(loaded.query(pos, quat)[0], exact)
+    with pytest.raises(reach.PoseError, match="min_score belongs"):
+        loaded.query(pos, quat, min_score=0.5)
+
+
+def test_perturbed_poses_stay_within_their_bounds():
+    rng = np.random.default_rng(2)
+    pos = rng.uniform(-1, 1, size=(50, 3))
+    quat = random_unit_quats(rng, 50)
+    p, q = reach.perturb_poses(pos, quat, 3, seed=1)
+    assert p.shape == (150, 3) and q.shape == (150, 4)
+    base_p, base_q = np.repeat(pos, 3, axis=0), np.repeat(quat, 3, axis=0)
+    assert np.all(np.abs(p - base_p) <= 0.03 + 1e-12)
+    # The turn is about the world z axis: the rotation q * base^-1 has no x or y component.
+    from scipy.spatial.transform import Rotation
+
+    turn = (Rotation.from_quat(q) * Rotation.from_quat(base_q).inv()).as_rotvec()
+    np.testing.assert_allclose(turn[:, :2], 0, atol=1e-9)
+    assert np.all(np.abs(np.degrees(turn[:, 2])) <= 20 + 1e-9)
+    assert np.ptp(turn[:, 2]) > np.radians(30)
 
 
 def numpy_interpolated(m: reach.ReachMap, pos, quat):
@@ -318,10 +367,9 @@ def read_map_independently(path):
     data = Path(path).read_bytes()
     assert data[:8] == b"KPREACHM"
     version, header_size, payload = struct.unpack_from("<IIQ", data, 8)
-    assert version == 1
-    assert len(data) == header_size + payload + 4
-    (crc,) = struct.unpack_from("<I", data, header_size + payload)
-    assert crc == zlib.crc32(data[:header_size + payload])
+    assert version == 2
+    (crc,) = struct.unpack_from("<I", data, len(data) - 4)
+    assert crc == zlib.crc32(data[:-4])
     offset = 24
 
     def string():
@@ -354,6 +402,14 @@ def read_map_independently(path):
     assert offset == header_size
     n = h["orientation_n"]
     cells = np.frombuffer(data, dtype=np.uint8, count=payload, offset=header_size)
+    # The seed section: dof, joint limits, then dof uint16 per reached cell in cell order.
+    offset = header_size + payload
+    (dof,) = fields("I")
+    lower, upper = np.array(fields(f"{dof}d")), np.array(fields(f"{dof}d"))
+    reached = int(np.count_nonzero(cells))
+    seeds = np.frombuffer(data, dtype="<u2", count=reached * dof, offset=offset).reshape(reached, dof)
+    assert offset + 2 * seeds.size + 4 == len(data)
+    h["seeds"] = lower + (upper - lower) * seeds / 65535.0
     return h, cells.reshape(tuple(h["dims"]) + (4 * n ** 3,))
 
 
@@ -365,6 +421,11 @@ def test_file_format_matches_the_documentation(small_map):
     assert h["scheme"] == 1 and h["orientation_n"] == 3
     np.testing.assert_array_equal(cells, m.cells)
     assert json.loads(h["notes"])["keypose"]
+    # Each reached cell's seed configuration puts the site in (or, quantised, next to) it.
+    reached = np.flatnonzero(m.cells.ravel())
+    seed_pos, seed_quat = m.model.fk(h["seeds"])
+    assert h["seeds"].shape == (len(reached), m.model.dof)
+    assert np.mean(m.cell_of(seed_pos, seed_quat) == reached) > 0.95
     back = reach.load(path)
     np.testing.assert_array_equal(back.cells, m.cells)
     assert back.info()["reachable_cells"] == int(((m.cells & 0x7F) > 0).sum())

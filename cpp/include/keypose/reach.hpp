@@ -10,6 +10,7 @@
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstdint>
@@ -267,10 +268,45 @@ enum class CellRule {
   centre = 1,  //!< the cell's centre pose is reachable (fewer false positives)
 };
 
+//! One arm configuration per reached cell (score > 0), in cell order: the configuration the
+//! build reached the cell with, each joint quantised to 16 bits over its [lower, upper]
+//! (rad). The warm starts of ReachMap::query_exact.
+struct CellSeeds {
+  std::vector<double> lower, upper;  //!< joint limits of the quantisation (rad)
+  std::vector<std::uint16_t> q;      //!< dof values per reached cell
+  int dof() const { return static_cast<int>(lower.size()); }
+  std::uint16_t quantise(int joint, double value) const {
+    const double t = (value - lower[joint]) / (upper[joint] - lower[joint]);
+    return static_cast<std::uint16_t>(std::lround(std::min(1.0, std::max(0.0, t)) * 65535.0));
+  }
+  double dequantise(int joint, std::uint16_t value) const {
+    return lower[joint] + (upper[joint] - lower[joint]) * (value / 65535.0);
+  }
+};
+
+//! IK of the exact queries: the ground truth's tolerances (1 mm, 0.01 rad), collision
+//! checked, from a seed that already reaches the pose's cell.
+inline IkOptions exact_ik_defaults() {
+  IkOptions o;
+  o.max_iterations = 40;
+  return o;
+}
+
+//! Options of ReachMap::query_exact.
+struct ExactOptions {
+  int seeds = 8;      //!< warm starts tried per pose: the cell's own, then reached neighbours'
+  IkOptions ik = exact_ik_defaults();  //!< for the cell's own seed
+  //! The neighbours' seeds stop once their error stalls (IkOptions::stall_ratio): an
+  //! unreachable pose then costs a few iterations per seed instead of max_iterations.
+  double neighbour_stall_ratio = 0.98;
+  int threads = 1;    //!< OpenMP threads over the poses
+};
+
 class ReachMap {
  public:
   ReachMap() = default;
-  ReachMap(MapHeader header, std::vector<std::uint8_t> cells);
+  //! seeds: one configuration per reached cell (CellSeeds), or empty (no exact queries).
+  ReachMap(MapHeader header, std::vector<std::uint8_t> cells, CellSeeds seeds = {});
 
   const MapHeader& header() const { return header_; }
   const OrientationGrid& grid() const { return *grid_; }
@@ -293,6 +329,17 @@ class ReachMap {
   //! (docs/reach.md, "Accuracy").
   void query_interpolated(const double* pos, const double* quat, std::size_t n,
                           std::uint8_t* reachable, float* score, double threshold = 0.5) const;
+  //! Exact batched query: a pose is reachable when DLS IK from the stored configurations of
+  //! its cell and of the cell's reached neighbours (CellSeeds; up to options.seeds) puts the
+  //! site at the pose, collision-free, within options.ik's tolerances; a pose outside the grid,
+  //! or in a cell with no reached neighbour, is not. score as query(). Throws ReachError when the
+  //! map holds no configurations or `robot` is not the map's arm (dof, joint names), and for
+  //! the first non-finite pose or zero quaternion.
+  void query_exact(const RobotModel& robot, const double* pos, const double* quat, std::size_t n,
+                   std::uint8_t* reachable, float* score, const ExactOptions& options = {}) const;
+  const CellSeeds& seeds() const { return seeds_; }
+  //! The stored configuration of a reached cell (dof values, rad); false for an unreached one.
+  bool cell_seed(std::int64_t cell, double* q) const;
   //! Centre of a cell: position (m) and xyzw quaternion.
   void cell_centre(std::int64_t cell, double* pos, double* quat_xyzw) const;
 
@@ -305,6 +352,8 @@ class ReachMap {
  private:
   MapHeader header_;
   std::vector<std::uint8_t> cells_;
+  CellSeeds seeds_;
+  std::vector<std::uint32_t> seed_rank_;  // reached cells before each block of 64 cells
   std::shared_ptr<const OrientationGrid> grid_;
   double inv_res_ = 20.0;
 };

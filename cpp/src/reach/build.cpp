@@ -1,5 +1,6 @@
 // Map building (FK sampling, IK frontier filling, scoring) and the ground-truth evaluator.
 #include "keypose/reach.hpp"
+#include "cells.hpp"
 #include "rng.hpp"
 
 #include <omp.h>
@@ -53,26 +54,6 @@ Frame frame_of(const double* pos, const double* quat) {
 }
 
 int thread_count(int requested) { return requested > 0 ? requested : omp_get_max_threads(); }
-
-//! Neighbours of a cell: the six face-adjacent voxels with the same bin, then the orientation
-//! neighbours in the same voxel. Returns how many were written to out.
-int cell_neighbours(const Grid& g, const OrientationGrid& og, std::int64_t cell,
-                    std::int64_t* out) {
-  const std::int64_t voxel = cell / g.bins;
-  const int bin = static_cast<int>(cell % g.bins);
-  const std::int64_t iz = voxel % g.dims[2];
-  const std::int64_t iy = (voxel / g.dims[2]) % g.dims[1];
-  const std::int64_t ix = voxel / (g.dims[2] * g.dims[1]);
-  int n = 0;
-  const std::int64_t strides[3] = {g.dims[1] * g.dims[2], g.dims[2], 1};
-  const std::int64_t idx[3] = {ix, iy, iz};
-  for (int a = 0; a < 3; ++a) {
-    if (idx[a] > 0) out[n++] = (voxel - strides[a]) * g.bins + bin;
-    if (idx[a] + 1 < g.dims[a]) out[n++] = (voxel + strides[a]) * g.bins + bin;
-  }
-  for (int b : og.neighbours(bin)) out[n++] = voxel * g.bins + b;
-  return n;
-}
 
 }  // namespace
 
@@ -194,7 +175,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
 #pragma omp for schedule(static)
         for (std::int64_t c = 0; c < ncells; ++c) {
           if (gen[c] != 0 || attempts[c] >= o.ik_attempts) continue;
-          const int k = cell_neighbours(g, og, c, nb.data());
+          const int k = cell_neighbours(g.dims.data(), og, c, nb.data());
           for (int j = 0; j < k; ++j) {
             if (gen[nb[j]] == previous) {
               mine.push_back(c);
@@ -232,7 +213,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
             region.hi[a] = pos[a] + 0.5 * g.res;
           }
           std::copy(quat, quat + 4, region.centre);
-          const int k = cell_neighbours(g, og, c, nb.data());
+          const int k = cell_neighbours(g.dims.data(), og, c, nb.data());
           int tried = 0;
           for (int j = 0; j < k && tried < o.ik_seeds; ++j) {
             if (gen[nb[j]] != previous) continue;
@@ -319,7 +300,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
         double pos[3], quat[4];
         g.centre(og, c, pos, quat);
         const Frame target = frame_of(pos, quat);
-        const int k = cell_neighbours(g, og, c, nb.data());
+        const int k = cell_neighbours(g.dims.data(), og, c, nb.data());
         int tried = 0;
         for (int j = 0; j < k && tried < o.ik_seeds; ++j) {
           if (!centre[nb[j]]) continue;
@@ -355,7 +336,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
 #pragma omp for schedule(static)
     for (std::int64_t c = 0; c < ncells; ++c) {
       if (gen[c] == 0) continue;
-      const int k = cell_neighbours(g, og, c, nb.data());
+      const int k = cell_neighbours(g.dims.data(), og, c, nb.data());
       int reached = 0;
       for (int j = 0; j < k; ++j) reached += gen[nb[j]] != 0;
       const double s = (1.0 + reached) / (1.0 + k);
@@ -382,9 +363,18 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
   h.fk_samples = o.fk_samples;
   h.ik_rounds = rounds_done;
   h.notes = o.notes;
+  // The configuration each reached cell was reached with: the warm starts of exact queries.
+  CellSeeds seeds;
+  seeds.lower = robot.lower();
+  seeds.upper = robot.upper();
+  for (std::int64_t c = 0; c < ncells; ++c) {
+    if (cells[c] == 0) continue;
+    const float* q = &configs[static_cast<std::size_t>(config_of[c]) * dof];
+    for (int i = 0; i < dof; ++i) seeds.q.push_back(seeds.quantise(i, q[i]));
+  }
   h.build_seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  return ReachMap(std::move(h), std::move(cells));
+  return ReachMap(std::move(h), std::move(cells), std::move(seeds));
 }
 
 void ground_truth(const RobotModel& robot, const double* pos, const double* quat, std::size_t n,

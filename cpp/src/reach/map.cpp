@@ -1,5 +1,8 @@
 // Reachability maps: cells, batched queries, the versioned file format (docs/reach.md).
 #include "keypose/reach.hpp"
+#include "cells.hpp"
+
+#include <omp.h>
 
 #include <algorithm>
 #include <cmath>
@@ -18,7 +21,7 @@ namespace keypose::reach {
 namespace {
 
 constexpr char kMagic[8] = {'K', 'P', 'R', 'E', 'A', 'C', 'H', 'M'};
-constexpr std::uint32_t kVersion = 1;
+constexpr std::uint32_t kVersion = 2;  // 2: cell seeds after the cells
 
 std::shared_ptr<const OrientationGrid> shared_grid(int n) {
   static std::mutex mutex;
@@ -100,8 +103,8 @@ std::uint32_t crc32(const void* data, std::size_t size, std::uint32_t crc) {
   return ~crc;
 }
 
-ReachMap::ReachMap(MapHeader header, std::vector<std::uint8_t> cells)
-    : header_(std::move(header)), cells_(std::move(cells)) {
+ReachMap::ReachMap(MapHeader header, std::vector<std::uint8_t> cells, CellSeeds seeds)
+    : header_(std::move(header)), cells_(std::move(cells)), seeds_(std::move(seeds)) {
   if (header_.orientation_scheme != 1) {
     throw ReachError("reach map: unknown orientation scheme " +
                      std::to_string(header_.orientation_scheme));
@@ -121,6 +124,45 @@ ReachMap::ReachMap(MapHeader header, std::vector<std::uint8_t> cells)
   }
   header_.max_bin_radius = grid_->max_bin_radius();
   inv_res_ = 1.0 / header_.resolution;
+  const int dof = seeds_.dof();
+  if (dof == 0) {
+    if (!seeds_.q.empty() || !seeds_.upper.empty()) throw ReachError("reach map: seeds without joints");
+    return;
+  }
+  if (static_cast<std::size_t>(dof) != header_.joints.size() ||
+      seeds_.upper.size() != seeds_.lower.size()) {
+    throw ReachError("reach map: seeds for " + std::to_string(dof) + " joints, the header names " +
+                     std::to_string(header_.joints.size()));
+  }
+  for (int i = 0; i < dof; ++i) {
+    if (!std::isfinite(seeds_.lower[i]) || !std::isfinite(seeds_.upper[i]) ||
+        !(seeds_.upper[i] > seeds_.lower[i])) {
+      throw ReachError("reach map: seed limits of joint " + std::to_string(i) + " are not a range");
+    }
+  }
+  seed_rank_.assign(cells_.size() / 64 + 1, 0);
+  std::uint64_t reached = 0;
+  for (std::size_t c = 0; c < cells_.size(); ++c) {
+    if (c % 64 == 0) seed_rank_[c / 64] = static_cast<std::uint32_t>(reached);
+    reached += cells_[c] != 0;
+  }
+  if (seeds_.q.size() != reached * dof) {
+    throw ReachError("reach map: " + std::to_string(seeds_.q.size() / dof) + " cell seeds for " +
+                     std::to_string(reached) + " reached cells");
+  }
+}
+
+bool ReachMap::cell_seed(std::int64_t cell, double* q) const {
+  if (cell < 0 || static_cast<std::uint64_t>(cell) >= cells_.size() || cells_[cell] == 0 ||
+      seeds_.dof() == 0) {
+    return false;
+  }
+  std::uint64_t rank = seed_rank_[cell / 64];
+  for (std::int64_t c = cell & ~std::int64_t(63); c < cell; ++c) rank += cells_[c] != 0;
+  const int dof = seeds_.dof();
+  const std::uint16_t* stored = seeds_.q.data() + rank * dof;
+  for (int i = 0; i < dof; ++i) q[i] = seeds_.dequantise(i, stored[i]);
+  return true;
 }
 
 std::int64_t ReachMap::cell_of(const double* pos, const double* quat) const {
@@ -281,6 +323,54 @@ void ReachMap::query_interpolated(const double* pos, const double* quat, std::si
   }
 }
 
+void ReachMap::query_exact(const RobotModel& robot, const double* pos, const double* quat,
+                           std::size_t n, std::uint8_t* reachable, float* score,
+                           const ExactOptions& o) const {
+  if (seeds_.dof() == 0) {
+    throw ReachError("exact query: this map holds no cell configurations (rebuild it with "
+                     "`keypose reach build`)");
+  }
+  if (robot.dof() != seeds_.dof() || robot.info().joints != header_.joints) {
+    throw ReachError("exact query: the robot model is not the map's arm (map " + header_.robot +
+                     " with " + std::to_string(header_.joints.size()) + " joints, model " +
+                     robot.info().robot + " with " + std::to_string(robot.dof()) + ")");
+  }
+  if (o.seeds < 1) throw ReachError("exact query: seeds must be at least 1");
+  for (std::size_t i = 0; i < n; ++i) check_pose(pos + 3 * i, quat + 4 * i, i);
+  std::vector<float> cell_score(n);
+  query(pos, quat, n, nullptr, cell_score.data());
+  const std::int64_t dims[3] = {header_.dims[0], header_.dims[1], header_.dims[2]};
+  std::size_t max_nb = 6;
+  for (int b = 0; b < grid_->count(); ++b) max_nb = std::max(max_nb, 6 + grid_->neighbours(b).size());
+  const int dof = robot.dof();
+  IkOptions neighbour_ik = o.ik;
+  neighbour_ik.stall_ratio = o.neighbour_stall_ratio;
+#pragma omp parallel num_threads(o.threads > 0 ? o.threads : omp_get_max_threads())
+  {
+    std::vector<std::int64_t> nb(max_nb);
+    std::vector<double> seed(dof);
+#pragma omp for schedule(dynamic, 1)
+    for (std::int64_t i = 0; i < static_cast<std::int64_t>(n); ++i) {
+      bool ok = false;
+      const std::int64_t c = cell_of(pos + 3 * i, quat + 4 * i);
+      if (c >= 0) {
+        Frame target;
+        target.p = Vec3(pos[3 * i], pos[3 * i + 1], pos[3 * i + 2]);
+        target.R = quat_to_matrix(quat + 4 * i);
+        const int k = cell_neighbours(dims, *grid_, c, nb.data());
+        int tried = 0;
+        for (int j = -1; j < k && tried < o.seeds && !ok; ++j) {
+          if (!cell_seed(j < 0 ? c : nb[j], seed.data())) continue;
+          ++tried;
+          ok = solve_ik(robot, target, seed.data(), j < 0 ? o.ik : neighbour_ik).success;
+        }
+      }
+      if (reachable) reachable[i] = ok;
+      if (score) score[i] = cell_score[i];
+    }
+  }
+}
+
 void ReachMap::cell_centre(std::int64_t cell, double* pos, double* quat) const {
   if (cell < 0 || static_cast<std::uint64_t>(cell) >= cells_.size()) {
     throw ReachError("cell index " + std::to_string(cell) + " is outside the map");
@@ -326,8 +416,16 @@ void ReachMap::save(const std::string& path) const {
   w.put_string(h.notes);
   const auto header_size = static_cast<std::uint32_t>(w.bytes.size());
   std::memcpy(w.bytes.data() + 12, &header_size, 4);
+  // The seed section: u32 dof, f64 lower[dof], f64 upper[dof], u16 values (dof per reached cell).
+  Writer tail;
+  tail.put(static_cast<std::uint32_t>(seeds_.dof()));
+  for (double v : seeds_.lower) tail.put(v);
+  for (double v : seeds_.upper) tail.put(v);
+  const auto* seed_bytes = reinterpret_cast<const char*>(seeds_.q.data());
+  tail.bytes.insert(tail.bytes.end(), seed_bytes, seed_bytes + 2 * seeds_.q.size());
   std::uint32_t crc = crc32(w.bytes.data(), w.bytes.size());
   crc = crc32(cells_.data(), cells_.size(), crc);
+  crc = crc32(tail.bytes.data(), tail.bytes.size(), crc);
 
   const std::string tmp = path + ".tmp." + std::to_string(::getpid());
   {
@@ -336,6 +434,7 @@ void ReachMap::save(const std::string& path) const {
     out.write(w.bytes.data(), static_cast<std::streamsize>(w.bytes.size()));
     out.write(reinterpret_cast<const char*>(cells_.data()),
               static_cast<std::streamsize>(cells_.size()));
+    out.write(tail.bytes.data(), static_cast<std::streamsize>(tail.bytes.size()));
     out.write(reinterpret_cast<const char*>(&crc), 4);
     out.flush();
     if (!out) {
@@ -381,16 +480,25 @@ ReachMap ReachMap::load(const std::string& path) {
   if (header_size < 24 || header_size > static_cast<std::uint64_t>(size)) {
     throw ReachError("reach map " + path + ": truncated or corrupt header");
   }
-  // payload is read from the file: compare without forming a sum that could wrap.
+  // payload is read from the file: compare without forming a sum that could wrap. After the
+  // cells: the seed section (u32 dof first) and the checksum.
   const std::uint64_t after_header = static_cast<std::uint64_t>(size) - header_size;
-  if (after_header < 4 || payload > after_header - 4) {
+  if (after_header < 8 || payload > after_header - 8) {
     throw ReachError("reach map " + path + ": truncated (" + std::to_string(size) +
                      " bytes, the header announces a payload of " + std::to_string(payload) + ")");
   }
-  const std::uint64_t expected = std::uint64_t(header_size) + payload + 4;
+  const char* seed_section = bytes.data() + header_size + payload;
+  std::uint32_t dof;
+  std::memcpy(&dof, seed_section, 4);
+  if (dof > 64) throw ReachError("reach map " + path + ": corrupt (seed section joint count)");
+  const auto* cell_bytes = reinterpret_cast<const std::uint8_t*>(bytes.data() + header_size);
+  const std::uint64_t reached = static_cast<std::uint64_t>(
+      payload - std::count(cell_bytes, cell_bytes + payload, std::uint8_t(0)));
+  const std::uint64_t seed_size = 4 + 16ull * dof + 2ull * reached * dof;
+  const std::uint64_t expected = std::uint64_t(header_size) + payload + seed_size + 4;
   if (static_cast<std::uint64_t>(size) < expected) {
     throw ReachError("reach map " + path + ": truncated (" + std::to_string(size) +
-                     " bytes, the header announces " + std::to_string(expected) + ")");
+                     " bytes, the header and cells announce " + std::to_string(expected) + ")");
   }
   if (static_cast<std::uint64_t>(size) > expected) {
     throw ReachError("reach map " + path + ": corrupt (" +
@@ -398,8 +506,8 @@ ReachMap ReachMap::load(const std::string& path) {
                      " unexpected bytes after the checksum)");
   }
   std::uint32_t stored;
-  std::memcpy(&stored, bytes.data() + header_size + payload, 4);
-  const std::uint32_t actual = crc32(bytes.data(), header_size + payload);
+  std::memcpy(&stored, bytes.data() + expected - 4, 4);
+  const std::uint32_t actual = crc32(bytes.data(), expected - 4);
   if (stored != actual) {
     throw ReachError("reach map " + path + ": corrupt (checksum mismatch)");
   }
@@ -438,8 +546,15 @@ ReachMap ReachMap::load(const std::string& path) {
   }
   std::vector<std::uint8_t> cells(bytes.begin() + header_size,
                                   bytes.begin() + header_size + payload);
+  CellSeeds seeds;
+  seeds.lower.resize(dof);
+  seeds.upper.resize(dof);
+  std::memcpy(seeds.lower.data(), seed_section + 4, 8 * dof);
+  std::memcpy(seeds.upper.data(), seed_section + 4 + 8 * dof, 8 * dof);
+  seeds.q.resize(reached * dof);
+  std::memcpy(seeds.q.data(), seed_section + 4 + 16 * dof, 2 * seeds.q.size());
   try {
-    return ReachMap(std::move(h), std::move(cells));
+    return ReachMap(std::move(h), std::move(cells), std::move(seeds));
   } catch (const ReachError& e) {
     throw ReachError("reach map " + path + ": " + e.what());
   }

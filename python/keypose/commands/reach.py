@@ -66,6 +66,12 @@ def register(subparsers) -> None:
     e.add_argument("--orientations", choices=("uniform", "topdown"), default="uniform")
     e.add_argument("--restarts", type=int, default=64, help="IK restarts per pose (64)")
     e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--demos", default=None,
+                   help="instead of random poses: the site poses at the ground-truth events of "
+                        "these scripted demos (robomimic HDF5), and their perturbations")
+    e.add_argument("--perturbations", type=int, default=2,
+                   help="with --demos: perturbed copies per event pose (+-3 cm per axis, "
+                        "+-20 degrees about z; default 2)")
     e.add_argument("--mjcf", default=None, help="robot model (default: composed from robosuite)")
     e.add_argument("--json", default=None, help="also write the report to this JSON file")
     e.add_argument("--quiet", action="store_true")
@@ -152,18 +158,32 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
     reach_map = reach.load(args.map)
     model = reach.RobotModel(args.mjcf) if args.mjcf else None
-    report = reach.evaluate(reach_map, model, poses=args.poses, seed=args.seed,
-                            orientations=args.orientations, restarts=args.restarts,
-                            progress=not args.quiet)
-    print(f"{report['robot']} / {report['task']}: {args.poses} poses "
-          f"({args.orientations} orientations), ground truth from {args.restarts}-restart IK in "
-          f"{report['ground_truth_seconds']:.1f} s; reachable share "
-          f"{100 * report['any']['reachable_share']:.1f} %")
-    for name in ("any", "centre", "interpolated"):
-        r = report[name]
-        print(f"  {name:<13} accuracy {100 * r['accuracy']:.2f} %  precision "
-              f"{100 * r['precision']:.2f} %  recall {100 * r['recall']:.2f} %  "
-              f"false-positive rate {100 * r['false_positive_rate']:.2f} %")
+    if args.poses < 1:
+        raise reach.ReachError(f"--poses must be positive, got {args.poses}")
+    if args.perturbations < 0:
+        raise reach.ReachError(f"--perturbations must be >= 0, got {args.perturbations}")
+    if args.demos:
+        pos, quat = reach.event_poses(args.demos)
+        sets = {"events": (pos, quat)}
+        if args.perturbations:
+            sets["perturbed"] = reach.perturb_poses(pos, quat, args.perturbations, seed=args.seed)
+        report = {name: reach.evaluate_poses(reach_map, p, q, model, restarts=args.restarts,
+                                             seed=args.seed + 1, progress=not args.quiet)
+                  for name, (p, q) in sets.items()}
+    else:
+        report = {f"random ({args.orientations})": reach.evaluate(
+            reach_map, model, poses=args.poses, seed=args.seed, orientations=args.orientations,
+            restarts=args.restarts, progress=not args.quiet)}
+    for name, r in report.items():
+        print(f"{r['robot']} / {r['task']}, {name}: {r['exact']['poses']} poses, ground truth "
+              f"from {args.restarts}-restart IK in {r['ground_truth_seconds']:.1f} s; reachable "
+              f"share {100 * r['exact']['reachable_share']:.1f} %")
+        for rule in reach.QUERY_MODES:
+            c = r[rule]
+            print(f"  {rule:<13} accuracy {100 * c['accuracy']:6.2f} %  false positives "
+                  f"{c['fp']:5d}  false negatives {c['fn']:5d}  false-positive rate "
+                  f"{100 * c['false_positive_rate']:6.2f} %  recall {100 * c['recall']:6.2f} %  "
+                  f"{1e6 * c['seconds_per_pose']:7.2f} us/pose")
     if args.json:
         from ..reach_mjcf import _atomic_write_text
 

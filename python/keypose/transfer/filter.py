@@ -63,7 +63,7 @@ def select_candidates(keyposes, confidence, reachable, *, max_modes: int = MAX_M
     return FilterResult(out["chosen"], out["fallback"], out["mode"], out["n_modes"], out["score"], r)
 
 
-def filter_candidates(keyposes, confidence, reach_map, *, gripper: str = "PandaGripper", rule: str = "any",
+def filter_candidates(keyposes, confidence, reach_map, *, gripper: str = "PandaGripper", rule: str = "exact",
                       interpolate: bool = False, **options) -> FilterResult:
     """The whole filter: keyposes (B, N, 11) in the hand frame (as labelled and predicted) are
     converted to grip-site poses, looked up in ``reach_map`` (a :class:`keypose.reach.ReachMap`
@@ -99,7 +99,7 @@ def projection_offsets(max_tilt_deg: float = 40.0, max_shift: float = 0.05) -> t
 
 
 def project_to_reachable(keypose: np.ndarray, reach_map, *, gripper: str = "PandaGripper",
-                         rule: str = "any") -> tuple[np.ndarray, bool]:
+                         rule: str = "exact") -> tuple[np.ndarray, bool]:
     """The reachable pose nearest a keypose (11-D, hand frame) among tilted, turned and shifted
     versions of it (:func:`projection_offsets`), by the filter's pose distance |dp| / 5 cm +
     angle / 20 degrees; returns (keypose, found). The gripper opening is kept. When no trial pose

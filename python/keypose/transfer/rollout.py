@@ -76,16 +76,30 @@ class EpisodeResult:
     fallback_rate: float | None   # share of plans with no reachable candidate (kp+reach)
     projected: int | None = None  # fallbacks replaced by a reachable projection (kp+reach+project)
     seconds: StageTimes = field(default_factory=StageTimes)
+    object_lift: float = 0.0      # highest rise of the object above its start (m)
+    outcome: str = ""             # success, "not lifted" or "lifted, not placed" (OUTCOMES)
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+#: Episode outcomes, the failure modes of docs/transfer.md: the object never rose LIFTED_M
+#: above its start (grasp missed or lost at once), or it did but the task was not completed.
+OUTCOMES = ("success", "not lifted", "lifted, not placed")
+LIFTED_M = 0.03
+
+
+def outcome_of(success: bool, object_lift: float) -> str:
+    if success:
+        return OUTCOMES[0]
+    return OUTCOMES[1] if object_lift < LIFTED_M else OUTCOMES[2]
 
 
 class Planner:
     """Chooses the keypose and generates the next Ta actions for one method."""
 
     def __init__(self, method: str, policy, predictor=None, reach_map=None, *, candidates: int = 24,
-                 sampler: str = "ddim", steps: int = 10, gripper: str = "PandaGripper", filter_rule: str = "any"):
+                 sampler: str = "ddim", steps: int = 10, gripper: str = "PandaGripper", filter_rule: str = "exact"):
         if method not in METHODS:
             raise KeyposeError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
         if (method == "dp") != (policy.kind == "dp"):
@@ -146,6 +160,7 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
     to = planner.policy.n_obs_steps
     history = deque([obs] * to, maxlen=to)
     planner.times.simulation += time.perf_counter() - t0
+    start_z = top_z = obs[2]  # the observation starts with the object's position
     success, step, queue = False, 0, []
     rng = np.random.default_rng([EVAL_SEED_TAG, seed, episode])
     while step < max_steps and not success:
@@ -154,6 +169,7 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
         t1 = time.perf_counter()
         env.step(queue.pop(0))
         history.append(obs_vector(simenv.observe(env)))
+        top_z = max(top_z, history[-1][2])
         success = simenv.check_success(env)
         planner.times.simulation += time.perf_counter() - t1
         step += 1
@@ -162,4 +178,5 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
                          planner.plans,
                          planner.accepted / planner.proposed if reach and planner.proposed else None,
                          planner.fallbacks / planner.plans if reach and planner.plans else None,
-                         planner.projected if planner.method == "kp+reach+project" else None, planner.times)
+                         planner.projected if planner.method == "kp+reach+project" else None, planner.times,
+                         float(top_z - start_z), outcome_of(bool(success), float(top_z - start_z)))
