@@ -130,16 +130,27 @@ def test_eval_command_logs_caches_and_resumes(can, tmp_path, capsys):
 
 def test_experiment_table_aggregates_checkpoints(tmp_path):
     from keypose.transfer.experiment import PRESETS, Experiment
+    from keypose.transfer.report import markdown, plot
+    from keypose.transfer.rollout import EpisodeResult, StageTimes, outcome_of
 
     exp = Experiment(tmp_path, PRESETS["cpu"], tasks=("can",), robots=("UR5e",), methods=("kp+reach",))
     outcomes = {20: [1, 1, 0, 0], 25: [1, 1, 1, 0], 30: [1, 1, 1, 1]}
     for epoch, successes in outcomes.items():
         path = exp.episodes_log("can", "UR5e", "kp+reach", 0, epoch)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text("".join(json.dumps({"episode": e, "success": bool(s), "acceptance": 0.5, "fallback_rate": 0.25})
-                                + "\n" for e, s in enumerate(successes)))
+        rows = [EpisodeResult("can", "UR5e", "kp+reach", 0, e, 0, bool(ok), 100, 13, 0.5, 0.25, None,
+                              StageTimes(predictor=0.1, filter=0.1, policy=0.3, simulation=5.0),
+                              0.1 if ok else 0.01, outcome_of(bool(ok), 0.1 if ok else 0.01)).to_dict()
+                for e, ok in enumerate(successes)]
+        path.write_text("".join(json.dumps(r) + "\n" for r in rows))
     cell = exp.table()[("can", "UR5e", "kp+reach")]
     assert cell["checkpoints"] == 3 and cell["episodes"] == 12
     assert cell["mean"] == pytest.approx(0.75) and cell["std"] == pytest.approx(np.std([0.5, 0.75, 1.0]))
     assert cell["acceptance"] == 0.5 and cell["fallback"] == 0.25
+    assert cell["outcomes"] == {"success": 9, "not lifted": 3, "lifted, not placed": 0}
+    assert cell["planning_share"] == pytest.approx(0.5 / 5.0)
+    text = markdown(exp.table())
+    assert "| can | UR5e | 75.0 +- 20.4 (3 x 4) | 96.0 / 89.1 / 91.3 |" in text
+    assert "| can | UR5e | kp+reach | 50.0 % | 25.0 % | - |" in text
+    assert plot(exp.table(), tmp_path / "chart.png").stat().st_size > 1000
     assert exp.episodes_log("can", "UR5e", "kp+reach", 0, 20).name == "can_UR5e_kp-reach_s0_e0020.jsonl"

@@ -47,13 +47,16 @@ def run(args: argparse.Namespace) -> int:
     exp = run_experiment(args.output, args.preset, tasks=_names(args.tasks, TASKS, "tasks"),
                          robots=_names(args.robots, ROBOTS, "robots"), methods=_names(args.methods, METHODS, "methods"),
                          max_minutes=args.max_minutes)
+    from ..reach_mjcf import _atomic_write_text as atomic_write_text
+    from ..transfer.report import markdown, plot
+
     table = exp.table()
     rows = [{"task": t, "robot": r, "method": m, **v} for (t, r, m), v in sorted(table.items())]
-    out = Path(args.output) / "table.json"
-    out.write_text(json.dumps(rows, indent=2) + "\n")
-    for row in rows:
-        extra = "" if row["acceptance"] is None else f", acceptance {row['acceptance']:.3f}, fallback {row['fallback']:.3f}"
-        print(f"{row['task']:<7}{row['robot']:<8}{row['method']:<9} success {row['mean']:.3f} +- {row['std']:.3f} "
-              f"({row['checkpoints']} checkpoints, {row['episodes']} episodes){extra}")
-    print(f"wrote {out}")
+    out = Path(args.output)
+    atomic_write_text(out / "table.json", json.dumps(rows, indent=2) + "\n")
+    atomic_write_text(out / "report.md", markdown(table))
+    if table:
+        plot(table, out / "success.png")
+    print(markdown(table))
+    print(f"wrote {out / 'table.json'}, {out / 'report.md'} and {out / 'success.png'}")
     return 0

@@ -156,11 +156,13 @@ class Experiment:
         self._cli(argv)
 
     def cells(self):
-        for task in self.tasks:
-            for robot in self.robots:
-                for method in self.methods:
-                    for seed in self.preset.seeds:
-                        for epoch in self.preset.keep_epochs:
+        """The evaluation grid, the last kept epoch first: a run stopped part-way has a whole
+        table at one checkpoint before it starts on the next."""
+        for epoch in sorted(self.preset.keep_epochs, reverse=True):
+            for seed in self.preset.seeds:
+                for task in self.tasks:
+                    for robot in self.robots:
+                        for method in self.methods:
                             yield task, robot, method, seed, epoch
 
     def _eval(self, task, robot, method, seed, epoch) -> None:
@@ -176,27 +178,16 @@ class Experiment:
         self._cli(argv)
 
     # ----------------------------------------------------------------------------------
+    def logs(self) -> list[Path]:
+        """The episode logs present: those of the grid and any other checkpoint evaluated
+        into the same folder (e.g. after training was extended)."""
+        return sorted((self.root / "eval").glob("*.jsonl"))
+
     def table(self) -> dict:
-        """Per (task, robot, method): success mean and std over the checkpoints, and for
-        kp+reach the filter's acceptance and fallback rate; from the episode logs present."""
-        out = {}
-        for task, robot, method, seed, epoch in self.cells():
-            path = self.episodes_log(task, robot, method, seed, epoch)
-            if not path.exists():
-                continue
-            rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-            cell = out.setdefault((task, robot, method), {"success": [], "acceptance": [], "fallback": [],
-                                                          "episodes": 0, "timeouts": 0})
-            cell["success"].append(float(np.mean([r["success"] for r in rows])))
-            cell["episodes"] += len(rows)
-            cell["timeouts"] += sum(1 for r in rows if not r["success"])
-            cell["acceptance"] += [r["acceptance"] for r in rows if r["acceptance"] is not None]
-            cell["fallback"] += [r["fallback_rate"] for r in rows if r["fallback_rate"] is not None]
-        return {k: {"mean": float(np.mean(v["success"])), "std": float(np.std(v["success"])),
-                    "checkpoints": len(v["success"]), "episodes": v["episodes"],
-                    "acceptance": float(np.mean(v["acceptance"])) if v["acceptance"] else None,
-                    "fallback": float(np.mean(v["fallback"])) if v["fallback"] else None}
-                for k, v in out.items()}
+        """:func:`keypose.transfer.report.summarise` of every episode log present."""
+        from .report import read_logs, summarise
+
+        return summarise(read_logs(self.logs()))
 
 
 def run_experiment(root: str | Path, preset: str = "cpu", *, tasks=TASKS, robots=ROBOTS, methods=METHODS,

@@ -87,6 +87,10 @@ class EpisodeResult:
 #: above its start (grasp missed or lost at once), or it did but the task was not completed.
 OUTCOMES = ("success", "not lifted", "lifted, not placed")
 LIFTED_M = 0.03
+#: The object's world height in the observation: robosuite's object-state of Can and Square is
+#: [object-to-eef position, quaternion, object position, quaternion] (checked on the demos: entry 9
+#: rests on the table or bin floor and rises with the grasp).
+OBJECT_Z = 9
 
 
 def outcome_of(success: bool, object_lift: float) -> str:
@@ -160,7 +164,7 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
     to = planner.policy.n_obs_steps
     history = deque([obs] * to, maxlen=to)
     planner.times.simulation += time.perf_counter() - t0
-    start_z = top_z = obs[2]  # the observation starts with the object's position
+    start_z = top_z = obs[OBJECT_Z]
     success, step, queue = False, 0, []
     rng = np.random.default_rng([EVAL_SEED_TAG, seed, episode])
     while step < max_steps and not success:
@@ -169,7 +173,7 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
         t1 = time.perf_counter()
         env.step(queue.pop(0))
         history.append(obs_vector(simenv.observe(env)))
-        top_z = max(top_z, history[-1][2])
+        top_z = max(top_z, history[-1][OBJECT_Z])
         success = simenv.check_success(env)
         planner.times.simulation += time.perf_counter() - t1
         step += 1
