@@ -1,17 +1,21 @@
 """Reachability benchmarks and the accuracy report (benchmarks/README.md, docs/reach.md).
 
     python benchmarks/bench_reach.py build     [--robots ...] [--tasks ...] [--out DIR]
-    python benchmarks/bench_reach.py query     [--map FILE] [--poses N]
+    python benchmarks/bench_reach.py query     [--map FILE] [--poses N] [--demos FILE.hdf5]
     python benchmarks/bench_reach.py accuracy  --map FILE [--poses 20000] [--orientations ...]
     python benchmarks/bench_reach.py demos     --map FILE --demos FILE.hdf5
     python benchmarks/bench_reach.py resolution --robot Panda --task square [--poses 4000]
+    python benchmarks/bench_reach.py modes     --map Kinova3_square.kpreach --demos square.hdf5
 
 ``build`` times a default build per robot and task (wall and CPU seconds: the machine may be
 shared). ``query`` measures the batched query from Python on one thread. ``accuracy`` compares a
 map with the careful-IK ground truth on random poses. ``demos`` checks the keyposes (site poses
 at the ground-truth event frames) and all frames of scripted demos against a map.
 ``resolution`` measures the error that snapping a pose to its cell centre causes, which bounds
-the accuracy of any cell-lookup map at that resolution.
+the accuracy of any cell-lookup map at that resolution. ``modes`` explains a map's answers on
+scripted Square demos per insertion mode and event: truly reachable (careful IK with
+collisions), reachable when collisions are ignored, the distance from the base, and reachable
+after the projection of ``kp+reach+project`` (a tilt, turn or shift of the pose).
 """
 from __future__ import annotations
 
@@ -66,7 +70,7 @@ def cmd_query(args) -> dict:
         m = reach.build(model=model, progress=False)
     pos, quat = uniform_poses(m.bounds, args.poses, 1)
     out = {}
-    for name, options in (("lookup", {}), ("interpolated", {"interpolate": True})):
+    for name, options in (("lookup", {"rule": "any"}), ("interpolated", {"interpolate": True})):
         best = best_cpu = 1e300
         for _ in range(5):
             start, cpu = time.perf_counter(), time.thread_time()
@@ -85,6 +89,22 @@ def cmd_query(args) -> dict:
     out["24_interpolated_us"] = (time.perf_counter() - start) / 2000 * 1e6
     print(f"24 poses interpolated: {out['24_interpolated_us']:.1f} us per call (Python overhead "
           f"included)")
+    if args.demos:
+        # The exact rule where the transfer asks it: 24 perturbed keyposes per call (the
+        # predictor's candidates), on one thread, CPU time of this thread.
+        events = reach.event_poses(args.demos)
+        p, q = reach.perturb_poses(*events, 2, seed=0)
+        calls = len(p) // 24
+        cpu = time.thread_time()
+        for i in range(calls):
+            m.query(p[24 * i:24 * i + 24], q[24 * i:24 * i + 24])
+        out["24_exact_us"] = (time.thread_time() - cpu) / calls * 1e6
+        cpu = time.thread_time()
+        for i in range(calls):
+            m.query(p[24 * i:24 * i + 24], q[24 * i:24 * i + 24], rule="any")
+        out["24_lookup_us"] = (time.thread_time() - cpu) / calls * 1e6
+        print(f"24 perturbed keyposes: exact {out['24_exact_us']:.0f} us, lookup "
+              f"{out['24_lookup_us']:.1f} us per call (CPU time, {calls} calls)")
     return {"query": out}
 
 
@@ -160,6 +180,58 @@ def cmd_resolution(args) -> dict:
     return {"resolution": rows}
 
 
+def cmd_modes(args) -> dict:
+    import h5py
+
+    from keypose.transfer.filter import projection_offsets
+
+    m = reach.load(args.map)
+    model = m.model
+    rows = []
+    with h5py.File(args.demos, "r") as f:
+        for name in f["data"]:
+            demo = f["data"][name]
+            pos = demo["obs/robot0_eef_pos"][()]
+            quat = demo["obs/robot0_eef_quat_site"][()]
+            for key, value in demo.attrs.items():
+                if key.startswith("gt_") and key != "gt_missed_grasp":
+                    for t in np.atleast_1d(value):
+                        rows.append((int(demo.attrs.get("insertion_mode", -1)), key[3:], pos[int(t)], quat[int(t)]))
+    modes = np.array([r[0] for r in rows])
+    events = np.array([r[1] for r in rows])
+    pos = np.stack([r[2] for r in rows])
+    quat = np.stack([r[3] for r in rows])
+    truth = model.ground_truth(pos, quat, restarts=args.restarts, seed=1)
+    free, _ = model.ik(pos, quat, restarts=args.restarts, seed=2, check_collision=False)
+    distance = np.linalg.norm(pos - m.base_pose[:3], axis=1)
+    # Projection: any tilt / turn / shift of the pose that the exact rule calls reachable.
+    from scipy.spatial.transform import Rotation
+
+    rot, shift = projection_offsets()
+    site_r = Rotation.from_quat(quat).as_matrix()
+    projected = np.zeros(len(pos), bool)
+    for i in range(len(pos)):
+        trial_q = Rotation.from_matrix(rot @ site_r[i]).as_quat()
+        projected[i] = m.query(pos[i] + shift, trial_q)[0].any()
+    out = []
+    print(f"{m.robot} {m.task}: {len(pos)} event poses of {args.demos}")
+    print("| insertion mode | event | poses | reachable | without collisions | distance from base (m) | after projection |")
+    print("|---|---|---|---|---|---|---|")
+    for mode in sorted(set(modes)):
+        for event in ("grasp", "detach", "interact", "release", "land"):
+            sel = (modes == mode) & (events == event)
+            if not sel.any():
+                continue
+            row = {"mode": int(mode), "event": event, "poses": int(sel.sum()),
+                   "reachable": float(truth[sel].mean()), "without_collisions": float(free[sel].mean()),
+                   "distance_median": float(np.median(distance[sel])), "projected": float(projected[sel].mean())}
+            out.append(row)
+            print(f"| {mode} | {event} | {row['poses']} | {100 * row['reachable']:.0f} % | "
+                  f"{100 * row['without_collisions']:.0f} % | {row['distance_median']:.2f} | "
+                  f"{100 * row['projected']:.0f} % |")
+    return {"modes": out}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -173,6 +245,7 @@ def main(argv=None) -> int:
     q = sub.add_parser("query")
     q.add_argument("--map", default=None)
     q.add_argument("--poses", type=int, default=2_000_000)
+    q.add_argument("--demos", default=None, help="also time the exact rule on 24 perturbed event poses per call")
     a = sub.add_parser("accuracy")
     a.add_argument("--map", required=True)
     a.add_argument("--mjcf", default=None)
@@ -190,11 +263,15 @@ def main(argv=None) -> int:
     r.add_argument("--poses", type=int, default=4000)
     r.add_argument("--restarts", type=int, default=64)
     r.add_argument("--seed", type=int, default=0)
-    for p in (b, q, a, d, r):
+    mo = sub.add_parser("modes")
+    mo.add_argument("--map", required=True)
+    mo.add_argument("--demos", required=True)
+    mo.add_argument("--restarts", type=int, default=64)
+    for p in (b, q, a, d, r, mo):
         p.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args(argv)
     result = {"build": cmd_build, "query": cmd_query, "accuracy": cmd_accuracy,
-              "demos": cmd_demos, "resolution": cmd_resolution}[args.command](args)
+              "demos": cmd_demos, "resolution": cmd_resolution, "modes": cmd_modes}[args.command](args)
     if args.json:
         with open(args.json, "w") as handle:
             json.dump(result, handle, indent=2, sort_keys=True)

@@ -288,17 +288,19 @@ struct CellSeeds {
 //! checked, from a seed that already reaches the pose's cell.
 inline IkOptions exact_ik_defaults() {
   IkOptions o;
-  o.max_iterations = 40;
+  o.max_iterations = 25;
   return o;
 }
 
 //! Options of ReachMap::query_exact.
 struct ExactOptions {
-  int seeds = 8;      //!< warm starts tried per pose: the cell's own, then reached neighbours'
+  int seeds = 12;     //!< warm starts tried per pose: the cell's own, then reached neighbours'
   IkOptions ik = exact_ik_defaults();  //!< for the cell's own seed
   //! The neighbours' seeds stop once their error stalls (IkOptions::stall_ratio): an
   //! unreachable pose then costs a few iterations per seed instead of max_iterations.
   double neighbour_stall_ratio = 0.98;
+  //! Seeds tried for a pose whose own cell the build never reached (from its neighbours).
+  int unreached_seeds = 2;
   int threads = 1;    //!< OpenMP threads over the poses
 };
 

@@ -358,8 +358,10 @@ void ReachMap::query_exact(const RobotModel& robot, const double* pos, const dou
         target.p = Vec3(pos[3 * i], pos[3 * i + 1], pos[3 * i + 2]);
         target.R = quat_to_matrix(quat + 4 * i);
         const int k = cell_neighbours(dims, *grid_, c, nb.data());
+        // A cell the build never reached is rarely reachable: fewer tries.
+        const int budget = cells_[c] != 0 ? o.seeds : std::min(o.seeds, o.unreached_seeds);
         int tried = 0;
-        for (int j = -1; j < k && tried < o.seeds && !ok; ++j) {
+        for (int j = -1; j < k && tried < budget && !ok; ++j) {
           if (!cell_seed(j < 0 ? c : nb[j], seed.data())) continue;
           ++tried;
           ok = solve_ik(robot, target, seed.data(), j < 0 ? o.ik : neighbour_ik).success;
