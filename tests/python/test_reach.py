@@ -554,6 +554,15 @@ def test_cli_build_info_plot(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert cli_main(["reach", "plot", str(out), "-o", str(png), "--z", "5"]) == 2
     assert "outside the map" in capsys.readouterr().err
+    report = tmp_path / "evaluate.json"
+    assert cli_main(["reach", "evaluate", str(out), "--mjcf", str(ARM), "--poses", "300",
+                     "--quiet", "--json", str(report)]) == 0
+    text = capsys.readouterr().out
+    assert "300 poses" in text and all(f"  {rule} " in text for rule in reach.QUERY_MODES)
+    cells = json.loads(report.read_text())["random (uniform)"]
+    assert cells["exact"]["poses"] == 300 and cells["exact"]["accuracy"] >= cells["any"]["accuracy"]
+    assert cli_main(["reach", "evaluate", str(out), "--mjcf", str(ARM), "--poses", "0"]) == 2
+    assert "--poses must be positive" in capsys.readouterr().err
 
 
 def test_cli_errors(tmp_path, capsys):
