@@ -650,7 +650,8 @@ def evaluate(reach_map: ReachMap, model: RobotModel | None = None, *, poses: int
 def evaluate_poses(reach_map: ReachMap, pos, quat, model: RobotModel | None = None, *,
                    restarts: int = 64, seed: int = 1, progress: bool = True) -> dict:
     """:func:`confusion` of each of :data:`QUERY_MODES` against the careful IK on the given
-    site poses (n, 3), (n, 4 xyzw), and the exact rule's time per pose on one thread."""
+    site poses (n, 3), (n, 4 xyzw), with each rule's wall time per pose (one thread; for speed
+    comparisons use benchmarks/bench_reach.py, which measures CPU time side by side)."""
     if model is None:
         model = reach_map.model
     start = time.perf_counter()

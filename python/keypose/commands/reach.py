@@ -182,8 +182,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             c = r[rule]
             print(f"  {rule:<13} accuracy {100 * c['accuracy']:6.2f} %  false positives "
                   f"{c['fp']:5d}  false negatives {c['fn']:5d}  false-positive rate "
-                  f"{100 * c['false_positive_rate']:6.2f} %  recall {100 * c['recall']:6.2f} %  "
-                  f"{1e6 * c['seconds_per_pose']:7.2f} us/pose")
+                  f"{100 * c['false_positive_rate']:6.2f} %  recall {100 * c['recall']:6.2f} %")
     if args.json:
         from ..reach_mjcf import _atomic_write_text
 
