@@ -128,6 +128,23 @@ def test_eval_command_logs_caches_and_resumes(can, tmp_path, capsys):
 
 
 
+def test_filmstrip_renders_the_evaluated_episode(can, tmp_path, capsys):
+    from keypose import cli
+
+    png = tmp_path / "strip.png"
+    base = ["eval", "--task", "can", "--robot", "Panda", "--method", "dp", "--policy",
+            str(can["policies"]["dp"].path), "--max-steps", "5"]
+    assert cli.main(base + ["--filmstrip", str(png), "--quiet"]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "can Panda dp episode 0: not lifted after 5 steps" in capsys.readouterr().out
+    # The filmstrip's episode is the evaluation's: same initial state, same outcome.
+    out = tmp_path / "log.jsonl"
+    assert cli.main(base + ["--episodes", "1", "-o", str(out), "--quiet"]) == 0
+    assert json.loads(out.read_text())["steps"] == 5
+    assert cli.main(base) == 2
+    assert "needs -o/--output" in capsys.readouterr().err
+
+
 def test_experiment_table_aggregates_checkpoints(tmp_path):
     from keypose.transfer.experiment import PRESETS, Experiment
     from keypose.transfer.report import markdown, plot

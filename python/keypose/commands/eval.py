@@ -29,17 +29,31 @@ def register(subparsers) -> None:
     p.add_argument("--backend", choices=BACKENDS, default="local",
                    help="local: worker processes on this machine; ray: Ray tasks (keypose[ray])")
     p.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray instance)")
-    p.add_argument("-o", "--output", required=True, help="episode log, JSON lines (also the cache)")
+    p.add_argument("-o", "--output", default=None, help="episode log, JSON lines (also the cache)")
+    p.add_argument("--filmstrip", default=None, metavar="PNG",
+                   help="instead of evaluating: render episode --filmstrip-episode into this PNG "
+                        "(frames over time, the paper's Fig. 3)")
+    p.add_argument("--filmstrip-episode", type=int, default=0)
     p.add_argument("--summary", default=None, help="also write the summary as JSON here")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..errors import KeyposeError
     from ..transfer.evaluate import EvalSpec, evaluate
 
     spec = EvalSpec(task=args.task, robot=args.robot, method=args.method, policy=args.policy,
                     predictor=args.predictor, reach=args.reach, seed=args.seed, max_steps=args.max_steps)
+    if args.filmstrip:
+        from ..transfer.filmstrip import filmstrip
+
+        row = filmstrip(spec, args.filmstrip, episode=args.filmstrip_episode)
+        print(f"{args.task} {args.robot} {args.method} episode {args.filmstrip_episode}: {row['outcome']} "
+              f"after {row['steps']} steps; wrote {args.filmstrip}")
+        return 0
+    if not args.output:
+        raise KeyposeError("eval needs -o/--output (the episode log), or --filmstrip PNG")
     summary = evaluate(spec, args.episodes, args.output, workers=args.workers, backend=args.backend,
                        address=args.address, progress=not args.quiet)
     acc = "" if summary.get("acceptance") is None else (

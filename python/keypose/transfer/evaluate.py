@@ -54,20 +54,26 @@ class EvalSpec:
 _WORKER: dict = {}
 
 
+def make_planner(spec: EvalSpec):
+    """The planner of `spec`: its policy, predictor and map loaded (one thread each)."""
+    from ..policy import Policy
+    from ..predictor import Predictor
+    from ..reach import ReachMap
+    from .rollout import Planner
+
+    policy = Policy(spec.policy, threads=1)
+    predictor = Predictor(spec.predictor, threads=1) if spec.predictor else None
+    reach_map = ReachMap.load(spec.reach) if spec.reach and spec.method.startswith("kp+reach") else None
+    return Planner(spec.method, policy, predictor, reach_map, candidates=spec.candidates,
+                   sampler=spec.sampler, steps=spec.steps, gripper=spec.gripper)
+
+
 def _worker_state(spec: EvalSpec):
     """The environment and planner of this process for `spec`, made once."""
     if _WORKER.get("spec") != spec:
-        from ..policy import Policy
-        from ..predictor import Predictor
-        from ..reach import ReachMap
         from ..sim import env as simenv
-        from .rollout import Planner
 
-        policy = Policy(spec.policy, threads=1)
-        predictor = Predictor(spec.predictor, threads=1) if spec.predictor else None
-        reach_map = ReachMap.load(spec.reach) if spec.reach and spec.method.startswith("kp+reach") else None
-        planner = Planner(spec.method, policy, predictor, reach_map, candidates=spec.candidates,
-                          sampler=spec.sampler, steps=spec.steps, gripper=spec.gripper)
+        planner = make_planner(spec)
         _WORKER.clear()
         _WORKER.update(spec=spec, env=simenv.make_env(spec.task, spec.robot, spec.gripper), planner=planner)
     return _WORKER["env"], _WORKER["planner"]

@@ -151,9 +151,10 @@ class Planner:
 
 
 def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, episode: int,
-                max_steps: int = 400) -> EpisodeResult:
+                max_steps: int = 400, on_step=None) -> EpisodeResult:
     """One evaluation episode: reset to the episode's seed, plan every Ta steps, stop at success
-    or after `max_steps` control steps."""
+    or after `max_steps` control steps. `on_step(env, step)`, when given, is called after the
+    reset (step 0) and after every control step (e.g. to render frames)."""
     from ..sim import env as simenv
 
     env_seed = episode_seed(seed, episode)
@@ -166,6 +167,8 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
     planner.times.simulation += time.perf_counter() - t0
     start_z = top_z = obs[OBJECT_Z]
     success, step, queue = False, 0, []
+    if on_step:
+        on_step(env, 0)
     rng = np.random.default_rng([EVAL_SEED_TAG, seed, episode])
     while step < max_steps and not success:
         if not queue:
@@ -177,6 +180,8 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
         success = simenv.check_success(env)
         planner.times.simulation += time.perf_counter() - t1
         step += 1
+        if on_step:
+            on_step(env, step)
     reach = planner.method.startswith("kp+reach")
     return EpisodeResult(task, robot, planner.method, int(seed), int(episode), env_seed, bool(success), step,
                          planner.plans,

@@ -1,0 +1,54 @@
+"""Frames of one evaluation episode, side by side (the paper's Fig. 3; docs/transfer.md).
+
+The episode is the one `keypose eval` runs at the same index (same initial state, same planner
+noise), rendered offscreen while it runs: a few frames evenly spaced over the episode and its
+last frame, each titled with its control step, in one PNG.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from .evaluate import EvalSpec, make_planner
+
+
+def filmstrip(spec: EvalSpec, output, *, episode: int = 0, frames: int = 6, camera: str = "agentview",
+              size: int = 224) -> dict:
+    """Runs episode `episode` of `spec` with an offscreen camera and writes `frames` of it (the
+    last one included) to `output` (PNG); returns the episode's log line."""
+    from ..plotting import _pyplot, save_figure
+    from ..sim import env as simenv
+    from ..sim.render import configure_gl
+    from .rollout import run_episode
+
+    if frames < 2:
+        raise ValueError(f"frames must be at least 2, got {frames}")
+    configure_gl()
+    env = simenv.make_env(spec.task, spec.robot, spec.gripper, render=True, camera=camera, size=size)
+    shots: dict[int, object] = {}
+    every = max(1, spec.max_steps // (frames - 1))
+
+    def grab(env, step):
+        if step % every == 0:
+            shots[step] = env.sim.render(camera_name=camera, width=size, height=size)[::-1]
+        shots["last"] = (step, env.sim.render(camera_name=camera, width=size, height=size)[::-1]
+                         if step % every else shots[step])
+
+    try:
+        result = run_episode(env, make_planner(spec), task=spec.task, robot=spec.robot, seed=spec.seed,
+                             episode=episode, max_steps=spec.max_steps, on_step=grab).to_dict()
+    finally:
+        env.close()
+    last_step, last_image = shots.pop("last")
+    images = sorted(shots.items())[: frames - 1] + [(last_step, last_image)]
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(images), figsize=(1.9 * len(images), 2.3))
+    for ax, (step, image) in zip(axes, images):
+        ax.imshow(image)
+        ax.set_title(f"step {step}", fontsize=8)
+        ax.axis("off")
+    fig.suptitle(f"{spec.task} {spec.robot} {spec.method.upper()}, episode {episode}: {result['outcome']}",
+                 fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, Path(output), dpi=100)
+    plt.close(fig)
+    return result
