@@ -78,12 +78,17 @@ def _methods(table: dict) -> list[str]:
     return [m for m in METHODS if m in present]
 
 
+def _groups(table: dict) -> list[tuple[str, str]]:
+    """(task, robot) pairs, the source arm first."""
+    order = ("Panda", "UR5e", "Kinova3")
+    return sorted({(t, r) for t, r, _ in table}, key=lambda k: (k[0], order.index(k[1]) if k[1] in order else 9))
+
+
 def markdown(table: dict) -> str:
     """The report's tables in Markdown: success (mean +- std over checkpoints, in %), the
     filter per arm, failure modes and planning time."""
     methods = _methods(table)
-    groups = sorted({(t, r) for t, r, _ in table}, key=lambda k: (k[0], ("Panda", "UR5e", "Kinova3").index(k[1])
-                                                                   if k[1] in ("Panda", "UR5e", "Kinova3") else 9))
+    groups = _groups(table)
     lines = ["| task | robot | " + " | ".join(methods) + " | paper DP / KP / KP+Reach |",
              "|---|---|" + "---|" * (len(methods) + 1)]
     for task, robot in groups:
@@ -116,8 +121,8 @@ def plot(table: dict, path) -> Path:
 
     plt = _pyplot()
     methods = _methods(table)
-    groups = sorted({(t, r) for t, r, _ in table})
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len(groups) * max(1, len(methods)) / 2), 3.6))
+    groups = _groups(table)
+    fig, ax = plt.subplots(figsize=(min(10.0, max(6.0, 1.5 * len(groups))), 3.4))
     width = 0.8 / max(1, len(methods))
     for j, m in enumerate(methods):
         x = np.arange(len(groups)) + (j - (len(methods) - 1) / 2) * width
