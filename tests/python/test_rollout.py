@@ -128,6 +128,24 @@ def test_eval_command_logs_caches_and_resumes(can, tmp_path, capsys):
 
 
 
+def test_event_poses_are_the_site_poses_at_the_ground_truth_events(can):
+    import h5py
+
+    pos, quat = reach.event_poses(can["data"])
+    with h5py.File(can["data"], "r") as f:
+        expected_p, expected_q = [], []
+        for name in sorted(f["data"], key=lambda n: int(n.split("_")[1])):
+            demo = f["data"][name]
+            frames = sorted({int(t) for k, v in demo.attrs.items() if k.startswith("gt_") for t in np.atleast_1d(v)})
+            expected_p.append(demo["obs/robot0_eef_pos"][()][frames])
+            expected_q.append(demo["obs/robot0_eef_quat_site"][()][frames])
+    np.testing.assert_array_equal(pos, np.concatenate(expected_p))
+    np.testing.assert_array_equal(quat, np.concatenate(expected_q))
+    assert len(pos) >= 8  # grasp, detach, release, land of two demos
+    # The Panda's own keyposes: the exact rule calls (nearly) all of them reachable.
+    assert can["map"].query(pos, quat)[0].mean() >= 0.75
+
+
 def test_filmstrip_renders_the_evaluated_episode(can, tmp_path, capsys):
     from keypose import cli
 
