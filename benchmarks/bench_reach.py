@@ -118,14 +118,7 @@ def cmd_accuracy(args) -> dict:
                            orientations=orientations, restarts=args.restarts,
                            progress=not args.quiet)
         reports.append(r)
-        print(f"{r['robot']:8s} {r['task']:7s} {orientations:8s} share "
-              f"{100 * r['any']['reachable_share']:.1f} %  ground truth "
-              f"{r['ground_truth_seconds']:.0f} s")
-        for name in reach.QUERY_MODES:
-            c = r[name]
-            print(f"   {name:13s} acc {100 * c['accuracy']:.2f}  prec {100 * c['precision']:.2f}"
-                  f"  rec {100 * c['recall']:.2f}  fpr {100 * c['false_positive_rate']:.2f}",
-                  flush=True)
+        print(reach.evaluation_text(f"random ({orientations})", r), flush=True)
     return {"accuracy": reports}
 
 
@@ -133,22 +126,14 @@ def cmd_demos(args) -> dict:
     import h5py
 
     m = reach.load(args.map)
-    key_pos, key_quat, all_pos, all_quat = [], [], [], []
+    all_pos, all_quat = [], []
     with h5py.File(args.demos, "r") as f:
         for name in f["data"]:
-            demo = f["data"][name]
-            pos = demo["obs/robot0_eef_pos"][()]
-            quat = demo["obs/robot0_eef_quat_site"][()]
-            all_pos.append(pos)
-            all_quat.append(quat)
-            frames = sorted({int(t) for k, v in demo.attrs.items() if k.startswith("gt_")
-                             for t in np.atleast_1d(v)})
-            frames = [t for t in frames if 0 <= t < len(pos)]
-            key_pos.append(pos[frames])
-            key_quat.append(quat[frames])
+            all_pos.append(f["data"][name]["obs/robot0_eef_pos"][()])
+            all_quat.append(f["data"][name]["obs/robot0_eef_quat_site"][()])
     out = {}
-    for label, p, q in (("keyposes", key_pos, key_quat), ("all frames", all_pos, all_quat)):
-        p, q = np.concatenate(p), np.concatenate(q)
+    for label, (p, q) in (("keyposes", reach.event_poses(args.demos)),
+                          ("all frames", (np.concatenate(all_pos), np.concatenate(all_quat)))):
         lo, hi = m.bounds
         inside = np.all((p >= lo) & (p < hi), axis=1)
         row = {"poses": int(len(p)), "inside_map": int(inside.sum())}

@@ -33,7 +33,7 @@ from .reach_mjcf import (COMPOSER_VERSION, ROBOTS, TASK_ENVS, ReachError, ReachM
 __all__ = [
     "ROBOTS", "TASKS", "ReachError", "ReachModelError", "ReachMapError", "PoseError",
     "RobotModel", "ReachMap", "build", "load", "model_path", "robot_model", "sample_poses",
-    "evaluate", "evaluate_poses", "event_poses", "perturb_poses", "plot",
+    "evaluate", "evaluate_poses", "evaluation_text", "event_poses", "perturb_poses", "plot",
 ]
 
 #: Tasks with a robosuite arena to place the robot in.
@@ -671,7 +671,21 @@ def evaluate_poses(reach_map: ReachMap, pos, quat, model: RobotModel | None = No
     return report
 
 
-def event_poses(demos, *, robot_frames: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def evaluation_text(name: str, report: dict) -> str:
+    """An :func:`evaluate_poses` report as text: the pose set, the ground truth, and a line per
+    rule of :data:`QUERY_MODES`."""
+    lines = [f"{report['robot']} / {report['task']}, {name}: {report['exact']['poses']} poses, ground "
+             f"truth from {report['restarts']}-restart IK in {report['ground_truth_seconds']:.1f} s; "
+             f"reachable share {100 * report['exact']['reachable_share']:.1f} %"]
+    for rule in QUERY_MODES:
+        c = report[rule]
+        lines.append(f"  {rule:<13} accuracy {100 * c['accuracy']:6.2f} %  false positives "
+                     f"{c['fp']:5d}  false negatives {c['fn']:5d}  false-positive rate "
+                     f"{100 * c['false_positive_rate']:6.2f} %  recall {100 * c['recall']:6.2f} %")
+    return "\n".join(lines)
+
+
+def event_poses(demos) -> tuple[np.ndarray, np.ndarray]:
     """Site poses (robot0_eef_pos, robot0_eef_quat_site) at the ground-truth event frames
     (the ``gt_*`` attributes that scripted demos record) of every demo of a robomimic file."""
     from .robomimic import RobomimicDataset

@@ -160,8 +160,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
 
   // Phase 2: IK towards the centres of unreached cells next to cells reached in the last round.
   std::vector<std::int64_t> nb_buffer;
-  std::size_t max_nb = 6;
-  for (int b = 0; b < g.bins; ++b) max_nb = std::max(max_nb, 6 + og.neighbours(b).size());
+  const std::size_t max_nb = max_cell_neighbours(og);
   int rounds_done = 0;
   for (int round = 1; round <= o.ik_rounds && round < 250; ++round) {
     const std::uint8_t previous = static_cast<std::uint8_t>(round);

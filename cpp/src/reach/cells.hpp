@@ -3,6 +3,8 @@
 #pragma once
 #include "keypose/reach.hpp"
 
+#include <algorithm>
+
 namespace keypose::reach {
 
 //! Neighbours of a cell: the six face-adjacent voxels with the same bin, then the orientation
@@ -22,6 +24,13 @@ inline int cell_neighbours(const std::int64_t* dims, const OrientationGrid& og, 
   }
   for (int b : og.neighbours(bin)) out[n++] = voxel * bins + b;
   return n;
+}
+
+//! The most neighbours cell_neighbours writes for any cell of a grid: the size its output needs.
+inline std::size_t max_cell_neighbours(const OrientationGrid& og) {
+  std::size_t most = 0;
+  for (int b = 0; b < og.count(); ++b) most = std::max(most, og.neighbours(b).size());
+  return 6 + most;
 }
 
 }  // namespace keypose::reach

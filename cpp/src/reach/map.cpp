@@ -336,12 +336,10 @@ void ReachMap::query_exact(const RobotModel& robot, const double* pos, const dou
                      robot.info().robot + " with " + std::to_string(robot.dof()) + ")");
   }
   if (o.seeds < 1) throw ReachError("exact query: seeds must be at least 1");
+  // Checked here: cell_of below must not throw inside the parallel region.
   for (std::size_t i = 0; i < n; ++i) check_pose(pos + 3 * i, quat + 4 * i, i);
-  std::vector<float> cell_score(n);
-  query(pos, quat, n, nullptr, cell_score.data());
   const std::int64_t dims[3] = {header_.dims[0], header_.dims[1], header_.dims[2]};
-  std::size_t max_nb = 6;
-  for (int b = 0; b < grid_->count(); ++b) max_nb = std::max(max_nb, 6 + grid_->neighbours(b).size());
+  const std::size_t max_nb = max_cell_neighbours(*grid_);
   const int dof = robot.dof();
   IkOptions neighbour_ik = o.ik;
   neighbour_ik.stall_ratio = o.neighbour_stall_ratio;
@@ -368,7 +366,7 @@ void ReachMap::query_exact(const RobotModel& robot, const double* pos, const dou
         }
       }
       if (reachable) reachable[i] = ok;
-      if (score) score[i] = cell_score[i];
+      if (score) score[i] = c >= 0 ? (cells_[c] & kScoreMask) * (1.0f / kScoreMax) : 0.0f;
     }
   }
 }

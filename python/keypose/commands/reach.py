@@ -175,14 +175,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             reach_map, model, poses=args.poses, seed=args.seed, orientations=args.orientations,
             restarts=args.restarts, progress=not args.quiet)}
     for name, r in report.items():
-        print(f"{r['robot']} / {r['task']}, {name}: {r['exact']['poses']} poses, ground truth "
-              f"from {args.restarts}-restart IK in {r['ground_truth_seconds']:.1f} s; reachable "
-              f"share {100 * r['exact']['reachable_share']:.1f} %")
-        for rule in reach.QUERY_MODES:
-            c = r[rule]
-            print(f"  {rule:<13} accuracy {100 * c['accuracy']:6.2f} %  false positives "
-                  f"{c['fp']:5d}  false negatives {c['fn']:5d}  false-positive rate "
-                  f"{100 * c['false_positive_rate']:6.2f} %  recall {100 * c['recall']:6.2f} %")
+        print(reach.evaluation_text(name, r))
     if args.json:
         from ..reach_mjcf import _atomic_write_text
 

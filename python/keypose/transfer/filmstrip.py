@@ -27,19 +27,21 @@ def filmstrip(spec: EvalSpec, output, *, episode: int = 0, frames: int = 6, came
     shots: dict[int, object] = {}
     every = max(1, spec.max_steps // (frames - 1))
 
+    def render():
+        return env.sim.render(camera_name=camera, width=size, height=size)[::-1]
+
     def grab(env, step):
         if step % every == 0:
-            shots[step] = env.sim.render(camera_name=camera, width=size, height=size)[::-1]
-        shots["last"] = (step, env.sim.render(camera_name=camera, width=size, height=size)[::-1]
-                         if step % every else shots[step])
+            shots[step] = render()
 
     try:
         result = run_episode(env, make_planner(spec), task=spec.task, robot=spec.robot, seed=spec.seed,
                              episode=episode, max_steps=spec.max_steps, on_step=grab).to_dict()
+        last = result["steps"]
+        last_image = shots[last] if last in shots else render()  # the scene as the episode ended
     finally:
         env.close()
-    last_step, last_image = shots.pop("last")
-    images = sorted(shots.items())[: frames - 1] + [(last_step, last_image)]
+    images = [(t, shots[t]) for t in sorted(shots) if t != last][: frames - 1] + [(last, last_image)]
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(images), figsize=(1.9 * len(images), 2.3))
     for ax, (step, image) in zip(axes, images):
