@@ -30,6 +30,7 @@ add_library(keypose_core STATIC
   cpp/src/segment.cpp
   cpp/src/gripper.cpp
   cpp/src/events.cpp
+  cpp/src/authors.cpp
   cpp/src/keypose.cpp
   cpp/src/label.cpp
   cpp/src/align.cpp

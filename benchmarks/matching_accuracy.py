@@ -7,14 +7,14 @@ A demo counts as labelled correctly when it is not flagged and its grasp and rel
 ``--tolerance`` frames (default 3) of the ground truth: the first ``gt_grasp`` and the last
 ``gt_release`` attribute of the demo (scripted simulator demos, ``keypose demos``; synthetic
 demos, ``keypose.synthetic``): the frames in which the gripper command switched. The default
-command snap labels those frames; the authors' labeller marks the first finger motion, one or
-more frames later.
+command snap labels those frames; the authors' labeller marks the last frame before the fingers
+move, the same frame when the fingers follow the command one frame late.
 
 Workflows: the task's shipped workflow, and with ``--reference FILE:DEMO`` the workflow a perfect
 VLM would read off that demo (its ground-truth frames), which is how the paper's pipeline runs:
-one demo analysed, the workflow applied to all. Modes: the authors' labeller in full
-(``AUTHORS_REFERENCE``: ordinal matching, no command snap, their detach rule), aligned (the
-default) and aligned with cues switched off (ablations). Prints a Markdown table.
+one demo analysed, the workflow applied to all. Modes: the authors' labeller exactly
+(``AUTHORS_REFERENCE``), aligned (the default) and aligned with cues switched off (ablations).
+Prints a Markdown table.
 """
 from __future__ import annotations
 

@@ -55,6 +55,15 @@ class ConfigReader {
 keypose::LabelConfig label_config_from_dict(const py::dict& config) {
   keypose::LabelConfig c;
   ConfigReader r(config);
+  std::string rules;
+  r.read("rules", rules);
+  if (rules == "keypose") {
+    c.rules = keypose::Rules::Keypose;
+  } else if (rules == "authors") {
+    c.rules = keypose::Rules::Authors;
+  } else {
+    throw py::value_error("label config: rules must be 'keypose' or 'authors', got '" + rules + "'");
+  }
   keypose::SegmentConfig& s = c.segment;
   r.read("window", s.window);
   r.read("polyorder", s.polyorder);
@@ -134,7 +143,7 @@ const std::vector<std::string>& motion_array_names() {
   static const std::vector<std::string> names = {
       "smoothed", "velocity", "averaged_velocity", "axis_labels", "boundaries", "segments",
       "segment_signatures", "phases", "phase_signatures", "timeline", "timeline_signatures",
-      "timeline_phase", "moving", "onset_speed"};
+      "timeline_phase", "timeline_speed", "moving", "onset_speed"};
   return names;
 }
 
@@ -151,6 +160,7 @@ py::object motion_array(const keypose::MotionTimeline& motion, const std::string
   if (name == "timeline") return intervals_to_numpy(motion.timeline)[0];
   if (name == "timeline_signatures") return intervals_to_numpy(motion.timeline)[1];
   if (name == "timeline_phase") return vector_to_numpy<std::int64_t>(motion.timeline_phase);
+  if (name == "timeline_speed") return vector_to_numpy<double>(motion.timeline_speed);
   if (name == "moving") return vector_to_numpy<bool>(motion.moving);
   if (name == "onset_speed") return vector_to_numpy<double>(motion.onset_speed);
   throw py::key_error("no motion array '" + name + "'");

@@ -44,12 +44,15 @@ keypose::DemoInput demo_from_dict(const py::dict& demo, const std::string& where
 
 const std::vector<std::string>& keypose_array_names() {
   static const std::vector<std::string> names = {
-      "keyposes", "keypose_quat", "keypose_joint_pos", "stage", "prev_keypose", "next_keypose"};
+      "keyposes", "keypose_events", "keypose_quat", "keypose_joint_pos", "stage", "prev_keypose",
+      "next_keypose"};
   return names;
 }
 
-py::object keypose_array(const keypose::Keyposes& k, const std::string& name) {
+py::object keypose_array(const keypose::DemoLabels& labels, const std::string& name) {
+  const keypose::Keyposes& k = labels.keyposes;
   if (name == "keyposes") return to_numpy(k.poses);
+  if (name == "keypose_events") return vector_to_numpy<std::int64_t>(labels.keypose_events);
   if (name == "keypose_quat") return to_numpy(k.quats);
   if (name == "keypose_joint_pos") return to_numpy(k.joint_pos);
   if (name == "stage") return vector_to_numpy<std::int64_t>(k.stage);
@@ -98,7 +101,7 @@ py::object demo_array(const keypose::DemoLabels& labels, const std::string& name
   if (contains(motion_array_names(), name)) return motion_array(labels.motion, name);
   if (contains(gripper_array_names(), name)) return gripper_array(labels.gripper, name);
   if (contains(event_array_names(), name)) return event_array(labels.events, name);
-  if (contains(keypose_array_names(), name)) return keypose_array(labels.keyposes, name);
+  if (contains(keypose_array_names(), name)) return keypose_array(labels, name);
   throw py::key_error("no array '" + name + "'");
 }
 
@@ -131,7 +134,7 @@ void register_label(py::module_& m) {
   m.def(
       "label_demos",
       [](const py::list& demos,
-         const std::optional<std::vector<std::tuple<int, int, int>>>& workflow_events,
+         const std::optional<std::vector<std::tuple<int, int, int, bool>>>& workflow_events,
          int reference_length, const py::dict& config, int threads) {
         const keypose::LabelConfig c = label_config_from_dict(config);
         std::vector<keypose::DemoInput> inputs;
@@ -146,11 +149,12 @@ void register_label(py::module_& m) {
         if (workflow_events) {
           workflow.emplace();
           workflow->reference_length = reference_length;
-          for (const auto& [type, subtask, frame] : *workflow_events) {
+          for (const auto& [type, subtask, frame, authors_keypose] : *workflow_events) {
             if (type < 0 || type > 4) {
               throw py::value_error("workflow: primitive code " + std::to_string(type) + " is not 0..4");
             }
-            workflow->events.push_back({static_cast<keypose::Primitive>(type), subtask, frame});
+            workflow->events.push_back(
+                {static_cast<keypose::Primitive>(type), subtask, frame, authors_keypose});
           }
         }
         std::vector<std::shared_ptr<keypose::DemoLabels>> out;
@@ -168,6 +172,6 @@ void register_label(py::module_& m) {
       py::arg("demos"), py::arg("workflow"), py::arg("reference_length"), py::arg("config"),
       py::arg("threads") = 0,
       "Labels every demo (a list of dicts of arrays), in parallel over demos; returns one "
-      "LabelledDemo per demo. workflow: a list of (primitive code, subtask, frame) or None for "
-      "auto mode.");
+      "LabelledDemo per demo. workflow: a list of (primitive code, subtask, frame, authors "
+      "keypose) or None for auto mode.");
 }

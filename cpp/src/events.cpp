@@ -48,10 +48,6 @@ int lift_onset(const MotionTimeline& motion, int from, int limit, const EventCon
   return kNone;
 }
 
-bool is_moving(const MotionInterval& interval) {
-  return interval.signature[0] != 0 || interval.signature[1] != 0 || interval.signature[2] != 0;
-}
-
 }  // namespace
 
 std::string event_label(const Workflow& workflow, std::size_t index) {
@@ -181,7 +177,7 @@ std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline
       const int r = events[release].frame;
       int holder = 0;
       while (motion.timeline[holder].end <= r) ++holder;
-      while (holder >= 0 && !is_moving(motion.timeline[holder])) --holder;
+      while (holder >= 0 && is_stable(motion.timeline[holder].signature)) --holder;
       if (holder < 0) {
         fail(i, "no moving phase before the release at frame " + std::to_string(r));
         continue;

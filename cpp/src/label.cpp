@@ -1,5 +1,7 @@
 #include "keypose/label.hpp"
 
+#include "keypose/authors.hpp"
+
 #include <omp.h>
 
 #include <cmath>
@@ -64,33 +66,41 @@ DemoLabels label_demo(const DemoInput& demo, const Workflow* workflow, const Lab
     out.problems.push_back(problem);
     return out;
   }
-  out.motion = segment_motion(demo.eef_pos, config.segment);
-
-  const Eigen::Index n = demo.eef_pos.rows();
-  // The speed the correction rule reads is the 3-D norm of the labelling velocity.
-  std::vector<double> speed(n);
-  for (Eigen::Index t = 0; t < n; ++t) speed[t] = out.motion.velocity.row(t).norm();
-  out.gripper = gripper_timeline(demo.gripper_qpos, demo.gripper_command, speed, config.gripper);
-
-  if (workflow != nullptr && config.matching == Matching::Aligned) {
-    const GripperAssignment assignment = align_gripper_events(
-        *workflow, out.gripper, static_cast<int>(n), config.align, out.problems);
-    out.notes = assignment.notes;
-    out.events = resolve_events(*workflow, out.motion, out.gripper, assignment.interval_of,
-                                config.events, out.problems);
-  } else if (workflow != nullptr) {
-    out.events = match_events(*workflow, out.motion, out.gripper, config.events, out.problems);
+  const int n = static_cast<int>(demo.eef_pos.rows());
+  if (config.rules == Rules::Authors) {
+    out.motion = authors::segment_motion(demo.eef_pos, config.segment);
+    out.gripper = authors::gripper_timeline(demo.gripper_qpos, demo.gripper_command, out.motion,
+                                            config.gripper);
+    out.events = authors::correct_events(workflow, out.motion, out.gripper, n, out.problems);
+    out.keypose_events = authors::keypose_events(workflow, out.events, n);
   } else {
-    out.events = gripper_events(out.gripper);
+    out.motion = segment_motion(demo.eef_pos, config.segment);
+    // The speed the correction rule reads is the 3-D norm of the labelling velocity.
+    std::vector<double> speed(n);
+    for (int t = 0; t < n; ++t) speed[t] = out.motion.velocity.row(t).norm();
+    out.gripper = gripper_timeline(demo.gripper_qpos, demo.gripper_command, speed, config.gripper);
+    if (workflow != nullptr && config.matching == Matching::Aligned) {
+      const GripperAssignment assignment =
+          align_gripper_events(*workflow, out.gripper, n, config.align, out.problems);
+      out.notes = assignment.notes;
+      out.events = resolve_events(*workflow, out.motion, out.gripper, assignment.interval_of,
+                                  config.events, out.problems);
+    } else if (workflow != nullptr) {
+      out.events = match_events(*workflow, out.motion, out.gripper, config.events, out.problems);
+    } else {
+      out.events = gripper_events(out.gripper);
+    }
+    // One keypose per event, so keypose k is the pose at event k.
+    for (std::size_t i = 0; i < out.events.size(); ++i) {
+      out.keypose_events.push_back(static_cast<int>(i));
+    }
   }
   if (out.gripper.intervals.empty()) {
     out.problems.push_back(std::string("gripper never opens or closes (constant, ") +
                            (out.gripper.final_closed ? "closed" : "open") + ")");
   }
-
-  // One keypose per event, so keypose k is the pose at event k.
   std::vector<int> frames;
-  for (const Event& e : out.events) frames.push_back(e.frame);
+  for (int i : out.keypose_events) frames.push_back(out.events[i].frame);
   out.keyposes = extract_keyposes(frames, demo.eef_pos, demo.eef_quat, demo.gripper_qpos,
                                   demo.joint_pos);
   out.labelled = true;

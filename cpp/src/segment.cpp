@@ -204,6 +204,8 @@ namespace {
 // Working ranges below this (m) count as zero in the subtle-motion layer.
 constexpr double kMinWorkingRange = 1e-9;
 
+}  // namespace
+
 bool is_stable(const Signature& s) { return s[0] == 0 && s[1] == 0 && s[2] == 0; }
 
 bool reverses(const Signature& a, const Signature& b) {
@@ -212,8 +214,6 @@ bool reverses(const Signature& a, const Signature& b) {
   }
   return false;
 }
-
-}  // namespace
 
 std::vector<MotionInterval> combine_phases(const std::vector<MotionInterval>& segments) {
   std::vector<MotionInterval> phases;
@@ -312,8 +312,22 @@ MotionTimeline segment_motion(const Trajectory3& positions, const SegmentConfig&
     if (is_stable(interval.signature)) continue;
     std::fill(m.moving.begin() + interval.start, m.moving.begin() + interval.end, 1);
   }
+  m.timeline_speed = interval_speeds(positions, m.timeline, config.velocity_interval);
   m.onset_speed = onset_speed(positions, config);
   return m;
+}
+
+std::vector<double> interval_speeds(const Trajectory3& positions,
+                                    const std::vector<MotionInterval>& intervals, double interval) {
+  std::vector<double> speeds;
+  speeds.reserve(intervals.size());
+  for (const MotionInterval& iv : intervals) {
+    const int length = iv.end - iv.start;
+    speeds.push_back(length > 1 ? (positions.row(iv.end - 1) - positions.row(iv.start)).norm() /
+                                      (length * interval)
+                                : 0.0);
+  }
+  return speeds;
 }
 
 std::vector<double> onset_speed(const Trajectory3& positions, const SegmentConfig& config) {

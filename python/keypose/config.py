@@ -11,6 +11,9 @@ from .errors import ConfigError
 DEMO_DT = 0.05
 #: Values of ``LabelConfig.matching``: the authors' ordinal matching and the time-aware alignment.
 MATCHING_MODES = ("ordinal", "aligned")
+#: Values of ``LabelConfig.rules``: the project's labelling rules, or the authors' labeller
+#: reproduced exactly (docs/labelling.md, "Reference mode").
+RULES = ("keypose", "authors")
 #: The interval the authors' labeller divides position differences by, seconds. The published
 #: thresholds were tuned on velocities 1.25 times the true ones, so the presets keep it.
 AUTHORS_VELOCITY_INTERVAL = 0.04
@@ -24,6 +27,9 @@ class LabelConfig:
     fields with :meth:`replace`.
     """
 
+    # "authors" reproduces the authors' labeller exactly; matching, the align_* fields,
+    # snap_to_command, detach_at_onset, onset_speed and onset_window then do not apply.
+    rules: str = "keypose"
     # Motion segmentation.
     window: int = 41
     polyorder: int = 2
@@ -101,6 +107,8 @@ class LabelConfig:
         for name in ("subtle_range_fraction", "change_threshold", "moving_speed", "onset_speed",
                      "closed_width", "idle_reversal_max", "large_short_min_travel"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
+        need(self.rules in RULES,
+             f"rules must be one of {', '.join(RULES)}, got {self.rules!r}")
         need(self.matching in MATCHING_MODES,
              f"matching must be one of {', '.join(MATCHING_MODES)}, got {self.matching!r}")
         need(self.align_time_constant > 0,
@@ -145,10 +153,9 @@ _TASK_PARAMETERS = {
 REAL_ROBOT_GRIPPER = {"merge_hiccups": True, "merge_idle_gaps": True, "keep_large_short": True,
                       "mask_setpoint_frames": True}
 
-#: Overrides that reproduce the authors' labeller exactly: ordinal matching, gripper intervals
-#: that start at the first finger motion and their detach rule, e.g.
-#: ``preset("can", **AUTHORS_REFERENCE)``.
-AUTHORS_REFERENCE = {"matching": "ordinal", "snap_to_command": False, "detach_at_onset": False}
+#: Overrides that reproduce the authors' labeller (CQU-finnalweapon/Keyframe_detection) exactly,
+#: demo for demo, e.g. ``preset("can", **AUTHORS_REFERENCE)``.
+AUTHORS_REFERENCE = {"rules": "authors"}
 
 #: Names accepted by :func:`preset`.
 PRESETS = tuple(_TASK_PARAMETERS) + ("custom",)

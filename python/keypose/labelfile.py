@@ -23,8 +23,9 @@ FORMAT_VERSION = 1
 
 #: Per-demo arrays stored in the file (when the demo was labelled).
 STORED_ARRAYS = (
-    "keyposes", "keypose_quat", "keypose_joint_pos", "stage", "prev_keypose", "next_keypose",
-    "phases", "phase_signatures", "timeline", "timeline_signatures", "timeline_phase",
+    "keyposes", "keypose_events", "keypose_quat", "keypose_joint_pos", "stage", "prev_keypose",
+    "next_keypose", "phases", "phase_signatures", "timeline", "timeline_signatures",
+    "timeline_phase", "timeline_speed",
     "boundaries", "gripper_intervals", "gripper_kinds", "gripper_sentinel",
 )
 
@@ -132,5 +133,8 @@ def read_labels(path: str | Path) -> dict:
             for key in STORED_ARRAYS:
                 if key in g:
                     demo[key] = g[key][()]
+            if "keyposes" in demo and "keypose_events" not in demo:
+                # Older writers made a keypose of every event.
+                demo["keypose_events"] = np.arange(len(demo["keyposes"]), dtype=np.int64)
             out["demos"][name] = demo
         return out

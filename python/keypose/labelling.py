@@ -123,14 +123,22 @@ class LabelResult:
         return "\n".join(lines)
 
 
-def _resolve_workflow(workflow: Workflow | str | Path | None, task: str) -> Workflow | None:
-    if isinstance(workflow, Workflow):
-        return workflow
+def _resolve_workflow(workflow: Workflow | str | Path | None, task: str,
+                      config: LabelConfig) -> Workflow | None:
+    """The workflow to label with: the authors' rules read its events in frame order, the
+    project's refuse events out of order."""
+    where = "workflow"
     if workflow is None:
-        return shipped_workflow(task)
-    if str(workflow) == "auto":
+        workflow = shipped_workflow(task)
+    elif str(workflow) == "auto":
         return None
-    return Workflow.load(workflow)
+    elif not isinstance(workflow, Workflow):
+        where = str(workflow)
+        workflow = Workflow.load(workflow, ordered=False)
+    if config.rules == "authors":
+        return workflow.sorted_by_frame()
+    workflow.check_order(where)
+    return workflow
 
 
 def _progress(total: int, enabled: bool, description: str):
@@ -151,7 +159,7 @@ def label_arrays(demos: Sequence[dict], *, names: Sequence[str] | None = None,
     None for the task's shipped workflow. ``config`` defaults to the task's preset.
     """
     config = config or preset(task)
-    resolved = _resolve_workflow(workflow, task)
+    resolved = _resolve_workflow(workflow, task, config)
     names = list(names) if names is not None else [f"demo_{i}" for i in range(len(demos))]
     if len(names) != len(demos):
         raise KeyposeError(f"{len(names)} names for {len(demos)} demos")

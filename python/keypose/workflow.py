@@ -25,8 +25,13 @@ from .errors import WorkflowError
 
 #: Primitive names in the order of their codes in the C++ core.
 PRIMITIVES = ("grasp", "release", "detach", "interact", "land")
-#: Names the authors' prompts also produce, mapped to the primitive they mean.
-ALIASES = {"attach_hang": "interact", "attach_drop": "land"}
+#: Names the authors' prompts and labeller also use, mapped to the primitive they mean.
+ALIASES = {"attach_hang": "interact", "attach_approach": "interact", "attach": "interact",
+           "attach_drop": "land"}
+#: Top-level keys besides the subtasks: ours, and the authors' VLM step's (``{"target_fps"}``).
+_INFO_KEYS = ("meta", "args")
+#: The primitive names whose events the authors' labeller turns into keyposes.
+AUTHORS_KEYPOSE_NAMES = ("grasp", "release", "attach_hang")
 #: Phases of a subtask, in time order.
 PHASES = ("targeting", "interaction", "result")
 
@@ -42,10 +47,16 @@ class WorkflowEvent:
     phase: str
     edge: tuple[str, str]
     frame: int  # trajectory frame on the reference demo
+    name: str = ""  # the primitive as written (an alias such as "attach_hang"); "": primitive
 
     @property
     def code(self) -> int:
         return PRIMITIVES.index(self.primitive)
+
+    @property
+    def authors_keypose(self) -> bool:
+        """Whether the authors' labeller makes a keypose of it (grasp, release, attach_hang)."""
+        return (self.name or self.primitive) in AUTHORS_KEYPOSE_NAMES
 
 
 @dataclass
@@ -66,16 +77,31 @@ class Workflow:
     def subtask_count(self) -> int:
         return max(e.subtask for e in self.events) + 1
 
-    def core_events(self) -> list[tuple[int, int, int]]:
-        """(primitive code, subtask, frame) triples, as the C++ core takes them."""
-        return [(e.code, e.subtask, e.frame) for e in self.events]
+    def core_events(self) -> list[tuple[int, int, int, bool]]:
+        """(primitive code, subtask, frame, authors keypose) per event, as the C++ core takes
+        them."""
+        return [(e.code, e.subtask, e.frame, e.authors_keypose) for e in self.events]
 
     def to_json(self) -> str:
         return json.dumps(self.document, indent=2, sort_keys=False)
 
+    def check_order(self, where: str = "workflow") -> None:
+        """A WorkflowError when an event's frame is before the previous event's."""
+        _check_order(self.events, where)
+
+    def sorted_by_frame(self) -> "Workflow":
+        """The events in frame order (ties keep their order), as the authors' labeller reads
+        them."""
+        events = sorted(self.events, key=lambda e: e.frame)
+        return Workflow(events=events, reference_length=self.reference_length, task=self.task,
+                        document=self.document)
+
     @classmethod
-    def from_document(cls, document: object, *, where: str = "workflow") -> "Workflow":
-        """Validates and parses the paper's JSON object; errors name the offending entry."""
+    def from_document(cls, document: object, *, where: str = "workflow",
+                      ordered: bool = True) -> "Workflow":
+        """Validates and parses the paper's JSON object; errors name the offending entry.
+        ``ordered=False`` accepts events out of frame order (the authors' labeller sorts
+        them)."""
         if not isinstance(document, dict):
             raise WorkflowError(f"{where}: expected a JSON object of subtasks, "
                                 f"got {type(document).__name__}")
@@ -88,12 +114,12 @@ class Workflow:
                                 f"integer, got {reference_length!r}")
         subtasks = []
         for key, body in document.items():
-            if key == "meta":
+            if key in _INFO_KEYS:
                 continue
             match = _SUBTASK_KEY.match(key)
             if not match:
                 raise WorkflowError(f"{where}: unknown key {key!r}; expected 'subtask1', "
-                                    f"'subtask2', ... and optionally 'meta'")
+                                    f"'subtask2', ... and optionally 'meta' or 'args'")
             subtasks.append((int(match.group(1)), key, body))
         if not subtasks:
             raise WorkflowError(f"{where}: no subtasks")
@@ -105,13 +131,15 @@ class Workflow:
         events = []
         for index, (_, key, body) in enumerate(subtasks):
             events.extend(_parse_subtask(body, index, f"{where}.{key}", reference_length))
-        _check_order(events, where)
+        if ordered:
+            _check_order(events, where)
         return cls(events=events, reference_length=reference_length,
                    task=meta.get("task"), document=document)
 
     @classmethod
-    def load(cls, path: str | Path) -> "Workflow":
-        return cls.from_document(read_json_file(path, "workflow file"), where=str(path))
+    def load(cls, path: str | Path, *, ordered: bool = True) -> "Workflow":
+        return cls.from_document(read_json_file(path, "workflow file"), where=str(path),
+                                 ordered=ordered)
 
 
 def read_json_file(path: str | Path, what: str) -> object:
@@ -174,8 +202,9 @@ def _parse_connection(connection: object, subtask: int, phase: str, where: str,
     if reference_length and frame >= reference_length:
         raise WorkflowError(f"{where}: frame {frame} is outside the reference demo "
                             f"({reference_length} frames)")
-    return WorkflowEvent(primitive=name, subtask=subtask, phase=phase,
-                         edge=(edge[0], edge[1]), frame=frame)
+    written = primitive.lower()
+    return WorkflowEvent(primitive=name, subtask=subtask, phase=phase, edge=(edge[0], edge[1]),
+                         frame=frame, name=written if written != name else "")
 
 
 def _check_order(events: list[WorkflowEvent], where: str) -> None:

@@ -61,17 +61,14 @@ def test_label_finds_the_ground_truth_grasp_and_release(dataset):
             assert frames["release"] == int(truth["gt_release"][0]), demo.name
             closes, opens = command_switches(group["actions"][()])
             assert frames["grasp"] in closes and frames["release"] in opens, demo.name
-            # The authors' labeller starts both at the first finger motion, a frame later.
+            # The authors' labeller puts both on the last frame before the fingers move, which
+            # on these demos is the frame the command switched; a missed grasp (closing on
+            # nothing, reopened at once with the arm still) is dropped by its correction rule.
             reference_frames = {e.primitive: e.frame for e in reference.events if e.matched}
+            assert reference_frames["grasp"] == frames["grasp"], demo.name
+            assert reference_frames["release"] == frames["release"], demo.name
             if len(truth["gt_missed_grasp"]):
-                # Ordinal matching (the authors' mode) takes the missed grasp and its opening:
-                # the paper's stated limitation with re-grasps.
-                assert reference_frames["grasp"] == int(truth["gt_missed_grasp"][0]) + 1
-                assert reference_frames["release"] < frames["grasp"], demo.name
                 assert demo.ok and any("closed on nothing" in n for n in demo.notes)
-            else:
-                assert reference_frames["grasp"] == frames["grasp"] + 1, demo.name
-                assert reference_frames["release"] == frames["release"] + 1, demo.name
 
 
 def test_label_file_round_trip_and_input_untouched(dataset, tmp_path):
@@ -116,10 +113,15 @@ def test_cli_label_prints_summary_and_writes_file(dataset, tmp_path, capsys):
     assert keypose.read_labels(out)["config"]["window"] == 51
 
 
-def test_cli_reference_mode_uses_ordinal_matching(dataset, tmp_path, capsys):
+def test_cli_reference_mode_uses_the_authors_rules(dataset, tmp_path, capsys):
     out = tmp_path / "reference.hdf5"
     assert cli.main(["label", str(dataset), "--reference", "-o", str(out), "--quiet"]) == 0
-    assert keypose.read_labels(out)["config"]["matching"] == "ordinal"
+    stored = keypose.read_labels(out)
+    assert stored["config"]["rules"] == "authors"
+    # Only grasps and releases are keyposes in the authors' labeller; the file says which.
+    demo = next(iter(stored["demos"].values()))
+    kinds = [demo["events"][i]["primitive"] for i in demo["keypose_events"]]
+    assert kinds == ["grasp", "release"]
 
 
 def test_cli_auto_mode(dataset, tmp_path, capsys):
@@ -264,7 +266,7 @@ def test_workflow_aliases_and_order():
                                         [["hook", "rack"], "attach_hang", 5]]},
         "result": {"connections": [[["hook", "rack"], "attach_drop", 6]]}}})
     assert [e.primitive for e in workflow.events] == ["grasp", "interact", "land"]
-    assert workflow.core_events() == [(0, 0, 2), (3, 0, 5), (4, 0, 6)]
+    assert workflow.core_events() == [(0, 0, 2, True), (3, 0, 5, True), (4, 0, 6, False)]
 
 
 def test_shipped_workflows_parse():

@@ -1,5 +1,7 @@
-"""The C++ labeller against the independent numpy/scipy oracle, interval for interval and frame
-for frame, on synthetic demos with known answers and on hand-made edge cases."""
+"""The C++ labeller's own rules (``rules="keypose"``) against the independent numpy/scipy oracle
+(tests/python/oracle.py, written from docs/labelling.md, not from the C++), interval for interval
+and frame for frame, on synthetic demos, random walks and hand-made edge cases. The reference
+mode is checked against the authors' program itself in test_authors_parity.py."""
 from __future__ import annotations
 
 import numpy as np
@@ -8,7 +10,6 @@ from scipy.signal import savgol_filter
 
 import keypose
 from keypose import _core
-from keypose.config import AUTHORS_REFERENCE
 from keypose.synthetic import KINDS, make_synthetic_demo
 from keypose.workflow import shipped_workflow
 
@@ -92,8 +93,10 @@ def test_auto_mode_matches_oracle():
         assert_same_labels(labels.arrays, ref, f"auto {where}")
 
 
-@pytest.mark.parametrize("overrides", [{"snap_to_command": False}, AUTHORS_REFERENCE],
-                         ids=["no snap", "authors"])
+@pytest.mark.parametrize("overrides", [
+    {"snap_to_command": False},
+    {"matching": "ordinal", "snap_to_command": False, "detach_at_onset": False}],
+    ids=["no snap", "ordinal, no snap, phase detach"])
 def test_without_command_snap_matches_oracle(overrides):
     config = keypose.preset("square", **overrides)
     workflow = shipped_workflow("square")

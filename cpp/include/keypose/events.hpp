@@ -21,6 +21,9 @@ struct WorkflowEvent {
   Primitive type = Primitive::Grasp;
   int subtask = 0;    //!< 0-based subtask index, non-decreasing along the workflow
   int vlm_frame = 0;  //!< trajectory frame on the reference demo
+  //! The authors' labeller makes a keypose of it: grasps, releases, interacts written as
+  //! "attach_hang" (reference mode only; the project makes a keypose of every event).
+  bool authors_keypose = false;
 };
 
 struct Workflow {

@@ -22,7 +22,11 @@ struct DemoInput {
   RowMatrix joint_pos;                 //!< (T, J), J may be 0
 };
 
+//! Which rules label a demo: the project's, or the authors' labeller exactly (authors.hpp).
+enum class Rules : std::int8_t { Keypose = 0, Authors = 1 };
+
 struct LabelConfig {
+  Rules rules = Rules::Keypose;  //!< Authors: matching, align and events are not used
   SegmentConfig segment;
   GripperConfig gripper;
   Matching matching = Matching::Aligned;  //!< how grasps and releases find their intervals
@@ -35,6 +39,7 @@ struct DemoLabels {
   GripperTimeline gripper;
   std::vector<Event> events;
   Keyposes keyposes;
+  std::vector<int> keypose_events;    //!< the event each keypose is the pose of
   std::vector<std::string> problems;  //!< why the demo is flagged; empty when it is fine
   std::vector<std::string> notes;     //!< what the alignment skipped; does not flag the demo
   bool labelled = false;              //!< false: the input was unusable, nothing else is set

@@ -32,6 +32,11 @@ struct SegmentConfig {
   double frame_interval = 0.05;    //!< recording interval of the demo (s), for the onset speed
 };
 
+//! True when no axis moves.
+bool is_stable(const Signature& s);
+//! True when some axis moves one way in a and the other way in b.
+bool reverses(const Signature& a, const Signature& b);
+
 //! One interval of a segmentation with its motion signature.
 struct MotionInterval {
   int start = 0;
@@ -97,6 +102,8 @@ struct MotionTimeline {
   std::vector<MotionInterval> phases;    //!< step 8
   std::vector<MotionInterval> timeline;  //!< step 10: phases with stable ones subdivided
   std::vector<int> timeline_phase;       //!< phase index of each timeline interval
+  std::vector<double> timeline_speed;    //!< per timeline interval: net displacement of the
+                                         //!< raw path over its duration (m/s, velocity_interval)
   std::vector<std::uint8_t> moving;      //!< (T,) 1 where the timeline signature is not zero
   std::vector<double> onset_speed;       //!< (T,) m/s: speed of the path smoothed with the
                                          //!< short onset window, over the true frame interval
@@ -110,6 +117,10 @@ std::vector<double> onset_speed(const Trajectory3& positions, const SegmentConfi
 void subtle_motion(const Trajectory3& smoothed, const std::vector<MotionInterval>& phases,
                    const SegmentConfig& config, std::vector<MotionInterval>& timeline,
                    std::vector<int>& timeline_phase);
+
+//! Per interval: |p[end-1] - p[start]| / ((end - start) * interval), 0 for 1-frame intervals.
+std::vector<double> interval_speeds(const Trajectory3& positions,
+                                    const std::vector<MotionInterval>& intervals, double interval);
 
 //! Runs steps 1-10 on one demo; positions has at least one row.
 MotionTimeline segment_motion(const Trajectory3& positions, const SegmentConfig& config);

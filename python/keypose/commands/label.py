@@ -25,9 +25,8 @@ def register(subparsers) -> None:
                    help="override a labelling parameter, e.g. --set window=51 "
                         "--set theta=[0.03,0.02,0.03] (repeatable)")
     p.add_argument("--reference", action="store_true",
-                   help="reproduce the authors' labeller: ordinal event matching, interval "
-                        "starts at the first finger motion and their detach rule (--set "
-                        "matching=ordinal --set snap_to_command=false --set detach_at_onset=false)")
+                   help="reproduce the authors' labeller (CQU-finnalweapon/Keyframe_detection) "
+                        "exactly, demo for demo (--set rules=authors)")
     p.add_argument("--threads", type=int, default=0, help="OpenMP threads (default: all cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
