@@ -287,7 +287,11 @@ GripperTimeline gripper_timeline(const GripperQpos& gripper_qpos,
   g.width.resize(n);
   for (int t = 0; t < n; ++t) g.width[t] = gripper_qpos(t, 0) - gripper_qpos(t, 1);
   g.frame_labels.assign(n, Motion::None);
-  g.final_closed = n > 0 && g.width[n - 1] < config.closed_width;
+  // The authors read the final state from the width; the flag of a constant gripper reads the
+  // binary command where there is one (a Panda closed on a can is wider than closed_width).
+  const bool width_closed = n > 0 && g.width[n - 1] < config.closed_width;
+  const bool binary_command = !command.empty() && !config.mask_setpoint_frames;
+  g.final_closed = binary_command && n > 0 ? command[n - 1] > 0 : width_closed;
   if (n < 2) return g;
 
   // Frame t is labelled by the change from t to t + 1.
@@ -302,9 +306,10 @@ GripperTimeline gripper_timeline(const GripperQpos& gripper_qpos,
   std::copy(labels.begin(), labels.end(), g.frame_labels.begin());
 
   std::vector<GripperInterval> intervals = runs_of(labels);
+  g.raw_intervals = static_cast<int>(intervals.size());
   // The sentinel: the opposite of the last interval (or, with none, of the final state).
   const Motion last = !intervals.empty() ? intervals.back().kind
-                                         : (g.final_closed ? Motion::Closing : Motion::Opening);
+                                         : (width_closed ? Motion::Closing : Motion::Opening);
   intervals.push_back({n - 1, n, opposite(last), true});
   if (config.merge_hiccups) intervals = merge_hiccups(intervals, config.hiccup_max_open);
   if (config.merge_idle_gaps) {
@@ -318,6 +323,7 @@ GripperTimeline gripper_timeline(const GripperQpos& gripper_qpos,
       const double travel = std::abs(g.width[std::min(iv.end, n - 1)] - g.width[iv.start]);
       if (!(config.keep_large_short && config.large_short_min_travel > 0 &&
             travel >= config.large_short_min_travel)) {
+        g.dropped_short += !iv.sentinel;
         continue;
       }
     }
@@ -337,11 +343,13 @@ GripperTimeline gripper_timeline(const GripperQpos& gripper_qpos,
   std::size_t i = 0;
   while (i < kept.size() && kept[i].kind != Motion::Closing) ++i;
   if (i == kept.size()) i = 0;  // no closing at all: openings stay
+  g.dropped_leading = static_cast<int>(i);
   for (; i < kept.size(); ++i) {
     if (kept[i].kind == Motion::Closing && i + 1 < kept.size() &&
         kept[i + 1].kind == Motion::Opening &&
         kept[i + 1].start - kept[i].end <= config.correction_window &&
         fast_frames(kept[i].end, kept[i + 1].start) < config.correction_min_moving) {
+      ++g.dropped_corrections;
       ++i;
       continue;
     }

@@ -139,12 +139,16 @@ GripperTimeline gripper_timeline(const GripperQpos& gripper_qpos, const std::vec
   }
 
   // 5. Short closings.
+  g.raw_intervals = static_cast<int>(intervals.size());
   std::vector<GripperInterval> kept;
   for (const GripperInterval& interval : intervals) {
     const int length = interval.end - interval.start;
     if (interval.kind == Motion::Closing && length < config.min_closing) {
       const double travel = g.width[interval.start - 1] - g.width[interval.end - 1];
-      if (!(config.keep_large_short && travel >= config.large_short_min_travel)) continue;
+      if (!(config.keep_large_short && travel >= config.large_short_min_travel)) {
+        ++g.dropped_short;
+        continue;
+      }
     }
     kept.push_back(interval);
   }
@@ -158,6 +162,7 @@ GripperTimeline gripper_timeline(const GripperQpos& gripper_qpos, const std::vec
       int moving = 0;
       for (int t = kept[i].end; t < kept[i + 1].start; ++t) moving += speed[t] > config.moving_speed;
       if (moving < config.correction_min_moving) {
+        ++g.dropped_corrections;
         ++i;
         continue;
       }
@@ -165,10 +170,15 @@ GripperTimeline gripper_timeline(const GripperQpos& gripper_qpos, const std::vec
     corrected.push_back(kept[i]);
   }
 
-  // 7. Openings before the first closing.
+  // 7. Openings before the first closing, unless the binary command says the gripper starts
+  // closed (a demo that begins holding the object releases it).
+  const bool binary_command = !command.empty() && !config.mask_setpoint_frames;
+  const bool starts_closed = binary_command && command[0] > 0;
   auto first_closing = std::find_if(corrected.begin(), corrected.end(), [](const auto& iv) {
     return iv.kind == Motion::Closing;
   });
+  if (starts_closed) first_closing = corrected.begin();
+  g.dropped_leading = static_cast<int>(first_closing - corrected.begin());
   g.intervals.assign(first_closing, corrected.end());
 
   // 8. Sentinel release when the demo ends while holding.
@@ -190,8 +200,29 @@ GripperTimeline gripper_timeline(const GripperQpos& gripper_qpos, const std::vec
       previous_end = interval.end;
     }
   }
-  g.final_closed = g.width[n - 1] < config.closed_width;
+  g.final_closed = binary_command ? command[n - 1] > 0 : g.width[n - 1] < config.closed_width;
   return g;
+}
+
+std::string no_interval_reason(const GripperTimeline& gripper) {
+  if (gripper.raw_intervals == 0) {
+    return std::string("gripper never opens or closes (constant, ") +
+           (gripper.final_closed ? "closed" : "open") + ")";
+  }
+  std::string reason = "no gripper interval kept: the fingers move, but the labeller dropped";
+  const char* sep = " ";
+  auto part = [&](int count, const char* one, const char* many) {
+    if (count == 0) return;
+    reason += sep + std::to_string(count) + " " + (count == 1 ? one : many);
+    sep = ", ";
+  };
+  part(gripper.dropped_short, "closing shorter than min_closing",
+       "closings shorter than min_closing");
+  part(gripper.dropped_corrections, "close-open pair taken for a correction",
+       "close-open pairs taken for corrections");
+  part(gripper.dropped_leading, "opening before the first closing",
+       "openings before the first closing");
+  return reason;
 }
 
 }  // namespace keypose

@@ -95,10 +95,7 @@ DemoLabels label_demo(const DemoInput& demo, const Workflow* workflow, const Lab
       out.keypose_events.push_back(static_cast<int>(i));
     }
   }
-  if (out.gripper.intervals.empty()) {
-    out.problems.push_back(std::string("gripper never opens or closes (constant, ") +
-                           (out.gripper.final_closed ? "closed" : "open") + ")");
-  }
+  if (out.gripper.intervals.empty()) out.problems.push_back(no_interval_reason(out.gripper));
   std::vector<int> frames;
   for (int i : out.keypose_events) frames.push_back(out.events[i].frame);
   out.keyposes = extract_keyposes(frames, demo.eef_pos, demo.eef_quat, demo.gripper_qpos,

@@ -451,9 +451,12 @@ def gripper_timeline(gripper_qpos: np.ndarray, command: np.ndarray | None,
         i += 1
     intervals = kept
 
-    # Step 7.
+    # Step 7. READING: "starts closed" is the binary command's value at frame 0 (> 0).
+    binary = command is not None and not config["mask_setpoint_frames"]
     first_closing = next((i for i, iv in enumerate(intervals) if iv["kind"] == CLOSING), None)
-    if first_closing is None:
+    if binary and np.asarray(command)[0] > 0:
+        pass
+    elif first_closing is None:
         intervals = []
     else:
         intervals = intervals[first_closing:]
@@ -481,7 +484,8 @@ def gripper_timeline(gripper_qpos: np.ndarray, command: np.ndarray | None,
                     run_start = t
                 interval["start"] = run_start
             previous_end = interval["end"]
-    final_closed = bool(width[n_frames - 1] < config["closed_width"])
+    final_closed = (bool(np.asarray(command)[n_frames - 1] > 0) if binary
+                    else bool(width[n_frames - 1] < config["closed_width"]))
 
     return {
         "gripper_width": width,

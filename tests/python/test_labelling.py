@@ -343,3 +343,34 @@ def test_detach_at_onset_follows_the_lift_the_authors_rule_is_early():
     # The min-jerk lift passes 0.015 m/s within a few frames of its start.
     assert all(0 <= e <= 3 for e in onset_errors), onset_errors
     assert np.mean(np.abs(authors_errors)) > np.mean(np.abs(onset_errors)) + 2, authors_errors
+
+
+def gripper_demo(width: np.ndarray, command: np.ndarray) -> dict:
+    n = len(width)
+    return {"eef_pos": np.linspace([0.0, 0.0, 0.9], [0.1, 0.0, 1.0], n),
+            "eef_quat": np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)),
+            "gripper_qpos": np.stack([width / 2, -width / 2], axis=1),
+            "gripper_command": command}
+
+
+def test_flag_reasons_are_true():
+    n = 220
+    # Starts holding a can (0.044 m wide, command closed) and releases it at frame 150.
+    width = np.where(np.arange(n) < 151, 0.044, 0.08)
+    width[151:161] = np.linspace(0.044, 0.08, 10)
+    release_only = gripper_demo(width, np.where(np.arange(n) < 150, 1.0, -1.0))
+    closed = gripper_demo(np.full(n, 0.044), np.ones(n))
+    # Closes and reopens within 11 frames with the arm still: a correction.
+    width = np.full(n, 0.08)
+    width[101:116] = np.concatenate([np.linspace(0.074, 0.05, 5), np.full(5, 0.05),
+                                     np.linspace(0.056, 0.08, 5)])
+    corrected = gripper_demo(width, np.where((np.arange(n) >= 100) & (np.arange(n) < 110), 1.0, -1.0))
+    corrected["eef_pos"] = np.tile([0.0, 0.0, 0.9], (n, 1))
+    result = keypose.label_arrays([release_only, closed, corrected], workflow="auto",
+                                  names=["release_only", "closed", "corrected"])
+    assert [(e.primitive, e.frame) for e in result["release_only"].events] == [("release", 150)]
+    assert result["release_only"].ok
+    assert result["closed"].problems == ["gripper never opens or closes (constant, closed)"]
+    assert result["corrected"].problems == [
+        "no gripper interval kept: the fingers move, but the labeller dropped 1 close-open pair "
+        "taken for a correction"]

@@ -663,7 +663,8 @@ def test_hold_end_gets_a_sentinel_release():
     result = oracle.oracle_label_demo(demo, cfg("square"), None)
     np.testing.assert_array_equal(result["event_frames"], [demo["gt_grasp"][0], n - 1])
     np.testing.assert_array_equal(result["gripper_sentinel"], [False, True])
-    assert result["final_closed"] is False       # holding a can: ~0.042 wide, not < 0.02
+    # Holding a can: the command is closed at the end (the width alone, ~0.042 m, says open).
+    assert result["final_closed"] is True
 
 
 def test_synthetic_demo_contents():

@@ -5,6 +5,7 @@
 #include <Eigen/Core>
 
 #include <cstdint>
+#include <string>
 #include <vector>
 
 namespace keypose {
@@ -47,8 +48,17 @@ struct GripperTimeline {
   std::vector<double> width;               //!< (T,) finger opening q[:,0] - q[:,1] (m)
   std::vector<GripperMotion> frame_labels; //!< (T,) after the command mask and the gap fill
   std::vector<GripperInterval> intervals;  //!< closings and openings in time order
-  bool final_closed = false;               //!< width at the last frame below closed_width
+  bool final_closed = false;               //!< closed at the last frame (command, else width)
+  // What the filters removed, for the reason of a demo left with no interval.
+  int raw_intervals = 0;        //!< closings and openings before the filters
+  int dropped_short = 0;        //!< closings shorter than min_closing
+  int dropped_corrections = 0;  //!< close-open pairs taken for corrections
+  int dropped_leading = 0;      //!< openings before the first closing
 };
+
+//! Why a demo has no gripper interval, for its flag: a constant gripper, or what the filters
+//! dropped.
+std::string no_interval_reason(const GripperTimeline& gripper);
 
 //! The timeline of one demo. gripper_qpos is (T, 2); command has T values or is empty (no
 //! mask); speed has T values (end-effector speed, m/s) used by the correction rule.
