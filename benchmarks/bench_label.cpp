@@ -2,6 +2,8 @@
 // threads. Prints mean, standard deviation and worst case per demo over repeated runs.
 //
 //   build/cpp/bench_label [demos=200] [repeats=20]
+//
+// Both rule sets: the project's (keypose) and the authors' labeller (reference mode).
 #include "keypose/label.hpp"
 
 #include <algorithm>
@@ -15,15 +17,36 @@
 namespace {
 
 // A pick-and-place path of 150-400 frames: approach, pause with a grasp, carry, release.
-keypose::DemoInput make_demo(std::mt19937& rng) {
+struct OwnedDemo {
+  keypose::Trajectory3 eef_pos;
+  keypose::QuatMatrix eef_quat;
+  keypose::GripperQpos gripper_qpos;
+  std::vector<double> gripper_command;
+  keypose::RowMatrix joint_pos;
+
+  keypose::DemoInput view() const {
+    keypose::DemoInput d;
+    new (&d.eef_pos) Eigen::Map<const keypose::Trajectory3>(eef_pos.data(), eef_pos.rows(), 3);
+    new (&d.eef_quat) Eigen::Map<const keypose::QuatMatrix>(eef_quat.data(), eef_quat.rows(), 4);
+    new (&d.gripper_qpos)
+        Eigen::Map<const keypose::GripperQpos>(gripper_qpos.data(), gripper_qpos.rows(), 2);
+    new (&d.joint_pos)
+        Eigen::Map<const keypose::RowMatrix>(joint_pos.data(), joint_pos.rows(), joint_pos.cols());
+    d.gripper_command = gripper_command;
+    return d;
+  }
+};
+
+OwnedDemo make_demo(std::mt19937& rng) {
   std::uniform_int_distribution<int> length(150, 400);
   std::normal_distribution<double> noise(0.0, 0.0003);
   const int n = length(rng);
-  keypose::DemoInput d;
+  OwnedDemo d;
   d.eef_pos.resize(n, 3);
   d.eef_quat.resize(n, 4);
   d.gripper_qpos.resize(n, 2);
   d.gripper_command.resize(n);
+  d.joint_pos = keypose::RowMatrix::Constant(n, 7, 0.1);
   const int grasp = n * 3 / 10, release = n * 8 / 10;
   for (int t = 0; t < n; ++t) {
     const double s = static_cast<double>(t) / (n - 1);
@@ -57,12 +80,14 @@ int main(int argc, char** argv) {
   const int count = argc > 1 ? std::atoi(argv[1]) : 200;
   const int repeats = argc > 2 ? std::atoi(argv[2]) : 20;
   std::mt19937 rng(0);
+  std::vector<OwnedDemo> owned;
   std::vector<keypose::DemoInput> demos;
   long frames = 0;
   for (int i = 0; i < count; ++i) {
-    demos.push_back(make_demo(rng));
-    frames += demos.back().eef_pos.rows();
+    owned.push_back(make_demo(rng));
+    frames += owned.back().eef_pos.rows();
   }
+  for (const OwnedDemo& d : owned) demos.push_back(d.view());
   const keypose::Workflow workflow{{{keypose::Primitive::Grasp, 0, 90},
                                     {keypose::Primitive::Detach, 0, 100},
                                     {keypose::Primitive::Release, 1, 220},
@@ -74,18 +99,23 @@ int main(int argc, char** argv) {
 
   std::printf("bench_label: %d demos, %.0f frames per demo on average, %d repeats\n", count,
               static_cast<double>(frames) / count, repeats);
-  for (int threads : {1, 0}) {
-    std::vector<double> per_demo_us;
-    for (int r = 0; r < repeats; ++r) {
-      const auto start = std::chrono::steady_clock::now();
-      const auto labels = keypose::label_demos(demos, &workflow, config, threads);
-      const auto stop = std::chrono::steady_clock::now();
-      per_demo_us.push_back(std::chrono::duration<double, std::micro>(stop - start).count() / count);
-      if (labels.size() != demos.size()) return 1;
+  for (keypose::Rules rules : {keypose::Rules::Keypose, keypose::Rules::Authors}) {
+    config.rules = rules;
+    for (int threads : {1, 0}) {
+      std::vector<double> per_demo_us;
+      for (int r = 0; r < repeats; ++r) {
+        const auto start = std::chrono::steady_clock::now();
+        const auto labels = keypose::label_demos(demos, &workflow, config, threads);
+        const auto stop = std::chrono::steady_clock::now();
+        per_demo_us.push_back(std::chrono::duration<double, std::micro>(stop - start).count() /
+                              count);
+        if (labels.size() != demos.size()) return 1;
+      }
+      const Stats s = stats(per_demo_us);
+      std::printf("  %-7s threads=%-4s per demo: mean %.2f us, stdev %.2f us, worst %.2f us\n",
+                  rules == keypose::Rules::Authors ? "authors" : "keypose",
+                  threads == 1 ? "1" : "all", s.mean, s.stdev, s.worst);
     }
-    const Stats s = stats(per_demo_us);
-    std::printf("  threads=%-4s per demo: mean %.2f us, stdev %.2f us, worst %.2f us\n",
-                threads == 1 ? "1" : "all", s.mean, s.stdev, s.worst);
   }
   return 0;
 }

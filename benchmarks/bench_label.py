@@ -1,7 +1,16 @@
 """Labelling speed, side by side in one run: the C++ core against the numpy/scipy oracle on the
-same demos, and the `keypose label` command on a 200-demo file with HDF5 I/O included.
+same demos, against the authors' own labeller (with ``--authors``), and the `keypose label`
+command on a 200-demo file with HDF5 I/O included.
 
-    .venv/bin/python benchmarks/bench_label.py [--demos 200] [--repeats 5]
+    .venv/bin/python benchmarks/bench_label.py [--demos 200] [--repeats 5] \
+        [--authors ~/src/Keyframe_detection] [--dataset square.hdf5]
+
+``--authors`` names an unchanged checkout of CQU-finnalweapon/Keyframe_detection (outside this
+repository; it is not part of keypose): its ``segment_trajectory_v3`` and ``correct_events_v3``
+label each demo in auto mode (as ``gen_dataset.process_single_episode_auto`` does, without
+its file reading and with its prints sent to /dev/null), against the core in reference mode
+(``rules="authors"``, which gives the same labels) on one thread. ``--dataset`` times
+`keypose label` on that file too.
 
 The oracle and the core run in alternating rounds; each round's ratio is the oracle's time over
 the best of four core runs beside it, in wall-clock time and in the thread's CPU time (which
@@ -52,6 +61,10 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--demos", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--authors", type=Path, default=None,
+                        help="a checkout of CQU-finnalweapon/Keyframe_detection")
+    parser.add_argument("--dataset", type=Path, default=None,
+                        help="also time `keypose label` on this robomimic file")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as folder:
@@ -93,14 +106,21 @@ def main() -> int:
             cpu_ratios.append(cpu / min(c for _, c in core))
             all_arrays_wall += [per_demo_time(run_core_all_arrays, len(demos))[0] for _ in range(4)]
 
-        cli_times = []
-        for _ in range(args.repeats):
-            out = Path(folder) / "labels.hdf5"
-            start = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "keypose.cli", "label", str(dataset),
-                            "--task", "square", "-o", str(out), "--quiet"],
-                           check=True, stdout=subprocess.DEVNULL)
-            cli_times.append(time.perf_counter() - start)
+        authors_rows = authors_comparison(args.authors, demos, args.repeats) if args.authors else []
+        cli_runs = [(dataset, "square", "synthetic")]
+        if args.dataset:
+            cli_runs.append((args.dataset, "square" if "square" in args.dataset.name else "can",
+                             args.dataset.name))
+        cli_times = {}
+        for source, task, label in cli_runs:
+            cli_times[label] = []
+            for _ in range(args.repeats):
+                out = Path(folder) / "labels.hdf5"
+                start = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "keypose.cli", "label", str(source),
+                                "--task", task, "-o", str(out), "--quiet"],
+                               check=True, stdout=subprocess.DEVNULL)
+                cli_times[label].append(time.perf_counter() - start)
 
     print(f"machine: {platform.machine()}, {platform.processor() or 'cpu'}, "
           f"python {platform.python_version()}, numpy {np.__version__}")
@@ -115,11 +135,53 @@ def main() -> int:
     print(f"| C++ core, then every array copied to numpy | {describe(all_arrays_wall)} | |")
     print(f"| **ratio oracle / C++** (median of the rounds) | **{describe_ratios(wall_ratios)}** | "
           f"**{describe_ratios(cpu_ratios)}** |")
-    mean_cli = statistics.fmean(cli_times)
-    print(f"\n`keypose label` on the {len(demos)}-demo file, process start and HDF5 I/O "
-          f"included: {mean_cli:.2f} s mean, {max(cli_times):.2f} s worst over "
-          f"{len(cli_times)} runs")
+    for row in authors_rows:
+        print(row)
+    for label, times in cli_times.items():
+        print(f"\n`keypose label` on the {label} file ({args.demos if label == 'synthetic' else ''}"
+              f"{'' if label == 'synthetic' else 'robomimic'} demos), process start and HDF5 I/O "
+              f"included: {statistics.fmean(times):.2f} s mean, {max(times):.2f} s worst over "
+              f"{len(times)} runs")
     return 0
+
+
+def authors_comparison(checkout: Path, demos: list[dict], repeats: int) -> list[str]:
+    """Table rows: the authors' labeller against the core's reference mode, per demo."""
+    import contextlib
+    import io
+
+    sys.path.insert(0, str(checkout))
+    from src.event_corrector_v3 import correct_events_v3
+    from src.trajectory_segmentation_v3 import segment_trajectory_v3
+
+    inputs = [(np.concatenate([d["eef_pos"], d["eef_quat"], d["gripper_qpos"]], axis=1),
+               d["gripper_command"]) for d in demos]
+
+    def run_authors():
+        with contextlib.redirect_stdout(io.StringIO()):
+            for trajectory, command in inputs:
+                timelines = segment_trajectory_v3(trajectory, command, task="square")
+                events = [{"type": "grasp" if iv.label == "closing" else "release",
+                           "frame_idx": iv.start - 1} for iv in timelines["gripper"]]
+                correct_events_v3(events, timelines, trajectory[:, :3], trajectory[:, 3:7],
+                                  task="square")
+
+    config = keypose.preset("square", rules="authors")
+
+    def run_core():
+        keypose.label_arrays(demos, config=config, workflow="auto", threads=1)
+
+    run_core()
+    authors, core, ratios = [], [], []
+    for _ in range(repeats):
+        wall, _ = per_demo_time(run_authors, len(demos))
+        authors.append(wall)
+        best = min(per_demo_time(run_core, len(demos))[0] for _ in range(4))
+        core.append(best)
+        ratios.append(wall / best)
+    return [f"| the authors' labeller (their code, auto mode), 1 thread | {describe(authors)} | |",
+            f"| C++ core, reference mode (same labels), 1 thread | {describe(core)} | |",
+            f"| **ratio authors / C++** (median of the rounds) | **{describe_ratios(ratios)}** | |"]
 
 
 if __name__ == "__main__":

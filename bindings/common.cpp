@@ -149,8 +149,11 @@ const std::vector<std::string>& motion_array_names() {
 
 py::object motion_array(const keypose::MotionTimeline& motion, const std::string& name) {
   if (name == "smoothed") return to_numpy(motion.smoothed);
-  if (name == "velocity") return to_numpy(motion.velocity);
-  if (name == "averaged_velocity") return to_numpy(motion.averaged_velocity);
+  if (name == "velocity") return to_numpy(keypose::velocities(motion.smoothed, motion.velocity_interval));
+  if (name == "averaged_velocity") {
+    return to_numpy(keypose::moving_average_same(
+        keypose::velocities(motion.smoothed, motion.velocity_interval), motion.average_width));
+  }
   if (name == "axis_labels") return to_numpy(motion.axis_labels);
   if (name == "boundaries") return vector_to_numpy<std::int64_t>(motion.boundaries);
   if (name == "segments") return intervals_to_numpy(motion.segments)[0];

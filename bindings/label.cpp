@@ -13,22 +13,26 @@ using namespace keypose_bindings;
 
 namespace {
 
-// Copies one demo's arrays, checking each shape; `where` names the demo in errors.
-keypose::DemoInput demo_from_dict(const py::dict& demo, const std::string& where) {
+// Maps one demo's arrays without copying them (converted ones, e.g. from float32, are kept in
+// owners), checking each shape; `where` names the demo in errors.
+keypose::DemoInput demo_from_dict(const py::dict& demo, const std::string& where,
+                                  std::vector<Array>& owners) {
   auto get = [&](const char* key, py::ssize_t cols) {
     if (!demo.contains(key)) throw py::key_error(where + ": missing '" + key + "'");
-    const Array a = Array::ensure(demo[key]);
+    Array a = Array::ensure(demo[key]);
     if (!a) throw py::value_error(where + ": '" + key + "' is not a numeric array");
     require_matrix(a, cols, where + ": " + key);
+    owners.push_back(a);
     return a;
   };
+  // Eigen maps are re-pointed by constructing them in place.
   keypose::DemoInput d;
   const Array pos = get("eef_pos", 3);
-  d.eef_pos = Eigen::Map<const keypose::Trajectory3>(pos.data(), pos.shape(0), 3);
+  new (&d.eef_pos) Eigen::Map<const keypose::Trajectory3>(pos.data(), pos.shape(0), 3);
   const Array quat = get("eef_quat", 4);
-  d.eef_quat = Eigen::Map<const keypose::QuatMatrix>(quat.data(), quat.shape(0), 4);
+  new (&d.eef_quat) Eigen::Map<const keypose::QuatMatrix>(quat.data(), quat.shape(0), 4);
   const Array qpos = get("gripper_qpos", 2);
-  d.gripper_qpos = Eigen::Map<const keypose::GripperQpos>(qpos.data(), qpos.shape(0), 2);
+  new (&d.gripper_qpos) Eigen::Map<const keypose::GripperQpos>(qpos.data(), qpos.shape(0), 2);
   if (demo.contains("gripper_command") && !demo["gripper_command"].is_none()) {
     const Array c = Array::ensure(demo["gripper_command"]);
     if (!c) throw py::value_error(where + ": 'gripper_command' is not a numeric array");
@@ -37,7 +41,7 @@ keypose::DemoInput demo_from_dict(const py::dict& demo, const std::string& where
   }
   if (demo.contains("joint_pos") && !demo["joint_pos"].is_none()) {
     const Array j = get("joint_pos", -1);
-    d.joint_pos = Eigen::Map<const keypose::RowMatrix>(j.data(), j.shape(0), j.shape(1));
+    new (&d.joint_pos) Eigen::Map<const keypose::RowMatrix>(j.data(), j.shape(0), j.shape(1));
   }
   return d;
 }
@@ -56,8 +60,8 @@ py::object keypose_array(const keypose::DemoLabels& labels, const std::string& n
   if (name == "keypose_quat") return to_numpy(k.quats);
   if (name == "keypose_joint_pos") return to_numpy(k.joint_pos);
   if (name == "stage") return vector_to_numpy<std::int64_t>(k.stage);
-  if (name == "prev_keypose") return to_numpy(k.prev_keypose);
-  if (name == "next_keypose") return to_numpy(k.next_keypose);
+  if (name == "prev_keypose") return to_numpy(keypose::neighbour_keyposes(k, true));
+  if (name == "next_keypose") return to_numpy(keypose::neighbour_keyposes(k, false));
   throw py::key_error("no keypose array '" + name + "'");
 }
 
@@ -138,12 +142,14 @@ void register_label(py::module_& m) {
          int reference_length, const py::dict& config, int threads) {
         const keypose::LabelConfig c = label_config_from_dict(config);
         std::vector<keypose::DemoInput> inputs;
+        std::vector<Array> owners;  // keeps every mapped array alive while labelling
         inputs.reserve(demos.size());
         for (std::size_t i = 0; i < demos.size(); ++i) {
           if (!py::isinstance<py::dict>(demos[i])) {
             throw py::type_error("demos[" + std::to_string(i) + "] must be a dict of arrays");
           }
-          inputs.push_back(demo_from_dict(demos[i].cast<py::dict>(), "demos[" + std::to_string(i) + "]"));
+          inputs.push_back(demo_from_dict(demos[i].cast<py::dict>(),
+                                          "demos[" + std::to_string(i) + "]", owners));
         }
         std::optional<keypose::Workflow> workflow;
         if (workflow_events) {

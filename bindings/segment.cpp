@@ -32,7 +32,7 @@ void register_segment(py::module_& m) {
         const int n = static_cast<int>(x.shape(0));
         {
           py::gil_scoped_release release;
-          filter.apply(in, n, 1, result, 1);
+          filter.apply(in, n, 1, result);
         }
         return out;
       },

@@ -109,16 +109,18 @@ std::vector<MotionInterval> slow_sub_phases(const Trajectory3& smoothed, int p0,
 
 }  // namespace
 
-MotionTimeline segment_motion(const Trajectory3& positions, const SegmentConfig& config) {
+MotionTimeline segment_motion(const Trajectory3View& positions, const SegmentConfig& config) {
   const int n = static_cast<int>(positions.rows());
   MotionTimeline m;
   const int window = smoothing_window(config.window, config.polyorder, n);
-  m.smoothed = window == 0 ? positions : smooth_positions(positions, window, config.polyorder);
-  m.velocity = velocities(m.smoothed, config.velocity_interval);
-  m.averaged_velocity = moving_average_same(m.velocity, config.window / 2);
-  m.axis_labels = label_axes(m.averaged_velocity, config.theta);
-  m.moving.assign(n, 0);
-  m.onset_speed = onset_speed(positions, config);
+  m.smoothed = window == 0 ? Trajectory3(positions)
+                            : smooth_positions(positions, window, config.polyorder);
+  m.velocity_interval = config.velocity_interval;
+  m.average_width = config.window / 2;
+  m.axis_labels = label_axes(
+      moving_average_same(velocities(m.smoothed, m.velocity_interval), m.average_width),
+      config.theta);
+  m.moving.assign(n, 0);  // no onset speed: the authors' rules do not read it
   if (n < 2) return m;
 
   std::set<int> candidates{0, n};
@@ -279,7 +281,7 @@ std::vector<GripperInterval> merge_interrupted(const std::vector<GripperInterval
 
 }  // namespace
 
-GripperTimeline gripper_timeline(const GripperQpos& gripper_qpos,
+GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
                                  const std::vector<double>& command, const MotionTimeline& motion,
                                  const GripperConfig& config) {
   const int n = static_cast<int>(gripper_qpos.rows());

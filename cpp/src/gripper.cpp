@@ -106,7 +106,9 @@ std::vector<GripperInterval> merge_idle_gaps(const std::vector<GripperInterval>&
 
 }  // namespace
 
-GripperTimeline gripper_timeline(const GripperQpos& gripper_qpos, const std::vector<double>& command, const std::vector<double>& speed,
+GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
+                                 const std::vector<double>& command,
+                                 const std::vector<double>& speed,
     const GripperConfig& config) {
   const int n = static_cast<int>(gripper_qpos.rows());
   if (n < 1) throw std::invalid_argument("gripper_timeline: empty gripper trajectory");

@@ -52,18 +52,17 @@ QuatMatrix r6d_to_quats(const R6dMatrix& r6d) {
 }
 
 Eigen::Matrix<double, 1, kKeyposeDim> pose_vector(
-    const Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>& eef_pos,
-    const QuatMatrix& eef_quat, const GripperQpos& gripper_qpos, Eigen::Index t) {
+    const Trajectory3View& eef_pos, const QuatView& eef_quat, const GripperQposView& gripper_qpos,
+    Eigen::Index t) {
   Eigen::Matrix<double, 1, kKeyposeDim> pose;
   pose << eef_pos.row(t), matrix_to_r6d(quat_to_matrix(eef_quat.row(t).transpose())).transpose(),
       gripper_qpos.row(t);
   return pose;
 }
 
-Keyposes extract_keyposes(const std::vector<int>& frames,
-                          const Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>& eef_pos,
-                          const QuatMatrix& eef_quat, const GripperQpos& gripper_qpos,
-                          const RowMatrix& joint_pos) {
+Keyposes extract_keyposes(const std::vector<int>& frames, const Trajectory3View& eef_pos,
+                          const QuatView& eef_quat, const GripperQposView& gripper_qpos,
+                          const RowMatrixView& joint_pos) {
   const int n = static_cast<int>(eef_pos.rows());
   const int k = static_cast<int>(frames.size());
   Keyposes out;
@@ -82,22 +81,26 @@ Keyposes extract_keyposes(const std::vector<int>& frames,
     if (joint_pos.cols() > 0) out.joint_pos.row(i) = joint_pos.row(f);
   }
   out.stage.assign(n, 0);
-  out.prev_keypose.resize(n, kKeyposeDim);
-  out.next_keypose.resize(n, kKeyposeDim);
   if (n == 0) return out;
-  const Eigen::Matrix<double, 1, kKeyposeDim> initial = pose_vector(eef_pos, eef_quat, gripper_qpos, 0);
+  out.initial = pose_vector(eef_pos, eef_quat, gripper_qpos, 0);
   int next = 0;
-  for (int t = 0; t < n; ++t) {
+  for (int t = 0; t < n && k > 0; ++t) {
     while (next < k && frames[next] <= t) ++next;
-    if (k == 0) {
-      out.prev_keypose.row(t) = initial;
-      out.next_keypose.row(t) = initial;
-      continue;
+    out.stage[t] = std::min(next, k - 1);
+  }
+  return out;
+}
+
+KeyposeMatrix neighbour_keyposes(const Keyposes& keyposes, bool previous) {
+  const int n = static_cast<int>(keyposes.stage.size());
+  KeyposeMatrix out(n, kKeyposeDim);
+  for (int t = 0; t < n; ++t) {
+    const int target = keyposes.stage[t] - (previous ? 1 : 0);
+    if (keyposes.poses.rows() == 0 || target < 0) {
+      out.row(t) = keyposes.initial;
+    } else {
+      out.row(t) = keyposes.poses.row(target);
     }
-    const int target = std::min(next, k - 1);
-    out.stage[t] = target;
-    out.next_keypose.row(t) = out.poses.row(target);
-    out.prev_keypose.row(t) = target == 0 ? initial : out.poses.row(target - 1);
   }
   return out;
 }

@@ -15,6 +15,8 @@ namespace {
 // The first problem of the input, or an empty string when it can be labelled.
 template <typename Matrix>
 std::string first_non_finite(const char* name, const Matrix& m) {
+  // x * 0 is NaN for NaN and +-inf: one vectorised sum; the frame is searched only on failure.
+  if (m.size() == 0 || std::isfinite((m.array() * 0.0).sum())) return {};
   for (Eigen::Index t = 0; t < m.rows(); ++t) {
     for (Eigen::Index c = 0; c < m.cols(); ++c) {
       if (!std::isfinite(m(t, c))) {
@@ -23,6 +25,15 @@ std::string first_non_finite(const char* name, const Matrix& m) {
     }
   }
   return {};
+}
+
+// The first index whose value is below the threshold, -1 when there is none.
+template <typename Vector>
+Eigen::Index first_row_below(const Vector& values, double threshold) {
+  for (Eigen::Index t = 0; t < values.size(); ++t) {
+    if (values[t] < threshold) return t;
+  }
+  return -1;
 }
 
 std::string input_problem(const DemoInput& demo) {
@@ -49,11 +60,8 @@ std::string input_problem(const DemoInput& demo) {
       return "non-finite gripper_command at frame " + std::to_string(t);
     }
   }
-  for (Eigen::Index t = 0; t < n; ++t) {
-    if (demo.eef_quat.row(t).norm() < 1e-9) {
-      return "zero eef_quat at frame " + std::to_string(t);
-    }
-  }
+  const Eigen::Index zero_quat = first_row_below(demo.eef_quat.rowwise().squaredNorm(), 1e-18);
+  if (zero_quat >= 0) return "zero eef_quat at frame " + std::to_string(zero_quat);
   return {};
 }
 
@@ -76,8 +84,9 @@ DemoLabels label_demo(const DemoInput& demo, const Workflow* workflow, const Lab
   } else {
     out.motion = segment_motion(demo.eef_pos, config.segment);
     // The speed the correction rule reads is the 3-D norm of the labelling velocity.
+    const Trajectory3 velocity = velocities(out.motion.smoothed, out.motion.velocity_interval);
     std::vector<double> speed(n);
-    for (int t = 0; t < n; ++t) speed[t] = out.motion.velocity.row(t).norm();
+    for (int t = 0; t < n; ++t) speed[t] = velocity.row(t).norm();
     out.gripper = gripper_timeline(demo.gripper_qpos, demo.gripper_command, speed, config.gripper);
     if (workflow != nullptr && config.matching == Matching::Aligned) {
       const GripperAssignment assignment =
@@ -109,6 +118,16 @@ std::vector<DemoLabels> label_demos(const std::vector<DemoInput>& demos, const W
   const int count = static_cast<int>(demos.size());
   std::vector<DemoLabels> out(count);
   if (threads <= 0) threads = omp_get_max_threads();
+  if (threads == 1) {  // no parallel region: its start-up and spinning cost more than a demo
+    for (int i = 0; i < count; ++i) {
+      try {
+        out[i] = label_demo(demos[i], workflow, config);
+      } catch (const std::exception& e) {
+        throw std::runtime_error("demo index " + std::to_string(i) + ": " + e.what());
+      }
+    }
+    return out;
+  }
   // Exceptions must not cross the OpenMP region; the first message is rethrown after it.
   std::string error;
 #pragma omp parallel for schedule(dynamic, 4) num_threads(threads)

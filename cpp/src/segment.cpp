@@ -38,38 +38,52 @@ SavgolFilter::SavgolFilter(int window, int polyorder) : window_(window) {
   for (int k = 0; k <= half; ++k) kernel_[k] = 0.5 * (hat_(half, half + k) + hat_(half, half - k));
 }
 
-void SavgolFilter::apply(const double* x, int n, int x_stride, double* out,
-                         int out_stride) const {
-  using Vector = Eigen::Map<const Eigen::VectorXd>;
+namespace {
+
+// out[j] = kernel[0] x[j] + sum_k kernel[k] (x[j - k c] + x[j + k c]) for j in [begin, end).
+// Interleaved channels (stride c) are one contiguous run, so a block of outputs accumulates
+// every tap pair in registers, in the same order for every output (block and remainder round
+// alike).
+void savgol_interior(const double* x, double* out, int begin, int end, int c,
+                     const double* kernel, int half) {
+  constexpr int kBlock = 8;
+  int j = begin;
+  for (; j + kBlock <= end; j += kBlock) {
+    double acc[kBlock];
+    for (int q = 0; q < kBlock; ++q) acc[q] = kernel[0] * x[j + q];
+    for (int k = 1; k <= half; ++k) {
+      const double* before = x + j - k * c;
+      const double* after = x + j + k * c;
+      for (int q = 0; q < kBlock; ++q) acc[q] += kernel[k] * (before[q] + after[q]);
+    }
+    for (int q = 0; q < kBlock; ++q) out[j + q] = acc[q];
+  }
+  for (; j < end; ++j) {
+    double acc = kernel[0] * x[j];
+    for (int k = 1; k <= half; ++k) acc += kernel[k] * (x[j - k * c] + x[j + k * c]);
+    out[j] = acc;
+  }
+}
+
+}  // namespace
+
+void SavgolFilter::apply(const double* x, int n, int channels, double* out) const {
   const int w = window_;
   const int half = w / 2;
-  // Contiguous copies let the compiler vectorise both the edge fits and the interior passes.
-  thread_local std::vector<double> xs, interior;
-  xs.resize(n);
-  for (int t = 0; t < n; ++t) xs[t] = x[t * x_stride];
-  auto fit = [&](int row, int first) { return hat_.row(row).dot(Vector(xs.data() + first, w)); };
-
-  // Leading edge: polynomial fitted to the first w samples, evaluated at frames 0 .. half-1.
-  for (int t = 0; t < half; ++t) out[t * out_stride] = fit(t, 0);
-  // Interior: the central row of the hat matrix is a symmetric smoothing kernel, applied as
-  // one pass per kernel tap pair over all interior frames.
-  const int m = n - 2 * half;
-  if (m > 0) {
-    interior.assign(m, 0.0);
-    const double* centre = xs.data() + half;
-    const double c0 = kernel_[0];
-    for (int i = 0; i < m; ++i) interior[i] = c0 * centre[i];
-    for (int k = 1; k <= half; ++k) {
-      const double ck = kernel_[k];
-      const double* before = centre - k;
-      const double* after = centre + k;
-      for (int i = 0; i < m; ++i) interior[i] += ck * (before[i] + after[i]);
-    }
-    for (int i = 0; i < m; ++i) out[(half + i) * out_stride] = interior[i];
-  }
-  // Trailing edge: fit to the last w samples.
+  const int c = channels;
+  // Leading and trailing edges: the polynomial fitted to the first (last) w samples, as one
+  // small matrix product per edge.
+  using Rows = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  auto fit = [&](int first_row, int rows, int first_sample, int first_out) {
+    Eigen::Map<Rows>(out + first_out * c, rows, c).noalias() =
+        hat_.middleRows(first_row, rows).lazyProduct(Eigen::Map<const Rows>(x + first_sample * c, w, c));
+  };
+  fit(0, std::min(half, n), 0, 0);
+  // Interior: the central row of the hat matrix is a symmetric kernel.
+  savgol_interior(x, out, half * c, (n - half) * c, c, kernel_.data(), half);
   const int tail = n - w;
-  for (int t = std::max(n - half, half); t < n; ++t) out[t * out_stride] = fit(t - tail, tail);
+  const int first_tail = std::max(n - half, half);
+  if (first_tail < n) fit(first_tail - tail, n - first_tail, tail, first_tail);
 }
 
 const SavgolFilter& savgol_filter_for(int window, int polyorder) {
@@ -97,15 +111,13 @@ int effective_window(int window, int polyorder, int n) {
   return w;
 }
 
-Trajectory3 smooth_positions(const Trajectory3& positions, int window, int polyorder) {
+Trajectory3 smooth_positions(const Trajectory3View& positions, int window, int polyorder) {
   const int n = static_cast<int>(positions.rows());
   const int w = effective_window(window, polyorder, n);
   if (w == 0) return positions;
   const SavgolFilter& filter = savgol_filter_for(w, polyorder);
   Trajectory3 smoothed(n, 3);
-  for (int axis = 0; axis < 3; ++axis) {
-    filter.apply(positions.data() + axis, n, 3, smoothed.data() + axis, 3);
-  }
+  filter.apply(positions.data(), n, 3, smoothed.data());
   return smoothed;
 }
 
@@ -296,13 +308,15 @@ void subtle_motion(const Trajectory3& smoothed, const std::vector<MotionInterval
   }
 }
 
-MotionTimeline segment_motion(const Trajectory3& positions, const SegmentConfig& config) {
+MotionTimeline segment_motion(const Trajectory3View& positions, const SegmentConfig& config) {
   if (positions.rows() < 1) throw std::invalid_argument("segment_motion: empty trajectory");
   MotionTimeline m;
   m.smoothed = smooth_positions(positions, config.window, config.polyorder);
-  m.velocity = velocities(m.smoothed, config.velocity_interval);
-  m.averaged_velocity = moving_average_same(m.velocity, config.window / 2);
-  m.axis_labels = label_axes(m.averaged_velocity, config.theta);
+  m.velocity_interval = config.velocity_interval;
+  m.average_width = config.window / 2;
+  m.axis_labels = label_axes(
+      moving_average_same(velocities(m.smoothed, m.velocity_interval), m.average_width),
+      config.theta);
   m.boundaries = merge_boundaries(m.axis_labels, config.min_segment, config.min_boundary_gap);
   m.segments = segment_signatures(m.axis_labels, m.boundaries, config.stable_fraction);
   m.phases = combine_phases(m.segments);
@@ -317,7 +331,7 @@ MotionTimeline segment_motion(const Trajectory3& positions, const SegmentConfig&
   return m;
 }
 
-std::vector<double> interval_speeds(const Trajectory3& positions,
+std::vector<double> interval_speeds(const Trajectory3View& positions,
                                     const std::vector<MotionInterval>& intervals, double interval) {
   std::vector<double> speeds;
   speeds.reserve(intervals.size());
@@ -330,7 +344,7 @@ std::vector<double> interval_speeds(const Trajectory3& positions,
   return speeds;
 }
 
-std::vector<double> onset_speed(const Trajectory3& positions, const SegmentConfig& config) {
+std::vector<double> onset_speed(const Trajectory3View& positions, const SegmentConfig& config) {
   const Trajectory3 v = velocities(smooth_positions(positions, config.onset_window, config.polyorder),
                                    config.frame_interval);
   std::vector<double> speed(v.rows());

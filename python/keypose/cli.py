@@ -12,35 +12,41 @@ import sys
 from ._version import __version__
 from .errors import KeyposeError
 
-# Modules that each add one or more subcommands.
-COMMAND_MODULES = (
-    "keypose.commands.label",
-    "keypose.commands.demo",
-    "keypose.commands.demos",
-    "keypose.commands.render",
-    "keypose.commands.analyze",
-    "keypose.commands.plot",
-    "keypose.commands.train",
-    "keypose.commands.reach",
-    "keypose.commands.eval",
-    "keypose.commands.experiment",
-)
+# Each subcommand and the module that adds it (a module may add several), in help order.
+COMMANDS = {
+    "label": "keypose.commands.label",
+    "demo": "keypose.commands.demo",
+    "demos": "keypose.commands.demos",
+    "render": "keypose.commands.render",
+    "analyze": "keypose.commands.analyze",
+    "plot": "keypose.commands.plot",
+    "train": "keypose.commands.train",
+    "export": "keypose.commands.train",
+    "assess": "keypose.commands.train",
+    "reach": "keypose.commands.reach",
+    "eval": "keypose.commands.eval",
+    "experiment": "keypose.commands.experiment",
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand, or only of ``command``'s module (a command starts
+    faster when the others' modules are not imported)."""
     parser = argparse.ArgumentParser(
         prog="keypose",
         description="Automatic keypose labelling of robot demonstrations.",
     )
     parser.add_argument("--version", action="version", version=f"keypose {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    modules = [COMMANDS[command]] if command in COMMANDS else COMMANDS.values()
+    for name in dict.fromkeys(modules):
         importlib.import_module(name).register(subparsers)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv[0] if argv else None)
     args = parser.parse_args(argv)
     if not hasattr(args, "func"):
         parser.print_help()

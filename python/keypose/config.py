@@ -129,7 +129,8 @@ class LabelConfig:
         return dataclasses.replace(self, **overrides)
 
     def to_dict(self) -> dict:
-        values = dataclasses.asdict(self)
+        # Every field is a number, a string or the theta tuple: no deep copy needed.
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         values["theta"] = list(self.theta)
         return values
 

@@ -19,15 +19,21 @@ from .errors import DatasetError
 from .labelling import LabelResult
 
 FORMAT = "keypose-labels"
-FORMAT_VERSION = 1
+#: Version 2 stores each per-demo array of all demos in one dataset (version 1: one group per
+#: demo, which took most of the time of ``keypose label``); both are read.
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 #: Per-demo arrays stored in the file (when the demo was labelled).
 STORED_ARRAYS = (
     "keyposes", "keypose_events", "keypose_quat", "keypose_joint_pos", "stage", "prev_keypose",
     "next_keypose", "phases", "phase_signatures", "timeline", "timeline_signatures",
-    "timeline_phase", "timeline_speed",
-    "boundaries", "gripper_intervals", "gripper_kinds", "gripper_sentinel",
+    "timeline_phase", "timeline_speed", "boundaries", "gripper_intervals", "gripper_kinds",
+    "gripper_sentinel",
 )
+#: Per-event columns, built from ``DemoLabels.events``.
+EVENT_COLUMNS = ("event_type", "event_edge", "event_frame", "event_source_frame",
+                 "event_matched")
 
 _strings = h5py.string_dtype("utf-8")
 
@@ -66,24 +72,53 @@ def _write(f: h5py.File, result: LabelResult) -> None:
         group["low"] = low
         group["high"] = high
         group.attrs["min_range"] = 1e-6
-    data = f.create_group("data")
-    data.attrs["total"] = len(result.demos)
-    for demo in result.demos:
-        g = data.create_group(demo.name)
-        g.attrs["status"] = demo.status
-        g.attrs["problems"] = json.dumps(demo.problems)
-        g.attrs["notes"] = json.dumps(demo.notes)
-        g.attrs["num_frames"] = demo.num_frames
-        events = demo.events
-        g.create_dataset("event_type", data=[e.primitive for e in events], dtype=_strings)
-        g.create_dataset("event_edge", data=np.array([list(e.edge) for e in events], dtype=object)
-                         .reshape(len(events), 2), dtype=_strings)
-        g["event_frame"] = np.array([e.frame for e in events], dtype=np.int64)
-        g["event_source_frame"] = np.array([e.source_frame for e in events], dtype=np.int64)
-        g["event_matched"] = np.array([e.matched for e in events], dtype=bool)
-        for key in STORED_ARRAYS:
-            if key in demo.arrays:
-                g.create_dataset(key, data=demo.arrays[key])
+    demos = f.create_group("demos")
+    demos.attrs["total"] = len(result.demos)
+    demos.create_dataset("name", data=[d.name for d in result.demos], dtype=_strings)
+    demos.create_dataset("status", data=[d.status for d in result.demos], dtype=_strings)
+    demos.create_dataset("problems", data=[json.dumps(d.problems) for d in result.demos],
+                         dtype=_strings)
+    demos.create_dataset("notes", data=[json.dumps(d.notes) for d in result.demos],
+                         dtype=_strings)
+    demos["num_frames"] = np.array([d.num_frames for d in result.demos], dtype=np.int64)
+    columns = {key: [_event_column(d.events, key) for d in result.demos] for key in EVENT_COLUMNS}
+    for key in STORED_ARRAYS:
+        columns[key] = [d.arrays[key] if key in d.arrays else None for d in result.demos]
+    arrays = f.create_group("arrays")
+    for key, parts in columns.items():
+        _write_concatenated(arrays, key, parts)
+
+
+def _event_column(events, key: str) -> np.ndarray:
+    if key == "event_type":
+        return np.array([e.primitive for e in events], dtype=object)
+    if key == "event_edge":
+        return np.array([list(e.edge) for e in events], dtype=object).reshape(len(events), 2)
+    field = {"event_frame": "frame", "event_source_frame": "source_frame",
+             "event_matched": "matched"}[key]
+    dtype = bool if key == "event_matched" else np.int64
+    return np.array([getattr(e, field) for e in events], dtype=dtype)
+
+
+def _write_concatenated(group: h5py.Group, key: str, parts: list) -> None:
+    """One array per demo (None: the demo has none) as ``key`` (all flattened, concatenated)
+    and ``key + "_shape"`` ((D, ndim) int64; -1 rows: absent)."""
+    present = [np.asarray(p) for p in parts if p is not None]
+    ndim = max((p.ndim for p in present), default=1)
+    shapes = np.full((len(parts), ndim), -1, dtype=np.int64)
+    for i, p in enumerate(parts):
+        if p is not None:
+            shapes[i, :np.ndim(p)] = np.shape(p)
+            shapes[i, np.ndim(p):] = 1
+    strings = any(p.dtype == object or p.dtype.kind in "SU" for p in present)
+    flat = [p.reshape(-1) for p in present]
+    if strings:
+        values = np.concatenate(flat) if flat else np.zeros(0, dtype=object)
+        group.create_dataset(key, data=values.astype(object), dtype=_strings)
+    else:
+        values = np.concatenate(flat) if flat else np.zeros(0)
+        group.create_dataset(key, data=values)
+    group.create_dataset(f"{key}_shape", data=shapes)
 
 
 def _natural_key(name: str) -> tuple:
@@ -103,38 +138,68 @@ def read_labels(path: str | Path) -> dict:
         if f.attrs.get("format") != FORMAT:
             raise DatasetError(f"{path}: not a keypose label file")
         version = int(f.attrs.get("format_version", -1))
-        if version != FORMAT_VERSION:
+        if version not in READABLE_VERSIONS:
             raise DatasetError(f"{path}: label format version {version}, this keypose reads "
-                               f"version {FORMAT_VERSION}")
+                               f"versions {', '.join(map(str, READABLE_VERSIONS))}")
         out = {
             "attrs": {k: f.attrs[k] for k in f.attrs},
             "config": json.loads(f.attrs["config"]),
             "workflow": None if f.attrs["workflow"] == "auto" else json.loads(f.attrs["workflow"]),
             "normaliser": ({"low": f["normaliser/low"][()], "high": f["normaliser/high"][()]}
                            if "normaliser" in f else None),
-            "demos": {},
         }
-        for name in sorted(f["data"], key=_natural_key):
-            g = f["data"][name]
-            demo = {
-                "status": g.attrs["status"],
-                "problems": json.loads(g.attrs["problems"]),
-                "notes": json.loads(g.attrs.get("notes", "[]")),
-                "num_frames": int(g.attrs["num_frames"]),
-                "events": [
-                    {"primitive": t.decode() if isinstance(t, bytes) else t,
-                     "edge": tuple(x.decode() if isinstance(x, bytes) else x for x in edge),
-                     "frame": int(frame), "source_frame": int(source), "matched": bool(m)}
-                    for t, edge, frame, source, m in zip(
-                        g["event_type"][()], g["event_edge"][()], g["event_frame"][()],
-                        g["event_source_frame"][()], g["event_matched"][()])
-                ],
-            }
-            for key in STORED_ARRAYS:
-                if key in g:
-                    demo[key] = g[key][()]
+        out["demos"] = _read_demos_v2(f) if version == 2 else _read_demos_v1(f)
+        for demo in out["demos"].values():
+            columns = [demo.pop(key) for key in EVENT_COLUMNS]
+            demo["events"] = [
+                {"primitive": _text(t), "edge": tuple(_text(x) for x in edge),
+                 "frame": int(frame), "source_frame": int(source), "matched": bool(m)}
+                for t, edge, frame, source, m in zip(*columns)]
             if "keyposes" in demo and "keypose_events" not in demo:
                 # Older writers made a keypose of every event.
                 demo["keypose_events"] = np.arange(len(demo["keyposes"]), dtype=np.int64)
-            out["demos"][name] = demo
         return out
+
+
+def _text(value) -> str:
+    return value.decode() if isinstance(value, bytes) else value
+
+
+def _read_demos_v2(f: h5py.File) -> dict:
+    index = f["demos"]
+    names = [_text(n) for n in index["name"][()]]
+    demos = {name: {"status": _text(status), "problems": json.loads(problems),
+                    "notes": json.loads(notes), "num_frames": int(frames)}
+             for name, status, problems, notes, frames in zip(
+                 names, index["status"][()], index["problems"][()], index["notes"][()],
+                 index["num_frames"][()])}
+    arrays = f["arrays"]
+    for key in EVENT_COLUMNS + STORED_ARRAYS:
+        if key not in arrays:
+            continue
+        values, shapes = arrays[key][()], arrays[f"{key}_shape"][()]
+        offset = 0
+        for name, shape in zip(names, shapes):
+            if shape[0] < 0:
+                continue
+            size = int(np.prod(shape))
+            demos[name][key] = values[offset:offset + size].reshape(shape)
+            offset += size
+        for name in names:  # event columns exist for every demo
+            if key in EVENT_COLUMNS:
+                demos[name].setdefault(key, values[:0])
+    return demos
+
+
+def _read_demos_v1(f: h5py.File) -> dict:
+    demos = {}
+    for name in sorted(f["data"], key=_natural_key):
+        g = f["data"][name]
+        demo = {"status": g.attrs["status"], "problems": json.loads(g.attrs["problems"]),
+                "notes": json.loads(g.attrs.get("notes", "[]")),
+                "num_frames": int(g.attrs["num_frames"])}
+        for key in EVENT_COLUMNS + STORED_ARRAYS:
+            if key in g:
+                demo[key] = g[key][()]
+        demos[name] = demo
+    return demos

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import sys
 from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from collections.abc import Iterable, Mapping, Sequence
@@ -141,11 +142,23 @@ def _resolve_workflow(workflow: Workflow | str | Path | None, task: str,
     return workflow
 
 
+class _NoProgress:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+
 def _progress(total: int, enabled: bool, description: str):
+    if not enabled:  # tqdm costs a twentieth of a second to import
+        return _NoProgress()
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, disable=not enabled, desc=description, unit="demo",
-                file=sys.stderr, leave=False)
+    return tqdm(total=total, desc=description, unit="demo", file=sys.stderr, leave=False)
 
 
 def label_arrays(demos: Sequence[dict], *, names: Sequence[str] | None = None,
@@ -164,12 +177,14 @@ def label_arrays(demos: Sequence[dict], *, names: Sequence[str] | None = None,
     if len(names) != len(demos):
         raise KeyposeError(f"{len(names)} names for {len(demos)} demos")
     results = []
+    core_config = config.to_dict()
+    core_events = resolved.core_events() if resolved else None
     with _progress(len(demos), progress, "labelling") as bar:
         for start in range(0, len(demos), _CHUNK):
             chunk = list(demos[start:start + _CHUNK])
-            raw = _core.label_demos(chunk, resolved.core_events() if resolved else None,
+            raw = _core.label_demos(chunk, core_events,
                                     resolved.reference_length if resolved else 0,
-                                    config.to_dict(), threads)
+                                    core_config, threads)
             for name, demo, labels in zip(names[start:], chunk, raw):
                 results.append(_demo_labels(name, len(demo["eef_pos"]), labels, resolved))
             bar.update(len(chunk))
@@ -227,25 +242,28 @@ def label(dataset: str | Path, *, task: str = "square",
     the others are labelled. ``demos`` selects demos by name (default: all).
     """
     path = Path(dataset)
-    with RobomimicDataset(path) as ds:
-        names = list(demos) if demos is not None else ds.demo_names
-        if not names:
-            raise DatasetError(f"{path}: the 'data' group holds no demo_N groups")
-        readable, arrays, unreadable = [], [], {}
-        with _progress(len(names), progress, "reading") as bar:
-            for name in names:
-                try:
-                    arrays.append(ds.read_demo(name))
-                    readable.append(name)
-                except DatasetError as error:
-                    unreadable[name] = str(error).removeprefix(f"{path}: ")
-                bar.update(1)
-    result = label_arrays(arrays, names=readable, task=task, workflow=workflow, config=config,
-                          threads=threads, progress=progress)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        # The source hash (recorded in the label file) reads the file beside h5py.
+        digest = pool.submit(file_sha256, path)
+        with RobomimicDataset(path) as ds:
+            names = list(demos) if demos is not None else ds.demo_names
+            if not names:
+                raise DatasetError(f"{path}: the 'data' group holds no demo_N groups")
+            readable, arrays, unreadable = [], [], {}
+            with _progress(len(names), progress, "reading") as bar:
+                for name in names:
+                    try:
+                        arrays.append(ds.read_demo(name))
+                        readable.append(name)
+                    except DatasetError as error:
+                        unreadable[name] = str(error).removeprefix(f"{path}: ")
+                    bar.update(1)
+        result = label_arrays(arrays, names=readable, task=task, workflow=workflow,
+                              config=config, threads=threads, progress=progress)
+        result.source_sha256 = digest.result()
     if unreadable:
         by_name = {d.name: d for d in result.demos}
         result.demos = [by_name[n] if n in by_name else _unreadable(n, 0, unreadable[n])
                         for n in names]
     result.source = str(path)
-    result.source_sha256 = file_sha256(path)
     return result

@@ -14,13 +14,15 @@ import numpy as np
 
 from .errors import DatasetError
 
-#: Observation keys the labeller reads, with their number of columns (None: any).
-LABEL_KEYS = {
-    "robot0_eef_pos": 3,
-    "robot0_eef_quat": 4,
-    "robot0_gripper_qpos": 2,
+#: The arrays the labeller reads: name -> (key in the demo group, columns or None for any,
+#: required). ``gripper_command`` is the last column of ``actions``.
+DEMO_ARRAYS = {
+    "eef_pos": ("obs/robot0_eef_pos", 3, True),
+    "eef_quat": ("obs/robot0_eef_quat", 4, True),
+    "gripper_qpos": ("obs/robot0_gripper_qpos", 2, True),
+    "actions": ("actions", None, False),
+    "joint_pos": ("obs/robot0_joint_pos", None, False),
 }
-OPTIONAL_KEYS = {"robot0_joint_pos": None}
 
 _DEMO_NAME = re.compile(r"^demo_(\d+)$")
 
@@ -103,27 +105,52 @@ class RobomimicDataset:
         """The labeller's arrays of one demo: ``eef_pos``, ``eef_quat`` (xyzw),
         ``gripper_qpos``, ``gripper_command`` (last action column, or None without actions),
         ``joint_pos`` (or None)."""
+        try:
+            arrays = self._read_unchecked(demo)
+        except Exception:  # anything unusual: the checked path says what is wrong
+            arrays = self._read_checked(demo)
+        return _labeller_arrays(arrays, f"{self.path}: {demo}")
+
+    def _read_unchecked(self, demo: str) -> dict:
+        """The fast path: h5py's low-level calls (a third of the high-level ones' cost), for
+        demos whose arrays are plain 2-D numbers; raises on anything else."""
+        group = h5py.h5g.open(self._data.id, demo.encode())
+        arrays = {}
+        for name, (key, columns, required) in DEMO_ARRAYS.items():
+            if not required and not group.links.exists(key.encode()):
+                arrays[name] = None
+                continue
+            dataset = h5py.h5d.open(group, key.encode())
+            shape = dataset.shape
+            if len(shape) != 2 or (columns is not None and shape[1] != columns):
+                raise ValueError(f"{key} has shape {shape}")
+            array = np.empty(shape, dtype=np.float64)
+            dataset.read(h5py.h5s.ALL, h5py.h5s.ALL, array)
+            arrays[name] = array
+        return arrays
+
+    def _read_checked(self, demo: str) -> dict:
         if demo not in self._data:
             raise DatasetError(f"{self.path}: no demo {demo!r}")
-        arrays = {
-            "eef_pos": self._array(demo, "obs/robot0_eef_pos", 3),
-            "eef_quat": self._array(demo, "obs/robot0_eef_quat", 4),
-            "gripper_qpos": self._array(demo, "obs/robot0_gripper_qpos", 2),
-            "gripper_command": None,
-            "joint_pos": None,
-        }
         group = self._data[demo]
-        if "actions" in group:
-            actions = self._array(demo, "actions", None)
-            arrays["gripper_command"] = np.ascontiguousarray(actions[:, -1])
-        if "obs/robot0_joint_pos" in group:
-            arrays["joint_pos"] = self._array(demo, "obs/robot0_joint_pos", None)
-        lengths = {k: len(v) for k, v in arrays.items() if v is not None}
-        if len(set(lengths.values())) > 1:
-            detail = ", ".join(f"{k} {n}" for k, n in lengths.items())
-            raise DatasetError(f"{self.path}: {demo}: arrays differ in length ({detail})")
-        return arrays
+        return {name: self._array(demo, key, columns) if required or key in group else None
+                for name, (key, columns, required) in DEMO_ARRAYS.items()}
 
     def attrs(self, demo: str) -> dict:
         """The attributes of a demo group (ground truth of scripted demos among them)."""
         return dict(self._data[demo].attrs)
+
+
+def _labeller_arrays(arrays: dict, where: str) -> dict:
+    """The read arrays as the labeller takes them, after the check that their lengths agree."""
+    actions = arrays.pop("actions")
+    if actions is not None and actions.shape[1] == 0:
+        raise DatasetError(f"{where}: 'actions' has shape {actions.shape}: no gripper command "
+                           "column")
+    arrays["gripper_command"] = (np.ascontiguousarray(actions[:, -1])
+                                 if actions is not None else None)
+    lengths = {k: len(v) for k, v in arrays.items() if v is not None}
+    if len(set(lengths.values())) > 1:
+        detail = ", ".join(f"{k} {n}" for k, n in lengths.items())
+        raise DatasetError(f"{where}: arrays differ in length ({detail})")
+    return arrays

@@ -56,11 +56,12 @@ TEST_SUITE("keypose") {
     CHECK(k.quats(1, 3) == doctest::Approx(std::cos(0.3)));
     const std::vector<int> expected_stage = {0, 0, 1, 1, 1, 1, 1, 1, 1, 1};
     CHECK(k.stage == expected_stage);
-    CHECK(k.next_keypose(0, 0) == 2);
-    CHECK(k.prev_keypose(0, 0) == 0);  // frame 0's pose before the first keypose
-    CHECK(k.next_keypose(2, 0) == 6);
-    CHECK(k.prev_keypose(2, 0) == 2);
-    CHECK(k.next_keypose(9, 0) == 6);  // after the last keypose it stays the target
+    const KeyposeMatrix next = neighbour_keyposes(k, false), prev = neighbour_keyposes(k, true);
+    CHECK(next(0, 0) == 2);
+    CHECK(prev(0, 0) == 0);  // frame 0's pose before the first keypose
+    CHECK(next(2, 0) == 6);
+    CHECK(prev(2, 0) == 2);
+    CHECK(next(9, 0) == 6);  // after the last keypose it stays the target
     CHECK_THROWS_AS(extract_keyposes({6, 2}, positions, quats, qpos, RowMatrix(n, 0)),
                     std::invalid_argument);
   }

@@ -15,7 +15,7 @@ TEST_SUITE("segment") {
     // An impulse in the interior returns the (symmetric) kernel.
     std::vector<double> x(11, 0.0), out(11);
     x[5] = 1.0;
-    SavgolFilter(5, 2).apply(x.data(), 11, 1, out.data(), 1);
+    SavgolFilter(5, 2).apply(x.data(), 11, 1, out.data());
     const double expected[5] = {-3, 12, 17, 12, -3};
     for (int i = 0; i < 5; ++i) CHECK(out[3 + i] == doctest::Approx(expected[i] / 35.0).epsilon(1e-13));
   }
@@ -29,7 +29,7 @@ TEST_SUITE("segment") {
       const int n = window + trial * 7;
       std::vector<double> x(n), out(n);
       for (int t = 0; t < n; ++t) x[t] = a + b * t / 10.0 + c * t * t / 100.0;
-      SavgolFilter(window, 2).apply(x.data(), n, 1, out.data(), 1);
+      SavgolFilter(window, 2).apply(x.data(), n, 1, out.data());
       for (int t = 0; t < n; ++t) CHECK(out[t] == doctest::Approx(x[t]).epsilon(1e-9));
     }
   }

@@ -374,3 +374,38 @@ def test_flag_reasons_are_true():
     assert result["corrected"].problems == [
         "no gripper interval kept: the fingers move, but the labeller dropped 1 close-open pair "
         "taken for a correction"]
+
+
+def test_label_files_of_format_1_are_read(dataset, tmp_path):
+    """Version 1 kept one group per demo; a file in that layout, made here from what the
+    current writer stores, reads back the same."""
+    current = tmp_path / "labels.hdf5"
+    keypose.write_labels(keypose.label(dataset, task="square", progress=False), current)
+    stored = keypose.read_labels(current)
+    old = tmp_path / "labels_v1.hdf5"
+    with h5py.File(current, "r") as src, h5py.File(old, "w") as f:
+        for key, value in src.attrs.items():
+            f.attrs[key] = value
+        f.attrs["format_version"] = 1
+        src.copy("normaliser", f)
+        data = f.create_group("data")
+        for name, demo in stored["demos"].items():
+            g = data.create_group(name)
+            for key in ("status", "problems", "notes", "num_frames"):
+                g.attrs[key] = json.dumps(demo[key]) if key in ("problems", "notes") else demo[key]
+            events = demo["events"]
+            g["event_type"] = [e["primitive"] for e in events]
+            g["event_edge"] = [list(e["edge"]) for e in events]
+            g["event_frame"] = [e["frame"] for e in events]
+            g["event_source_frame"] = [e["source_frame"] for e in events]
+            g["event_matched"] = [e["matched"] for e in events]
+            for key, value in demo.items():
+                if isinstance(value, np.ndarray) and key != "keypose_events":
+                    g[key] = value
+    legacy = keypose.read_labels(old)
+    assert legacy["demos"].keys() == stored["demos"].keys()
+    for name, demo in stored["demos"].items():
+        assert legacy["demos"][name]["events"] == demo["events"]
+        for key, value in demo.items():
+            if isinstance(value, np.ndarray):
+                np.testing.assert_array_equal(legacy["demos"][name][key], value, err_msg=key)

@@ -118,8 +118,9 @@ def test_flagged_demos_are_left_out(labelled, tmp_path):
     copy = tmp_path / "flagged.hdf5"
     copy.write_bytes(labels.read_bytes())
     with h5py.File(copy, "a") as f:
-        f["data/demo_2"].attrs["status"] = "flagged"
-        f["data/demo_2"].attrs["problems"] = '["test"]'
+        i = [n.decode() for n in f["demos/name"][()]].index("demo_2")
+        f["demos/status"][i] = "flagged"
+        f["demos/problems"][i] = '["test"]'
     data = load_training_data(copy, dataset)
     assert "demo_2" not in data.demos and data.skipped == {"demo_2": "flagged: test"}
 

@@ -23,7 +23,7 @@ namespace keypose::authors {
 //! down is +1, slow-motion runs are absorbed by the previous run only, and adjacent moving
 //! slow-motion sub-phases combine unless an axis reverses. Demos of fewer than 2 frames get
 //! no intervals. timeline_speed is each interval's net displacement over its duration.
-MotionTimeline segment_motion(const Trajectory3& positions, const SegmentConfig& config);
+MotionTimeline segment_motion(const Trajectory3View& positions, const SegmentConfig& config);
 
 //! Gripper timeline: a command run is masked from its first contradicting frame to its end,
 //! gaps of up to fill_gap + 1 frames are filled (none within fill_gap frames of the end), a
@@ -31,7 +31,7 @@ MotionTimeline segment_motion(const Trajectory3& positions, const SegmentConfig&
 //! corrections (opening within correction_window frames of the closing's end with fewer than
 //! correction_min_moving frames of fast timeline intervals between) are dropped. Openings
 //! before the first closing are dropped, unless there is no closing at all.
-GripperTimeline gripper_timeline(const GripperQpos& gripper_qpos,
+GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
                                  const std::vector<double>& command, const MotionTimeline& motion,
                                  const GripperConfig& config);
 

@@ -13,6 +13,9 @@ namespace keypose {
 //! (T, 2) finger joint positions (m), one row per frame.
 using GripperQpos = Eigen::Matrix<double, Eigen::Dynamic, 2, Eigen::RowMajor>;
 
+//! A read-only view of (T, 2) finger joint positions.
+using GripperQposView = Eigen::Ref<const GripperQpos>;
+
 //! Per-frame gripper motion and interval kinds.
 enum class GripperMotion : std::int8_t { None = 0, Closing = 1, Opening = 2 };
 
@@ -62,7 +65,9 @@ std::string no_interval_reason(const GripperTimeline& gripper);
 
 //! The timeline of one demo. gripper_qpos is (T, 2); command has T values or is empty (no
 //! mask); speed has T values (end-effector speed, m/s) used by the correction rule.
-GripperTimeline gripper_timeline(const GripperQpos& gripper_qpos, const std::vector<double>& command, const std::vector<double>& speed,
+GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
+                                 const std::vector<double>& command,
+                                 const std::vector<double>& speed,
     const GripperConfig& config);
 
 }  // namespace keypose

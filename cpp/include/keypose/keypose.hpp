@@ -4,6 +4,7 @@
 //! min-max normalisation (docs/labelling.md, section 4). Quaternions are xyzw.
 
 #include "keypose/gripper.hpp"
+#include "keypose/segment.hpp"
 
 #include <Eigen/Core>
 
@@ -17,6 +18,9 @@ using KeyposeMatrix = Eigen::Matrix<double, Eigen::Dynamic, kKeyposeDim, Eigen::
 using QuatMatrix = Eigen::Matrix<double, Eigen::Dynamic, 4, Eigen::RowMajor>;
 using R6dMatrix = Eigen::Matrix<double, Eigen::Dynamic, 6, Eigen::RowMajor>;
 using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+//! Read-only views: an owned matrix or a map over a caller's memory, without a copy.
+using QuatView = Eigen::Ref<const QuatMatrix>;
+using RowMatrixView = Eigen::Ref<const RowMatrix>;
 
 //! Rotation matrix of a unit quaternion (x, y, z, w); the quaternion is normalised first.
 Eigen::Matrix3d quat_to_matrix(const Eigen::Vector4d& xyzw);
@@ -32,29 +36,33 @@ Eigen::Matrix3d r6d_to_matrix(const Eigen::Matrix<double, 6, 1>& r6d);
 R6dMatrix quats_to_r6d(const QuatMatrix& quats);
 QuatMatrix r6d_to_quats(const R6dMatrix& r6d);
 
-//! Keyposes of one demo and their per-step neighbours.
+//! Keyposes of one demo and the per-step stage.
 struct Keyposes {
   KeyposeMatrix poses;           //!< (K, 11)
   QuatMatrix quats;              //!< (K, 4) xyzw
   RowMatrix joint_pos;           //!< (K, J); J = 0 without joint positions
   std::vector<int> stage;        //!< (T,) index of the next keypose, clipped to K - 1
-  KeyposeMatrix prev_keypose;    //!< (T, 11)
-  KeyposeMatrix next_keypose;    //!< (T, 11)
+  Eigen::Matrix<double, 1, kKeyposeDim> initial;  //!< pose of frame 0: stage 0's previous one
 };
 
+//! (T, 11) per step: the next keypose (poses[stage[t]]), or with previous = true the one
+//! before it (the initial pose for stage 0); the initial pose everywhere when K = 0. Made on
+//! request: most callers never read them.
+KeyposeMatrix neighbour_keyposes(const Keyposes& keyposes, bool previous);
+
 //! The 11-D pose of frame t: [eef_pos (m), 6-D rotation of eef_quat (xyzw), gripper_qpos (m)].
-Eigen::Matrix<double, 1, kKeyposeDim> pose_vector(
-    const Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>& eef_pos,
-    const QuatMatrix& eef_quat, const GripperQpos& gripper_qpos, Eigen::Index t);
+Eigen::Matrix<double, 1, kKeyposeDim> pose_vector(const Trajectory3View& eef_pos,
+                                                  const QuatView& eef_quat,
+                                                  const GripperQposView& gripper_qpos,
+                                                  Eigen::Index t);
 
 //! Keyposes at the given frames (non-decreasing, inside the demo; equal frames occur only
 //! when clipped events pile up on the last frame), with the per-step stage and neighbours.
 //! Pose vectors are made only where they are needed: at the frames and at frame 0 (the
 //! previous keypose of stage 0). joint_pos may have zero columns.
-Keyposes extract_keyposes(const std::vector<int>& frames,
-                          const Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>& eef_pos,
-                          const QuatMatrix& eef_quat, const GripperQpos& gripper_qpos,
-                          const RowMatrix& joint_pos);
+Keyposes extract_keyposes(const std::vector<int>& frames, const Trajectory3View& eef_pos,
+                          const QuatView& eef_quat, const GripperQposView& gripper_qpos,
+                          const RowMatrixView& joint_pos);
 
 //! Per-dimension min-max normalisation to [-1, 1] with a small-range guard.
 struct Normaliser {

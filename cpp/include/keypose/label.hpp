@@ -13,13 +13,14 @@
 
 namespace keypose {
 
-//! Arrays of one demo (docs/labelling.md, "Inputs per demo").
+//! Arrays of one demo (docs/labelling.md, "Inputs per demo"): views of the caller's memory,
+//! which must outlive the labelling (the Python binding maps numpy arrays without copying).
 struct DemoInput {
-  Trajectory3 eef_pos;                 //!< (T, 3) m
-  QuatMatrix eef_quat;                 //!< (T, 4) xyzw
-  GripperQpos gripper_qpos;            //!< (T, 2) m
-  std::vector<double> gripper_command; //!< (T,) or empty
-  RowMatrix joint_pos;                 //!< (T, J), J may be 0
+  Eigen::Map<const Trajectory3> eef_pos{nullptr, 0, 3};       //!< (T, 3) m
+  Eigen::Map<const QuatMatrix> eef_quat{nullptr, 0, 4};       //!< (T, 4) xyzw
+  Eigen::Map<const GripperQpos> gripper_qpos{nullptr, 0, 2};  //!< (T, 2) m
+  std::vector<double> gripper_command;                         //!< (T,) or empty
+  Eigen::Map<const RowMatrix> joint_pos{nullptr, 0, 0};       //!< (T, J), J may be 0
 };
 
 //! Which rules label a demo: the project's, or the authors' labeller exactly (authors.hpp).

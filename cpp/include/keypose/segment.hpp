@@ -15,6 +15,8 @@ namespace keypose {
 using Trajectory3 = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;
 //! (T, 3) per-axis labels in {-1, 0, 1}.
 using AxisLabels = Eigen::Matrix<std::int8_t, Eigen::Dynamic, 3, Eigen::RowMajor>;
+//! A read-only view of (T, 3) positions: a Trajectory3 or a map over a caller's memory.
+using Trajectory3View = Eigen::Ref<const Trajectory3>;
 //! Per-axis motion direction: -1/+1 moving, -2/+2 slow-moving, 0 stable.
 using Signature = std::array<std::int8_t, 3>;
 
@@ -50,8 +52,9 @@ class SavgolFilter {
  public:
   //! window odd, polyorder < window.
   SavgolFilter(int window, int polyorder);
-  //! Filters n >= window samples read with a stride; writes n samples with a stride.
-  void apply(const double* x, int n, int x_stride, double* out, int out_stride) const;
+  //! Filters n >= window samples of `channels` interleaved signals ((n, channels) row-major)
+  //! into out, of the same layout (not aliasing x).
+  void apply(const double* x, int n, int channels, double* out) const;
   int window() const { return window_; }
 
  private:
@@ -68,7 +71,7 @@ const SavgolFilter& savgol_filter_for(int window, int polyorder);
 int effective_window(int window, int polyorder, int n);
 
 //! Every axis smoothed as in step 1; positions are copied when no smoothing is possible.
-Trajectory3 smooth_positions(const Trajectory3& positions, int window, int polyorder);
+Trajectory3 smooth_positions(const Trajectory3View& positions, int window, int polyorder);
 
 //! Step 2: v[0] = 0, v[t] = (s[t] - s[t-1]) / interval.
 Trajectory3 velocities(const Trajectory3& smoothed, double interval);
@@ -94,8 +97,10 @@ std::vector<MotionInterval> combine_phases(const std::vector<MotionInterval>& se
 //! The full double-layer segmentation of one demo.
 struct MotionTimeline {
   Trajectory3 smoothed;                  //!< (T, 3) m
-  Trajectory3 velocity;                  //!< (T, 3) m/s (in velocity_interval units)
-  Trajectory3 averaged_velocity;         //!< (T, 3)
+  // The velocities are recomputed on request, as velocities(smoothed, velocity_interval) and
+  // moving_average_same(that, average_width): few callers read them.
+  double velocity_interval = 0.05;       //!< s
+  int average_width = 0;                 //!< frames
   AxisLabels axis_labels;                //!< (T, 3)
   std::vector<int> boundaries;           //!< merged boundaries, 0 ... T
   std::vector<MotionInterval> segments;  //!< step 7
@@ -111,7 +116,7 @@ struct MotionTimeline {
 
 //! The onset speed: |velocity| of the positions smoothed with onset_window (step 1.1 rules)
 //! and differenced over frame_interval; onset_speed[0] = 0.
-std::vector<double> onset_speed(const Trajectory3& positions, const SegmentConfig& config);
+std::vector<double> onset_speed(const Trajectory3View& positions, const SegmentConfig& config);
 
 //! Steps 9-10: the timeline from the phases and the smoothed positions.
 void subtle_motion(const Trajectory3& smoothed, const std::vector<MotionInterval>& phases,
@@ -119,10 +124,10 @@ void subtle_motion(const Trajectory3& smoothed, const std::vector<MotionInterval
                    std::vector<int>& timeline_phase);
 
 //! Per interval: |p[end-1] - p[start]| / ((end - start) * interval), 0 for 1-frame intervals.
-std::vector<double> interval_speeds(const Trajectory3& positions,
+std::vector<double> interval_speeds(const Trajectory3View& positions,
                                     const std::vector<MotionInterval>& intervals, double interval);
 
 //! Runs steps 1-10 on one demo; positions has at least one row.
-MotionTimeline segment_motion(const Trajectory3& positions, const SegmentConfig& config);
+MotionTimeline segment_motion(const Trajectory3View& positions, const SegmentConfig& config);
 
 }  // namespace keypose
