@@ -118,6 +118,13 @@ keypose::LabelConfig label_config_from_dict(const py::dict& config) {
   keypose::EventConfig& e = c.events;
   r.read("detach_at_onset", e.detach_at_onset);
   r.read("onset_speed", e.onset_speed);
+  r.read("object_events", e.object_events);
+  r.read("object_lift", e.object_lift);
+  r.read("object_rise_frames", e.object_rise_frames);
+  r.read("object_rise", e.object_rise);
+  r.read("object_rest_tolerance", e.object_rest_tolerance);
+  r.read("goal_height", e.goal_height);
+  r.read("goal_radius", e.goal_radius);
   r.finish();
   if (a.time_constant <= 0) throw py::value_error("label config: align_time_constant must be > 0");
   if (a.max_stretch < 1) throw py::value_error("label config: align_max_stretch must be >= 1");

@@ -39,6 +39,10 @@ keypose::DemoInput demo_from_dict(const py::dict& demo, const std::string& where
     require_vector(c, where + ": gripper_command");
     d.gripper_command.assign(c.data(), c.data() + c.shape(0));
   }
+  if (demo.contains("object_pos") && !demo["object_pos"].is_none()) {
+    const Array o = get("object_pos", 3);
+    new (&d.object_pos) Eigen::Map<const keypose::Trajectory3>(o.data(), o.shape(0), 3);
+  }
   if (demo.contains("joint_pos") && !demo["joint_pos"].is_none()) {
     const Array j = get("joint_pos", -1);
     new (&d.joint_pos) Eigen::Map<const keypose::RowMatrix>(j.data(), j.shape(0), j.shape(1));

@@ -48,6 +48,44 @@ int lift_onset(const MotionTimeline& motion, int from, int limit, const EventCon
   return kNone;
 }
 
+// The first frame t in [from, limit) at which the object is more than object_lift above its
+// height at `from` and still rising by object_rise over the next object_rise_frames frames.
+int object_lift(const Trajectory3& object, int from, int limit, const EventConfig& config) {
+  const int n = static_cast<int>(object.rows());
+  const int k = config.object_rise_frames;
+  for (int t = from; t < std::min(limit, n - k); ++t) {
+    if (object(t, 2) - object(from, 2) > config.object_lift &&
+        object(t + k, 2) - object(t, 2) > config.object_rise) {
+      return t;
+    }
+  }
+  return kNone;
+}
+
+// The first frame from `from` at which the object is within object_rest_tolerance of its
+// final height.
+int object_rest(const Trajectory3& object, int from, const EventConfig& config) {
+  const int n = static_cast<int>(object.rows());
+  for (int t = std::max(from, 0); t < n; ++t) {
+    if (object(t, 2) - object(n - 1, 2) <= config.object_rest_tolerance) return t;
+  }
+  return kNone;
+}
+
+// The first frame in [from, limit) at which the object is within goal_radius of its final
+// place horizontally and less than goal_height above it.
+int object_at_goal(const Trajectory3& object, int from, int limit, const EventConfig& config) {
+  const int n = static_cast<int>(object.rows());
+  for (int t = std::max(from, 0); t < std::min(limit, n); ++t) {
+    const double dx = object(t, 0) - object(n - 1, 0), dy = object(t, 1) - object(n - 1, 1);
+    if (std::hypot(dx, dy) < config.goal_radius &&
+        object(t, 2) - object(n - 1, 2) < config.goal_height) {
+      return t;
+    }
+  }
+  return kNone;
+}
+
 }  // namespace
 
 std::string event_label(const Workflow& workflow, std::size_t index) {
@@ -86,16 +124,19 @@ std::vector<int> ordinal_assignment(const Workflow& workflow, const GripperTimel
 
 std::vector<Event> match_events(const Workflow& workflow, const MotionTimeline& motion,
                                 const GripperTimeline& gripper, const EventConfig& config,
-                                std::vector<std::string>& problems) {
+                                std::vector<std::string>& problems,
+                                const Trajectory3& object_pos) {
   const std::vector<int> interval_of = ordinal_assignment(workflow, gripper, problems);
-  return resolve_events(workflow, motion, gripper, interval_of, config, problems);
+  return resolve_events(workflow, motion, gripper, interval_of, config, problems, object_pos);
 }
 
 std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline& motion,
                                   const GripperTimeline& gripper,
                                   const std::vector<int>& interval_of, const EventConfig& config,
-                                  std::vector<std::string>& problems) {
+                                  std::vector<std::string>& problems,
+                                  const Trajectory3& object_pos) {
   const int n = static_cast<int>(motion.moving.size());
+  const bool with_object = config.object_events && object_pos.rows() == n && n > 0;
   const std::size_t count = workflow.events.size();
   if (interval_of.size() != count) {
     throw std::invalid_argument("resolve_events: " + std::to_string(interval_of.size()) +
@@ -150,6 +191,13 @@ std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline
         continue;
       }
       const GripperInterval& closing = gripper.intervals[interval_of[latest_grasp]];
+      const int lift = with_object ? object_lift(object_pos, events[latest_grasp].frame,
+                                                 next_release_frame(i), config)
+                                   : kNone;
+      if (lift != kNone) {
+        match(i, lift);
+        continue;
+      }
       const int end = std::min(closing.end, n - 1);
       const int onset = config.detach_at_onset ? lift_onset(motion, end, next_release_frame(i), config)
                                                : kNone;
@@ -175,6 +223,13 @@ std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline
         continue;
       }
       const int r = events[release].frame;
+      const int at_goal = with_object && config.goal_height > 0 && latest_grasp != kNone
+                              ? object_at_goal(object_pos, events[latest_grasp].frame, r, config)
+                              : kNone;
+      if (at_goal != kNone) {
+        match(i, at_goal);
+        continue;
+      }
       int holder = 0;
       while (motion.timeline[holder].end <= r) ++holder;
       while (holder >= 0 && is_stable(motion.timeline[holder].signature)) --holder;
@@ -200,7 +255,10 @@ std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline
         }
       }
       const GripperInterval& opening = gripper.intervals[interval_of[latest_release]];
-      match(i, std::max(0, std::min({opening.end, subtask_end, n - 1})));
+      const int rest = with_object ? object_rest(object_pos, events[latest_release].frame, config)
+                                   : kNone;
+      const int landed = rest != kNone ? rest : opening.end;
+      match(i, std::max(0, std::min({landed, subtask_end, n - 1})));
     }
   }
 

@@ -140,8 +140,28 @@ GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
     intervals = merge_idle_gaps(intervals, g.width, config.idle_gap_max, config.idle_reversal_max);
   }
 
+  // 4b. With a binary command, one interval per command run: a later closing in the same
+  // closed run (or opening in the same open run) is finger-width jitter while the fingers
+  // are already at rest.
+  const bool binary_command = !command.empty() && !config.mask_setpoint_frames;
+  if (binary_command) {
+    std::vector<GripperInterval> first_per_run;
+    int last_run = -1;
+    int run = 0, scanned = 0;  // command run index of frame `scanned`
+    for (const GripperInterval& interval : intervals) {
+      for (; scanned < interval.start; ++scanned) run += (command[scanned + 1] > 0) != (command[scanned] > 0);
+      if (run == last_run && !first_per_run.empty() && first_per_run.back().kind == interval.kind) {
+        ++g.dropped_jitter;
+        continue;
+      }
+      first_per_run.push_back(interval);
+      last_run = run;
+    }
+    intervals = std::move(first_per_run);
+  }
+
   // 5. Short closings.
-  g.raw_intervals = static_cast<int>(intervals.size());
+  g.raw_intervals = static_cast<int>(intervals.size()) + g.dropped_jitter;
   std::vector<GripperInterval> kept;
   for (const GripperInterval& interval : intervals) {
     const int length = interval.end - interval.start;
@@ -174,7 +194,6 @@ GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
 
   // 7. Openings before the first closing, unless the binary command says the gripper starts
   // closed (a demo that begins holding the object releases it).
-  const bool binary_command = !command.empty() && !config.mask_setpoint_frames;
   const bool starts_closed = binary_command && command[0] > 0;
   auto first_closing = std::find_if(corrected.begin(), corrected.end(), [](const auto& iv) {
     return iv.kind == Motion::Closing;
@@ -224,6 +243,8 @@ std::string no_interval_reason(const GripperTimeline& gripper) {
        "close-open pairs taken for corrections");
   part(gripper.dropped_leading, "opening before the first closing",
        "openings before the first closing");
+  part(gripper.dropped_jitter, "interval of finger-width jitter in a command run",
+       "intervals of finger-width jitter in command runs");
   return reason;
 }
 

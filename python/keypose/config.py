@@ -67,6 +67,20 @@ class LabelConfig:
     # m/s), instead of the authors' rule on the widely smoothed motion phases.
     detach_at_onset: bool = True
     onset_speed: float = 0.015
+    # With the object's position (obs/object): detach where the object rises (more than
+    # object_lift above its height at the grasp, and object_rise more within the next
+    # object_rise_frames frames) and land where it is back within object_rest_tolerance of
+    # its final height (docs/labelling.md, section 3).
+    object_events: bool = True
+    object_lift: float = 0.0005
+    object_rise_frames: int = 5
+    object_rise: float = 0.001
+    object_rest_tolerance: float = 0.002
+    # With the object's position and goal_height > 0: interact at the first frame the held
+    # object is within goal_radius of its final place horizontally and less than goal_height
+    # above it (the task's goal geometry; the square preset sets the peg's 0.13 m).
+    goal_height: float = 0.0
+    goal_radius: float = 0.04
     # How grasps and releases find their gripper intervals (docs/labelling.md, sections 3, 3a):
     # "ordinal" is the authors' k-th grasp to k-th closing; "aligned" the time-aware alignment.
     matching: str = "aligned"
@@ -100,12 +114,14 @@ class LabelConfig:
         need(self.frame_interval > 0, f"frame_interval must be > 0 s, got {self.frame_interval}")
         for name in ("min_segment", "min_boundary_gap", "subtle_half_window", "fill_gap",
                      "min_closing", "correction_window", "correction_min_moving",
-                     "hiccup_max_open", "idle_gap_max"):
+                     "hiccup_max_open", "idle_gap_max", "object_rise_frames"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         need(0.0 <= self.stable_fraction <= 1.0,
              f"stable_fraction must be in [0, 1], got {self.stable_fraction}")
         for name in ("subtle_range_fraction", "change_threshold", "moving_speed", "onset_speed",
-                     "closed_width", "idle_reversal_max", "large_short_min_travel"):
+                     "closed_width", "idle_reversal_max", "large_short_min_travel",
+                     "object_lift", "object_rise", "object_rest_tolerance", "goal_height",
+                     "goal_radius"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         need(self.rules in RULES,
              f"rules must be one of {', '.join(RULES)}, got {self.rules!r}")
@@ -148,6 +164,11 @@ _TASK_PARAMETERS = {
     "square": (41, (0.035, 0.015, 0.030)),
     "tool_hang": (81, (0.022, 0.046, 0.049)),
 }
+#: The goal geometry of a task for the object-aware interact rule, from robosuite's models:
+#: NutAssembly's square peg has its top at 0.95 m (body at 0.85 m, half-height 0.1 m) and the
+#: nut rests on the 0.82 m table with its centre 0.01 m up (half-thickness 0.01 m), so the nut's
+#: underside meets the peg top when its centre is 0.95 + 0.01 - 0.83 = 0.13 m above its rest.
+_GOAL_HEIGHTS = {"square": 0.13}
 
 #: Overrides that turn on every real-robot gripper option (LeRobot-style data), e.g.
 #: ``preset("square", **REAL_ROBOT_GRIPPER)``.
@@ -174,6 +195,6 @@ def preset(name: str, **overrides) -> LabelConfig:
     if key not in _TASK_PARAMETERS:
         raise ConfigError(f"unknown task preset {name!r}; choose one of {', '.join(PRESETS)}")
     window, theta = _TASK_PARAMETERS[key]
-    config = LabelConfig(window=window, theta=theta,
-                         velocity_interval=AUTHORS_VELOCITY_INTERVAL, preset=key)
+    config = LabelConfig(window=window, theta=theta, velocity_interval=AUTHORS_VELOCITY_INTERVAL,
+                         goal_height=_GOAL_HEIGHTS.get(key, 0.0), preset=key)
     return config.replace(**overrides)

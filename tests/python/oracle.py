@@ -421,6 +421,19 @@ def gripper_timeline(gripper_qpos: np.ndarray, command: np.ndarray | None,
         intervals = _merge_idle_gaps(intervals, width, config["idle_gap_max"],
                                      config["idle_reversal_max"])
 
+    # Step 4, one interval per command run. READING: the command run of an interval is the run
+    # holding its start frame; "the last kept interval" is the last one this walk kept.
+    binary = command is not None and not config["mask_setpoint_frames"]
+    if binary:
+        closed = np.asarray(command) > 0
+        run_of = np.concatenate([[0], np.cumsum(closed[1:] != closed[:-1])])
+        kept = []
+        for iv in intervals:
+            if kept and kept[-1]["kind"] == iv["kind"] and run_of[kept[-1]["start"]] == run_of[iv["start"]]:
+                continue
+            kept.append(iv)
+        intervals = kept
+
     # Step 5.
     kept = []
     for iv in intervals:
@@ -452,7 +465,6 @@ def gripper_timeline(gripper_qpos: np.ndarray, command: np.ndarray | None,
     intervals = kept
 
     # Step 7. READING: "starts closed" is the binary command's value at frame 0 (> 0).
-    binary = command is not None and not config["mask_setpoint_frames"]
     first_closing = next((i for i, iv in enumerate(intervals) if iv["kind"] == CLOSING), None)
     if binary and np.asarray(command)[0] > 0:
         pass
@@ -527,7 +539,8 @@ def _normalise_workflow(workflow) -> list[tuple[str, int, int]]:
 def match_events(workflow, n_frames: int, reference_length: int, intervals: list[dict],
                  timeline: list[tuple[int, int, tuple, int]] | np.ndarray,
                  moving: np.ndarray, assignment: list | None = None,
-                 detach_onset: tuple[np.ndarray, float] | None = None) -> dict:
+                 detach_onset: tuple[np.ndarray, float] | None = None,
+                 object_pos: np.ndarray | None = None, config: dict | None = None) -> dict:
     """Section 3. ``intervals`` is the final gripper interval list (dicts), ``timeline`` the
     ``(start, end, signature, ...)`` rows of step 1.10. Returns the event keys and flags.
 
@@ -536,7 +549,8 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
     given nothing is unmatched without a flag here (the alignment reported it).
 
     ``detach_onset``: ``(onset speed per frame, threshold)`` for the detach-at-onset rule;
-    None is the authors' detach rule."""
+    None is the authors' detach rule. ``object_pos`` (T, 3) with ``config`` turns on the
+    object-aware rules."""
     flags: list[str] = []
     closings = [iv for iv in intervals if iv["kind"] == CLOSING]
     openings = [iv for iv in intervals if iv["kind"] == OPENING]
@@ -608,8 +622,19 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
                 # looks back over the whole workflow, not only the detach's subtask.
                 grasp = next((j for j in range(i - 1, -1, -1)
                               if events[j][0] == "grasp" and used[j] is not None), None)
+                lift = None
+                if grasp is not None and object_pos is not None:
+                    z, g, k = object_pos[:, 2], used[grasp]["start"], config["object_rise_frames"]
+                    limit = next((used[j]["start"] for j in range(i + 1, n_events)
+                                  if events[j][0] == "release" and used[j] is not None),
+                                 n_frames)
+                    lift = next((t for t in range(g, min(limit, n_frames - k))
+                                 if z[t] - z[g] > config["object_lift"]
+                                 and z[t + k] - z[t] > config["object_rise"]), None)
                 if grasp is None:
                     reason = "no matched grasp before it"
+                elif lift is not None:
+                    frame = lift
                 else:
                     closing = used[grasp]
                     e = min(closing["end"], n_frames - 1)
@@ -638,7 +663,20 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
                 else:
                     r = used[release]["start"]
                     index = interval_index_holding(r)
-                    if is_moving_row(index):
+                    grasp = next((j for j in range(i - 1, -1, -1)
+                                  if events[j][0] == "grasp" and used[j] is not None), None)
+                    goal = None
+                    if (object_pos is not None and config["goal_height"] > 0
+                            and grasp is not None):
+                        final = object_pos[-1]
+                        goal = next((t for t in range(used[grasp]["start"], r)
+                                     if np.hypot(*(object_pos[t, :2] - final[:2]))
+                                     < config["goal_radius"]
+                                     and object_pos[t, 2] - final[2] < config["goal_height"]),
+                                    None)
+                    if goal is not None:
+                        frame = goal
+                    elif is_moving_row(index):
                         frame = timeline_rows[index][0]
                     else:
                         before = [k for k in range(index - 1, -1, -1) if is_moving_row(k)]
@@ -667,7 +705,13 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
                                       and used[j] is not None), None)
                         if grasp is not None:
                             subtask_end = used[grasp]["start"] - 1
-                    frame = min(opening["end"], subtask_end)
+                    end = opening["end"]
+                    if object_pos is not None:
+                        z, r = object_pos[:, 2], used[release]["start"]
+                        rest = next((t for t in range(r, n_frames)
+                                     if z[t] - z[-1] <= config["object_rest_tolerance"]), None)
+                        end = end if rest is None else rest
+                    frame = min(end, subtask_end)
             if frame is None:
                 frames.append(sources[i])
                 matched.append(False)
@@ -971,7 +1015,8 @@ def check_demo(demo: dict) -> str | None:
     pos = np.asarray(demo["eef_pos"])
     if pos.shape[0] == 0:
         return "eef_pos: empty demo (T == 0)"
-    for name in ("eef_pos", "eef_quat", "gripper_qpos", "gripper_command", "joint_pos"):
+    for name in ("eef_pos", "eef_quat", "gripper_qpos", "gripper_command", "joint_pos",
+                 "object_pos"):
         values = demo.get(name)
         if values is None:
             continue
@@ -1025,9 +1070,14 @@ def oracle_label_demo(demo: dict, config: dict, workflow: list[tuple[str, int, i
                                        result["gripper_width"], config)
     detach_onset = ((result["onset_speed"], config["onset_speed"])
                     if config["detach_at_onset"] else None)
+    object_pos = demo.get("object_pos")
+    if object_pos is not None and config["object_events"]:
+        object_pos = np.asarray(object_pos, dtype=np.float64).reshape(n_frames, 3)
+    else:
+        object_pos = None
     events = match_events(workflow, n_frames, reference_length, intervals, timeline_rows,
                           result["moving"], None if aligned is None else aligned["assignment"],
-                          detach_onset)
+                          detach_onset, object_pos, config)
     flags = (aligned["flags"] if aligned is not None else []) + events.pop("_flags")
     result["notes"] = aligned["notes"] if aligned is not None else []
     if not intervals:

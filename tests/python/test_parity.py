@@ -86,6 +86,22 @@ def test_synthetic_demos_match_oracle(task, matching):
         assert len(labels.problems) == len(ref["flags"]), (where, labels.problems, ref["flags"])
 
 
+@pytest.mark.parametrize("task", ["square", "can"])
+def test_object_aware_rules_match_oracle(task):
+    """With the object's position (robosuite 1.5 layout: columns 7-9 of ``object``), detach,
+    land and (square, with its goal height) interact follow the object."""
+    config = keypose.preset(task)
+    workflow = shipped_workflow(task)
+    followed = 0
+    for where, demo in synthetic_demos(10, seed={"square": 9, "can": 10}[task]):
+        demo = {**demo, "object_pos": np.ascontiguousarray(demo["object"][:, 7:10])}
+        labels, ref = label_both(demo, config, workflow)
+        assert_same_labels(labels.arrays, ref, f"object {task} {where}")
+        hand_only, _ = label_both({**demo, "object_pos": None}, config, workflow)
+        followed += [e.frame for e in labels.events] != [e.frame for e in hand_only.events]
+    assert followed >= 5, "the object-aware rules changed almost no event"
+
+
 def test_auto_mode_matches_oracle():
     config = keypose.preset("square")
     for where, demo in synthetic_demos(10, seed=4):

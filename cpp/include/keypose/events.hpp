@@ -46,6 +46,17 @@ struct EventConfig {
   //! onset_speed, before the next release; false (or no onset speed): the authors' rule.
   bool detach_at_onset = true;
   double onset_speed = 0.015;  //!< speed at which the held object starts to move (m/s)
+  //! With the object's position (its state in the dataset): detach where the object rises,
+  //! land where it comes down to its final height and, with goal_height > 0, interact where
+  //! it first comes within reach of its goal; the hand-only rules otherwise.
+  bool object_events = true;
+  double object_lift = 0.0005;          //!< rise above the height at the grasp (m)
+  int object_rise_frames = 5;           //!< frames over which the rise must continue
+  double object_rise = 0.001;           //!< further rise within those frames (m)
+  double object_rest_tolerance = 0.002; //!< height above its final one of a landed object (m)
+  double goal_height = 0.0;  //!< height above its final place at which the object meets its
+                             //!< goal (m; Square: 0.13, the peg top over the resting nut); 0: off
+  double goal_radius = 0.04; //!< horizontal distance from its final place within which (m)
 };
 
 //! The workflow frame scaled to a demo of n frames.
@@ -53,9 +64,11 @@ int source_frame(int vlm_frame, int reference_length, int n);
 
 //! Ordinal matching as the authors do it. Reasons for unmatched or clipped events are appended
 //! to problems. Equivalent to resolve_events(..., ordinal_assignment(...), ...).
+//! object_pos: (T, 3) the object's world position (m), or 0 rows without object state.
 std::vector<Event> match_events(const Workflow& workflow, const MotionTimeline& motion,
                                 const GripperTimeline& gripper, const EventConfig& config,
-                                std::vector<std::string>& problems);
+                                std::vector<std::string>& problems,
+                                const Trajectory3& object_pos = Trajectory3());
 
 //! The authors' choice of gripper interval per grasp and release (the k-th grasp takes the
 //! k-th closing, the k-th release the k-th opening); -1 for other primitives and for events
@@ -69,7 +82,8 @@ std::vector<int> ordinal_assignment(const Workflow& workflow, const GripperTimel
 std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline& motion,
                                   const GripperTimeline& gripper,
                                   const std::vector<int>& interval_of, const EventConfig& config,
-                                  std::vector<std::string>& problems);
+                                  std::vector<std::string>& problems,
+                                  const Trajectory3& object_pos = Trajectory3());
 
 //! "grasp #2": the primitive and its 1-based number among the workflow's events of that
 //! primitive, as problems name events.

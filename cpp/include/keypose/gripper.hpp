@@ -57,6 +57,7 @@ struct GripperTimeline {
   int dropped_short = 0;        //!< closings shorter than min_closing
   int dropped_corrections = 0;  //!< close-open pairs taken for corrections
   int dropped_leading = 0;      //!< openings before the first closing
+  int dropped_jitter = 0;       //!< later intervals of the same kind in one command run
 };
 
 //! Why a demo has no gripper interval, for its flag: a constant gripper, or what the filters

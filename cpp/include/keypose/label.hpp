@@ -21,6 +21,7 @@ struct DemoInput {
   Eigen::Map<const GripperQpos> gripper_qpos{nullptr, 0, 2};  //!< (T, 2) m
   std::vector<double> gripper_command;                         //!< (T,) or empty
   Eigen::Map<const RowMatrix> joint_pos{nullptr, 0, 0};       //!< (T, J), J may be 0
+  Eigen::Map<const Trajectory3> object_pos{nullptr, 0, 3};    //!< (T, 3) m, or 0 rows: none
 };
 
 //! Which rules label a demo: the project's, or the authors' labeller exactly (authors.hpp).

@@ -1,6 +1,6 @@
 """Labelling accuracy against the ground truth of scripted demonstrations (docs/label_accuracy.md).
 
-    python -m keypose.sim.accuracy can.hdf5 --task can [--json report.json]
+    python -m keypose.sim.accuracy can.hdf5 --task can [--reference] [--json report.json]
 
 Labels every demo with the task's preset and shipped workflow (or the given ones) and compares
 each labelled event with the ground-truth frame of the same type and order (``gt_<type>``
@@ -160,13 +160,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("dataset", nargs="+", help="scripted robomimic HDF5 file(s)")
     parser.add_argument("--task", required=True, help="task preset and shipped workflow")
     parser.add_argument("--workflow", default=None, help="workflow file (default: shipped)")
+    parser.add_argument("--reference", action="store_true",
+                        help="the authors' labeller (reference mode) instead of the defaults")
     parser.add_argument("--json", default=None, help="write the report(s) as JSON here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     reports = []
     try:
+        config = None
+        if args.reference:
+            from ..config import AUTHORS_REFERENCE, preset
+
+            config = preset(args.task, **AUTHORS_REFERENCE)
         for dataset in args.dataset:
-            report = label_accuracy(dataset, args.task, workflow=args.workflow,
+            report = label_accuracy(dataset, args.task, workflow=args.workflow, config=config,
                                     progress=not args.quiet)
             print(f"{dataset}")
             print(report.table())
