@@ -219,20 +219,6 @@ void fill_gaps(std::vector<Motion>& labels, int max_gap) {
   }
 }
 
-std::vector<GripperInterval> runs_of(const std::vector<Motion>& labels) {
-  std::vector<GripperInterval> intervals;
-  const int n = static_cast<int>(labels.size());
-  for (int t = 0; t < n; ++t) {
-    if (labels[t] == Motion::None) continue;
-    if (!intervals.empty() && intervals.back().end == t && intervals.back().kind == labels[t]) {
-      intervals.back().end = t + 1;
-    } else {
-      intervals.push_back({t, t + 1, labels[t], false});
-    }
-  }
-  return intervals;
-}
-
 // Real-robot option: a, short b, c of a's kind, contiguous within max_hiccup frames.
 std::vector<GripperInterval> merge_hiccups(const std::vector<GripperInterval>& in,
                                            int max_hiccup) {

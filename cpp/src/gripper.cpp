@@ -45,20 +45,6 @@ void fill_gaps(std::vector<Motion>& labels, int max_gap) {
   }
 }
 
-std::vector<GripperInterval> runs_of(const std::vector<Motion>& labels) {
-  std::vector<GripperInterval> intervals;
-  const int n = static_cast<int>(labels.size());
-  for (int t = 0; t < n; ++t) {
-    if (labels[t] == Motion::None) continue;
-    if (!intervals.empty() && intervals.back().end == t && intervals.back().kind == labels[t]) {
-      intervals.back().end = t + 1;
-    } else {
-      intervals.push_back({t, t + 1, labels[t], false});
-    }
-  }
-  return intervals;
-}
-
 // Real-robot option: close, brief open, close (touching) is one closing.
 std::vector<GripperInterval> merge_hiccups(const std::vector<GripperInterval>& in, int max_open) {
   std::vector<GripperInterval> out;
@@ -105,6 +91,20 @@ std::vector<GripperInterval> merge_idle_gaps(const std::vector<GripperInterval>&
 }
 
 }  // namespace
+
+std::vector<GripperInterval> runs_of(const std::vector<GripperMotion>& labels) {
+  std::vector<GripperInterval> intervals;
+  const int n = static_cast<int>(labels.size());
+  for (int t = 0; t < n; ++t) {
+    if (labels[t] == Motion::None) continue;
+    if (!intervals.empty() && intervals.back().end == t && intervals.back().kind == labels[t]) {
+      intervals.back().end = t + 1;
+    } else {
+      intervals.push_back({t, t + 1, labels[t], false});
+    }
+  }
+  return intervals;
+}
 
 GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
                                  const std::vector<double>& command,

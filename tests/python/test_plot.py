@@ -74,7 +74,7 @@ def test_cli_demo_synthetic_prints_summary_and_writes_the_figure(tmp_path, capsy
     assert cli.main(["demo", "--synthetic", "-n", "4", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "labelled 4 demos" in printed
-    assert "ordinal matching (the authors') labels 1 of 4 demos differently: demo_3" in printed
+    assert "ordinal matching (as the authors pair events) labels 1 of 4 demos differently: demo_3" in printed
     assert (out / "labels.hdf5").exists()
     assert (out / "timeline_demo_3.png").stat().st_size > 20_000  # the demo with a re-grasp
     assert cli.main(["demo", "--synthetic", "-n", "4", "--out", str(out), "--plot-demo", "1"]) == 0

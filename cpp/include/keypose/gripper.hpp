@@ -60,6 +60,9 @@ struct GripperTimeline {
   int dropped_jitter = 0;       //!< later intervals of the same kind in one command run
 };
 
+//! Maximal runs of equal closing or opening labels, in time order.
+std::vector<GripperInterval> runs_of(const std::vector<GripperMotion>& labels);
+
 //! Why a demo has no gripper interval, for its flag: a constant gripper, or what the filters
 //! dropped.
 std::string no_interval_reason(const GripperTimeline& gripper);

@@ -90,12 +90,13 @@ def run(args: argparse.Namespace) -> int:
     result = label(dataset, task="square", config=config)
     labels = write_labels(result, out / "labels.hdf5")
     print(result.summary())
-    # What the authors' ordinal matching would have done with the same demos.
+    # What ordinal matching (the authors' way of pairing events with gripper intervals) would
+    # have done with the same demos, everything else equal.
     ordinal = label(dataset, task="square", config=preset("square", matching="ordinal"),
                     progress=False)
     moved = [a.name for a, o in zip(result, ordinal)
              if [e.frame for e in a.events] != [e.frame for e in o.events]]
-    print(f"ordinal matching (the authors') labels {len(moved)} of {len(result)} demos "
+    print(f"ordinal matching (as the authors pair events) labels {len(moved)} of {len(result)} demos "
           f"differently{': ' + ', '.join(moved) if moved else ''}")
     print(f"wrote {labels}")
     if args.plot_demo is not None:
