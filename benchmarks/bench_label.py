@@ -167,21 +167,34 @@ def authors_comparison(checkout: Path, demos: list[dict], repeats: int) -> list[
                                   task="square")
 
     config = keypose.preset("square", rules="authors")
+    core_config = config.to_dict()
 
-    def run_core():
+    def run_api():
         keypose.label_arrays(demos, config=config, workflow="auto", threads=1)
 
-    run_core()
-    authors, core, ratios = [], [], []
+    def run_core():
+        keypose._core.label_demos(demos, None, 0, core_config, 1)
+
+    run_api()
+    authors, api, core, api_ratios, core_ratios = [], [], [], [], []
     for _ in range(repeats):
         wall, _ = per_demo_time(run_authors, len(demos))
         authors.append(wall)
-        best = min(per_demo_time(run_core, len(demos))[0] for _ in range(4))
-        core.append(best)
-        ratios.append(wall / best)
+        best_api = min(per_demo_time(run_api, len(demos))[0] for _ in range(4))
+        best_core = min(per_demo_time(run_core, len(demos))[0] for _ in range(4))
+        api.append(best_api)
+        core.append(best_core)
+        api_ratios.append(wall / best_api)
+        core_ratios.append(wall / best_core)
     return [f"| the authors' labeller (their code, auto mode), 1 thread | {describe(authors)} | |",
-            f"| C++ core, reference mode (same labels), 1 thread | {describe(core)} | |",
-            f"| **ratio authors / C++** (median of the rounds) | **{describe_ratios(ratios)}** | |"]
+            f"| reference mode via `keypose.label_arrays` (same labels), 1 thread | "
+            f"{describe(api)} | |",
+            f"| reference mode, the core's call alone (`_core.label_demos`), 1 thread | "
+            f"{describe(core)} | |",
+            f"| **ratio authors / `label_arrays`** (median of the rounds) | "
+            f"**{describe_ratios(api_ratios)}** | |",
+            f"| **ratio authors / core call** (median of the rounds) | "
+            f"**{describe_ratios(core_ratios)}** | |"]
 
 
 if __name__ == "__main__":

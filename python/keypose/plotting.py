@@ -126,7 +126,9 @@ def plot_demo(demo, config=None, title: str | None = None, path_3d: bool = True)
                Patch(color="#31a354", alpha=0.45, label="gripper opening"),
                Line2D([], [], color="#444444", lw=1.0, label="finger opening"),
                Line2D([], [], color="#999999", lw=0.8, ls=":", label="segment boundary")]
-    if "onset_speed" in demo.arrays:
+    # The onset speed is made by the project's rules (not in reference mode).
+    with_onset = len(demo.arrays.get("onset_speed", ())) == len(frames)
+    if with_onset:
         handles.append(Line2D([], [], color="#9e9ac8", lw=0.9, label="onset speed"))
     handles += [Line2D([], [], color=c, marker="o", lw=0, label=p) for p, c in PRIMITIVE_COLOURS.items()]
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=7.5,
@@ -149,7 +151,7 @@ def plot_demo(demo, config=None, title: str | None = None, path_3d: bool = True)
     ax.set_ylim(0, 1.45)
     ax.set_yticks([])
     ax.set_xlabel("frame (20 Hz)")
-    if "onset_speed" in demo.arrays:
+    if with_onset:
         # The evidence of the detach rule: the lightly smoothed hand speed and its threshold.
         speed_ax = ax.twinx()
         speed_ax.plot(frames, demo["onset_speed"], color="#9e9ac8", lw=0.9, alpha=0.8)
@@ -194,8 +196,9 @@ def plot_path_3d(demo, ax=None):
         colours = plt.get_cmap("viridis")(np.linspace(0, 1, n - 1))
         segments = np.stack([positions[:-1], positions[1:]], axis=1)
         ax.add_collection3d(Line3DCollection(segments, colors=colours, linewidths=1.5))
-    keyposes = demo.keyposes
-    for i, (event, pose) in enumerate(zip(demo.events, keyposes)):
+    # Keypose k is the pose of event keypose_events[k] (every event, except in reference mode).
+    for i, pose in zip(demo["keypose_events"], demo.keyposes):
+        event = demo.events[i]
         colour = PRIMITIVE_COLOURS.get(event.primitive, "black") if event.matched else "#999999"
         ax.scatter(*pose[:3], color=colour, s=45, depthshade=False, edgecolor="black", lw=0.5)
         ax.text(*pose[:3], f" {i}", fontsize=8, color=colour)

@@ -55,6 +55,19 @@ def test_plot_path_alone_and_unlabelled_demo_errors():
         plot_demo(broken)
 
 
+def test_plot_of_reference_mode_shows_only_its_keyposes():
+    """The authors' labeller makes keyposes of grasps and releases only and has no onset
+    speed: the path shows those keyposes, the timeline no speed axis."""
+    demo = make_synthetic_demo(np.random.default_rng(4), kind="pick_place")
+    config = keypose.preset("square", rules="authors")
+    labels = keypose.label_arrays([demo], config=config).demos[0]
+    assert len(labels.events) > len(labels.keyposes) == 2
+    figure = plot_demo(labels, config)
+    path = next(ax for ax in figure.axes if ax.name == "3d")
+    assert len(path.collections) == 1 + 2
+    assert not [ax for ax in figure.axes if ax.get_ylabel() == "onset speed (m/s)"]
+
+
 def test_cli_plot(dataset, tmp_path, capsys):
     out = tmp_path / "fig.png"
     assert cli.main(["plot", str(dataset), "--demo", "1", "-o", str(out)]) == 0
