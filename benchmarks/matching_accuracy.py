@@ -30,7 +30,7 @@ from keypose.config import AUTHORS_REFERENCE
 from keypose.workflow import Workflow
 
 MODES = {
-    "ordinal (authors)": dict(AUTHORS_REFERENCE),
+    "authors (reference mode)": dict(AUTHORS_REFERENCE),
     "aligned (default)": dict(matching="aligned"),
     "aligned, no empty-closing cue": dict(matching="aligned", align_empty_cost=0.0),
     "aligned, no gripper-state cue": dict(matching="aligned", align_state_cost=0.0),
