@@ -117,6 +117,18 @@ class Aligner {
       if (empty_[k]) note += " (closed on nothing)";
       if (interval.sentinel) note += " (sentinel)";
       out.notes.push_back(note);
+      // The fingers opened fully, then closed on something no grasp of the workflow takes (a
+      // re-grip of what they hold does not open fully first).
+      const std::vector<double>& width = gripper_.width;
+      const bool opened_fully =
+          !width.empty() && width[std::max(interval.start - 1, 0)] >=
+                                *std::max_element(width.begin(), width.end()) - config_.empty_width;
+      if (interval.kind == GripperMotion::Closing && !empty_[k] && !interval.sentinel &&
+          opened_fully) {
+        problems.push_back("more objects handled than the workflow describes: the closing [" +
+                           std::to_string(interval.start) + ", " + std::to_string(interval.end) +
+                           ") holds something and no grasp takes it");
+      }
     }
   }
 

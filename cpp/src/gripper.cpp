@@ -167,7 +167,10 @@ GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
     const int length = interval.end - interval.start;
     if (interval.kind == Motion::Closing && length < config.min_closing) {
       const double travel = g.width[interval.start - 1] - g.width[interval.end - 1];
-      if (!(config.keep_large_short && travel >= config.large_short_min_travel)) {
+      // A fast closing is real when it closes the fingers far, with the command (or the
+      // real-robot option) to confirm it.
+      const bool confirmed = config.keep_large_short || (binary_command && command[interval.start] > 0);
+      if (!(confirmed && travel >= config.large_short_min_travel)) {
         ++g.dropped_short;
         continue;
       }

@@ -15,6 +15,7 @@ from .errors import KeyposeError
 # Each subcommand and the module that adds it (a module may add several), in help order.
 COMMANDS = {
     "label": "keypose.commands.label",
+    "convert": "keypose.commands.convert",
     "demo": "keypose.commands.demo",
     "demos": "keypose.commands.demos",
     "render": "keypose.commands.render",

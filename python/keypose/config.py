@@ -75,7 +75,7 @@ class LabelConfig:
     object_lift: float = 0.0005
     object_rise_frames: int = 5
     object_rise: float = 0.001
-    object_rest_tolerance: float = 0.002
+    object_rest_tolerance: float = 0.003
     # With the object's position and goal_height > 0: interact at the first frame the held
     # object is within goal_radius of its final place horizontally and less than goal_height
     # above it (the task's goal geometry; the square preset sets the peg's 0.13 m).

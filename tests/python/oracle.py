@@ -442,7 +442,10 @@ def gripper_timeline(gripper_qpos: np.ndarray, command: np.ndarray | None,
             # width[start-1]|, the sum of the per-frame changes of its frames (start >= 1
             # always, frame 0 being none).
             travel = abs(width[iv["end"] - 1] - width[iv["start"] - 1])
-            if not (config["keep_large_short"] and travel >= config["large_short_min_travel"]):
+            # READING: "confirmed by the command": the binary command is closed at the
+            # closing's first frame.
+            confirmed = config["keep_large_short"] or (binary and bool(np.asarray(command)[iv["start"]] > 0))
+            if not (confirmed and travel >= config["large_short_min_travel"]):
                 continue
         kept.append(iv)
     intervals = kept
@@ -839,6 +842,12 @@ def align_gripper_events(workflow, n_frames: int, reference_length: int, interva
         if iv["sentinel"]:
             note += " (sentinel)"
         notes.append(note)
+        # READING: "opened fully" is the width on the frame before the closing's start being
+        # within empty_width of the demo's widest.
+        opened = width[max(iv["start"] - 1, 0)] >= width.max() - config["align_empty_width"]
+        if iv["kind"] == CLOSING and not empty(iv) and not iv["sentinel"] and opened:
+            flags.append(f"more objects handled than the workflow describes: the closing "
+                         f"[{iv['start']}, {iv['end']}) holds something and no grasp takes it")
 
     assignment: list[dict | None] = [None] * len(events)
     for (i, _, _), k in zip(picks, choice):

@@ -53,7 +53,7 @@ struct EventConfig {
   double object_lift = 0.0005;          //!< rise above the height at the grasp (m)
   int object_rise_frames = 5;           //!< frames over which the rise must continue
   double object_rise = 0.001;           //!< further rise within those frames (m)
-  double object_rest_tolerance = 0.002; //!< height above its final one of a landed object (m)
+  double object_rest_tolerance = 0.003; //!< height above its final one of a landed object (m)
   double goal_height = 0.0;  //!< height above its final place at which the object meets its
                              //!< goal (m; Square: 0.13, the peg top over the resting nut); 0: off
   double goal_radius = 0.04; //!< horizontal distance from its final place within which (m)

@@ -54,32 +54,46 @@ class DatasetWriter:
         """Write one successful episode as the next demo; returns its name."""
         if not episode.success or episode.actions is None:
             raise KeyposeError(f"attempt {episode.attempt}: only successful episodes are written")
-        name = f"demo_{len(self.names)}"
-        group = self._data.create_group(name)
-        obs = group.create_group("obs")
-        next_obs = group.create_group("next_obs")
-        for key, value in episode.obs.items():
-            obs.create_dataset(key, data=value)
-            next_obs.create_dataset(key, data=episode.next_obs[key])
-        group.create_dataset("actions", data=episode.actions)
-        group.create_dataset("actions_abs10", data=episode.actions_abs10)
-        group.create_dataset("states", data=episode.states)
-        group.create_dataset("rewards", data=episode.rewards)
-        group.create_dataset("dones", data=episode.dones)
-        attrs = group.attrs
-        attrs["num_samples"] = episode.num_samples
-        attrs["model_file"] = episode.model_file
-        for event in EVENT_TYPES + ("missed_grasp",):
-            attrs[f"gt_{event}"] = np.asarray(episode.events.get(event, []), dtype=np.int64)
+        attrs = {f"gt_{event}": np.asarray(episode.events.get(event, []), dtype=np.int64)
+                 for event in EVENT_TYPES + ("missed_grasp",)}
         if "insertion_mode" in episode.info:
             attrs["insertion_mode"] = int(episode.info["insertion_mode"])
             attrs["insertion_mode_redrawn"] = bool(episode.info.get("insertion_mode_redrawn", False))
-        attrs["retry"] = bool(episode.info.get("retry", False))
-        attrs["seed"] = int(episode.seed)
-        attrs["attempt"] = int(episode.attempt)
-        attrs["expert_phases"] = phases_json(episode.phases)
+        attrs.update(retry=bool(episode.info.get("retry", False)), seed=int(episode.seed),
+                     attempt=int(episode.attempt), expert_phases=phases_json(episode.phases))
+        return self.add_demo(obs=episode.obs, next_obs=episode.next_obs, actions=episode.actions,
+                             actions_abs10=episode.actions_abs10, states=episode.states,
+                             rewards=episode.rewards, dones=episode.dones,
+                             model_file=episode.model_file, attrs=attrs)
+
+    def add_demo(self, *, obs: dict, actions: np.ndarray, states: np.ndarray,
+                 actions_abs10: np.ndarray, model_file: str, next_obs: dict | None = None,
+                 rewards: np.ndarray | None = None, dones: np.ndarray | None = None,
+                 attrs: dict | None = None) -> str:
+        """Write the next demo from its arrays (robomimic layout); ``next_obs`` defaults to the
+        observations shifted by one (the last repeated), rewards to 0, dones to the last step."""
+        n = len(actions)
+        if next_obs is None:
+            next_obs = {k: np.concatenate([v[1:], v[-1:]]) for k, v in obs.items()}
+        if dones is None:
+            dones = np.zeros(n, dtype=np.int64)
+            dones[-1] = 1
+        name = f"demo_{len(self.names)}"
+        group = self._data.create_group(name)
+        for key, value in obs.items():
+            group.create_dataset(f"obs/{key}", data=value)
+            group.create_dataset(f"next_obs/{key}", data=next_obs[key])
+        group.create_dataset("actions", data=actions)
+        group.create_dataset("actions_abs10", data=actions_abs10)
+        group.create_dataset("states", data=states)
+        group.create_dataset("rewards", data=np.zeros(n) if rewards is None else rewards)
+        group.create_dataset("dones", data=dones)
+        group.attrs["num_samples"] = n
+        group.attrs["model_file"] = model_file
+        for key, value in (attrs or {}).items():
+            group.attrs[key] = value
         self.names.append(name)
-        self.total += episode.num_samples
+        self.total += n
         return name
 
     def close(self, valid_fraction: float = 0.1, split_seed: int = 0, info: dict | None = None) -> Path:
