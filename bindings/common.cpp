@@ -83,6 +83,7 @@ keypose::LabelConfig label_config_from_dict(const py::dict& config) {
   r.read("change_threshold", g.change_threshold);
   r.read("fill_gap", g.fill_gap);
   r.read("min_closing", g.min_closing);
+  r.read("min_travel", g.min_travel);
   r.read("correction_window", g.correction_window);
   r.read("correction_min_moving", g.correction_min_moving);
   r.read("moving_speed", g.moving_speed);

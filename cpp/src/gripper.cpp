@@ -140,7 +140,21 @@ GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
     intervals = merge_idle_gaps(intervals, g.width, config.idle_gap_max, config.idle_reversal_max);
   }
 
-  // 4b. With a binary command, one interval per command run: a later closing in the same
+  // 4b. An interval that moves the fingers less than min_travel in all is jitter (an open
+  // hand's width wanders by a tenth of a millimetre a frame on real grippers).
+  {
+    std::vector<GripperInterval> moved;
+    for (const GripperInterval& interval : intervals) {
+      if (std::abs(g.width[interval.end - 1] - g.width[interval.start - 1]) < config.min_travel) {
+        ++g.dropped_jitter;
+        continue;
+      }
+      moved.push_back(interval);
+    }
+    intervals = std::move(moved);
+  }
+
+  // 4c. With a binary command, one interval per command run: a later closing in the same
   // closed run (or opening in the same open run) is finger-width jitter while the fingers
   // are already at rest.
   const bool binary_command = !command.empty() && !config.mask_setpoint_frames;

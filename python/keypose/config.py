@@ -47,6 +47,8 @@ class LabelConfig:
     change_threshold: float = 1e-4
     fill_gap: int = 5
     min_closing: int = 4
+    # An interval that changes the finger width by less than this (m) is jitter.
+    min_travel: float = 0.001
     correction_window: int = 30
     correction_min_moving: int = 10
     moving_speed: float = 0.05
@@ -119,7 +121,7 @@ class LabelConfig:
         need(0.0 <= self.stable_fraction <= 1.0,
              f"stable_fraction must be in [0, 1], got {self.stable_fraction}")
         for name in ("subtle_range_fraction", "change_threshold", "moving_speed", "onset_speed",
-                     "closed_width", "idle_reversal_max", "large_short_min_travel",
+                     "closed_width", "idle_reversal_max", "large_short_min_travel", "min_travel",
                      "object_lift", "object_rise", "object_rest_tolerance", "goal_height",
                      "goal_radius"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")

@@ -421,6 +421,10 @@ def gripper_timeline(gripper_qpos: np.ndarray, command: np.ndarray | None,
         intervals = _merge_idle_gaps(intervals, width, config["idle_gap_max"],
                                      config["idle_reversal_max"])
 
+    # Step 4, jitter. READING: "moves the fingers" = |width[end-1] - width[start-1]|.
+    intervals = [iv for iv in intervals
+                 if abs(width[iv["end"] - 1] - width[iv["start"] - 1]) >= config["min_travel"]]
+
     # Step 4, one interval per command run. READING: the command run of an interval is the run
     # holding its start frame; "the last kept interval" is the last one this walk kept.
     binary = command is not None and not config["mask_setpoint_frames"]

@@ -23,6 +23,7 @@ struct GripperConfig {
   double change_threshold = 1e-4;  //!< width change per frame that counts as motion (m)
   int fill_gap = 5;                //!< longest gap of still frames filled inside a run (frames)
   int min_closing = 4;             //!< shortest kept closing (frames)
+  double min_travel = 0.001;       //!< least width change of a kept interval (m): less is jitter
   int correction_window = 30;      //!< close-to-open distance below which a pair may be a correction (frames)
   int correction_min_moving = 10;  //!< moving frames between them that make it a real grasp
   double moving_speed = 0.05;      //!< end-effector speed of a moving frame (m/s)
@@ -57,7 +58,8 @@ struct GripperTimeline {
   int dropped_short = 0;        //!< closings shorter than min_closing
   int dropped_corrections = 0;  //!< close-open pairs taken for corrections
   int dropped_leading = 0;      //!< openings before the first closing
-  int dropped_jitter = 0;       //!< later intervals of the same kind in one command run
+  int dropped_jitter = 0;       //!< later intervals of the same kind in one command run,
+                                //!< and intervals that move the fingers less than min_travel
 };
 
 //! Maximal runs of equal closing or opening labels, in time order.
