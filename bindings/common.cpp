@@ -126,6 +126,7 @@ keypose::LabelConfig label_config_from_dict(const py::dict& config) {
   r.read("object_rest_tolerance", e.object_rest_tolerance);
   r.read("goal_height", e.goal_height);
   r.read("goal_radius", e.goal_radius);
+  r.read("goal_object_radius", e.goal_object_radius);
   r.finish();
   if (a.time_constant <= 0) throw py::value_error("label config: align_time_constant must be > 0");
   if (a.max_stretch < 1) throw py::value_error("label config: align_max_stretch must be >= 1");

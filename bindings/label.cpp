@@ -43,6 +43,10 @@ keypose::DemoInput demo_from_dict(const py::dict& demo, const std::string& where
     const Array o = get("object_pos", 3);
     new (&d.object_pos) Eigen::Map<const keypose::Trajectory3>(o.data(), o.shape(0), 3);
   }
+  if (demo.contains("object_quat") && !demo["object_quat"].is_none()) {
+    const Array q = get("object_quat", 4);
+    new (&d.object_quat) Eigen::Map<const keypose::QuatMatrix>(q.data(), q.shape(0), 4);
+  }
   if (demo.contains("joint_pos") && !demo["joint_pos"].is_none()) {
     const Array j = get("joint_pos", -1);
     new (&d.joint_pos) Eigen::Map<const keypose::RowMatrix>(j.data(), j.shape(0), j.shape(1));

@@ -72,14 +72,27 @@ int object_rest(const Trajectory3& object, int from, const EventConfig& config) 
   return kNone;
 }
 
+// The height of the object's lowest point at frame t: its centre less goal_object_radius times
+// the sine of its tilt (the angle between its z axis and the world's).
+double lowest_point(const ObjectTrack& object, int t, const EventConfig& config) {
+  if (config.goal_object_radius <= 0 || object.quat.rows() != object.pos.rows()) {
+    return object.pos(t, 2);
+  }
+  const Eigen::Vector4d q = object.quat.row(t).transpose().normalized();
+  const double cos_tilt = std::clamp(1.0 - 2.0 * (q[0] * q[0] + q[1] * q[1]), -1.0, 1.0);
+  return object.pos(t, 2) - config.goal_object_radius * std::sqrt(1.0 - cos_tilt * cos_tilt);
+}
+
 // The first frame in [from, limit) at which the object is within goal_radius of its final
-// place horizontally and less than goal_height above it.
-int object_at_goal(const Trajectory3& object, int from, int limit, const EventConfig& config) {
-  const int n = static_cast<int>(object.rows());
+// place horizontally and its lowest point less than goal_height above the final one.
+int object_at_goal(const ObjectTrack& object, int from, int limit, const EventConfig& config) {
+  const Trajectory3& pos = object.pos;
+  const int n = static_cast<int>(pos.rows());
+  const double final_low = lowest_point(object, n - 1, config);
   for (int t = std::max(from, 0); t < std::min(limit, n); ++t) {
-    const double dx = object(t, 0) - object(n - 1, 0), dy = object(t, 1) - object(n - 1, 1);
+    const double dx = pos(t, 0) - pos(n - 1, 0), dy = pos(t, 1) - pos(n - 1, 1);
     if (std::hypot(dx, dy) < config.goal_radius &&
-        object(t, 2) - object(n - 1, 2) < config.goal_height) {
+        lowest_point(object, t, config) - final_low < config.goal_height) {
       return t;
     }
   }
@@ -125,17 +138,18 @@ std::vector<int> ordinal_assignment(const Workflow& workflow, const GripperTimel
 std::vector<Event> match_events(const Workflow& workflow, const MotionTimeline& motion,
                                 const GripperTimeline& gripper, const EventConfig& config,
                                 std::vector<std::string>& problems,
-                                const Trajectory3& object_pos) {
+                                const ObjectTrack& object) {
   const std::vector<int> interval_of = ordinal_assignment(workflow, gripper, problems);
-  return resolve_events(workflow, motion, gripper, interval_of, config, problems, object_pos);
+  return resolve_events(workflow, motion, gripper, interval_of, config, problems, object);
 }
 
 std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline& motion,
                                   const GripperTimeline& gripper,
                                   const std::vector<int>& interval_of, const EventConfig& config,
                                   std::vector<std::string>& problems,
-                                  const Trajectory3& object_pos) {
+                                  const ObjectTrack& object) {
   const int n = static_cast<int>(motion.moving.size());
+  const Trajectory3& object_pos = object.pos;
   const bool with_object = config.object_events && object_pos.rows() == n && n > 0;
   const std::size_t count = workflow.events.size();
   if (interval_of.size() != count) {
@@ -224,7 +238,7 @@ std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline
       }
       const int r = events[release].frame;
       const int at_goal = with_object && config.goal_height > 0 && latest_grasp != kNone
-                              ? object_at_goal(object_pos, events[latest_grasp].frame, r, config)
+                              ? object_at_goal(object, events[latest_grasp].frame, r, config)
                               : kNone;
       if (at_goal != kNone) {
         match(i, at_goal);

@@ -52,6 +52,8 @@ std::string input_problem(const DemoInput& demo) {
         demo.joint_pos.cols() == 0 ? std::string() : length("joint_pos", demo.joint_pos.rows()),
         demo.object_pos.rows() == 0 ? std::string() : length("object_pos", demo.object_pos.rows()),
         first_non_finite("object_pos", demo.object_pos),
+        demo.object_quat.rows() == 0 ? std::string() : length("object_quat", demo.object_quat.rows()),
+        first_non_finite("object_quat", demo.object_quat),
         first_non_finite("eef_pos", demo.eef_pos), first_non_finite("eef_quat", demo.eef_quat),
         first_non_finite("gripper_qpos", demo.gripper_qpos),
         first_non_finite("joint_pos", demo.joint_pos)}) {
@@ -90,17 +92,20 @@ DemoLabels label_demo(const DemoInput& demo, const Workflow* workflow, const Lab
     std::vector<double> speed(n);
     for (int t = 0; t < n; ++t) speed[t] = velocity.row(t).norm();
     out.gripper = gripper_timeline(demo.gripper_qpos, demo.gripper_command, speed, config.gripper);
-    const Trajectory3 object_pos = demo.object_pos.rows() == n ? Trajectory3(demo.object_pos)
-                                                                : Trajectory3();
+    ObjectTrack object;
+    if (demo.object_pos.rows() == n) {
+      object.pos = demo.object_pos;
+      if (demo.object_quat.rows() == n) object.quat = demo.object_quat;
+    }
     if (workflow != nullptr && config.matching == Matching::Aligned) {
       const GripperAssignment assignment =
           align_gripper_events(*workflow, out.gripper, n, config.align, out.problems);
       out.notes = assignment.notes;
       out.events = resolve_events(*workflow, out.motion, out.gripper, assignment.interval_of,
-                                  config.events, out.problems, object_pos);
+                                  config.events, out.problems, object);
     } else if (workflow != nullptr) {
       out.events = match_events(*workflow, out.motion, out.gripper, config.events, out.problems,
-                                object_pos);
+                                object);
     } else {
       out.events = gripper_events(out.gripper);
     }

@@ -83,6 +83,9 @@ class LabelConfig:
     # above it (the task's goal geometry; the square preset sets the peg's 0.13 m).
     goal_height: float = 0.0
     goal_radius: float = 0.04
+    # The object's half-extent in its own plane (m): a tilted object's lowest point, not its
+    # centre, meets the goal (the square preset: 0.044 m, the nut's ring).
+    goal_object_radius: float = 0.0
     # How grasps and releases find their gripper intervals (docs/labelling.md, sections 3, 3a):
     # "ordinal" is the authors' k-th grasp to k-th closing; "aligned" the time-aware alignment.
     matching: str = "aligned"
@@ -123,7 +126,7 @@ class LabelConfig:
         for name in ("subtle_range_fraction", "change_threshold", "moving_speed", "onset_speed",
                      "closed_width", "idle_reversal_max", "large_short_min_travel", "min_travel",
                      "object_lift", "object_rise", "object_rest_tolerance", "goal_height",
-                     "goal_radius"):
+                     "goal_radius", "goal_object_radius"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         need(self.rules in RULES,
              f"rules must be one of {', '.join(RULES)}, got {self.rules!r}")
@@ -171,6 +174,9 @@ _TASK_PARAMETERS = {
 #: nut rests on the 0.82 m table with its centre 0.01 m up (half-thickness 0.01 m), so the nut's
 #: underside meets the peg top when its centre is 0.95 + 0.01 - 0.83 = 0.13 m above its rest.
 _GOAL_HEIGHTS = {"square": 0.13}
+#: The object's half-extent in its plane: the square nut's ring reaches 0.03325 + 0.0105 m
+#: from its centre (robosuite's square-nut.xml).
+_GOAL_OBJECT_RADII = {"square": 0.04375}
 
 #: Overrides that turn on every real-robot gripper option (LeRobot-style data), e.g.
 #: ``preset("square", **REAL_ROBOT_GRIPPER)``.
@@ -198,5 +204,6 @@ def preset(name: str, **overrides) -> LabelConfig:
         raise ConfigError(f"unknown task preset {name!r}; choose one of {', '.join(PRESETS)}")
     window, theta = _TASK_PARAMETERS[key]
     config = LabelConfig(window=window, theta=theta, velocity_interval=AUTHORS_VELOCITY_INTERVAL,
-                         goal_height=_GOAL_HEIGHTS.get(key, 0.0), preset=key)
+                         goal_height=_GOAL_HEIGHTS.get(key, 0.0),
+                         goal_object_radius=_GOAL_OBJECT_RADII.get(key, 0.0), preset=key)
     return config.replace(**overrides)

@@ -24,11 +24,12 @@ DEMO_ARRAYS = {
     "joint_pos": ("obs/robot0_joint_pos", None, False),
     "object": ("obs/object", None, False),
 }
-#: Where the object's world position sits in a 14-D ``object`` state, by layout: robosuite 1.5
-#: writes ``[obj_to_eef_pos, obj_to_eef_quat, obj_pos, obj_quat]``, the robosuite of robomimic's
-#: published datasets ``[obj_pos, obj_quat, obj_to_eef_pos, obj_to_eef_quat]``.
-OBJECT_LAYOUTS = {"robosuite 1.5": (slice(7, 10), slice(0, 3)),
-                  "robomimic v1.x": (slice(0, 3), slice(7, 10))}
+#: Where the object's world pose (position, then xyzw quaternion) and its position relative to
+#: the hand sit in a 14-D ``object`` state, by layout: robosuite 1.5 writes ``[obj_to_eef_pos,
+#: obj_to_eef_quat, obj_pos, obj_quat]``, the robosuite of robomimic's published datasets
+#: ``[obj_pos, obj_quat, obj_to_eef_pos, obj_to_eef_quat]``.
+OBJECT_LAYOUTS = {"robosuite 1.5": (slice(7, 14), slice(0, 3)),
+                  "robomimic v1.x": (slice(0, 7), slice(7, 10))}
 #: The relative position's length must match the hand-object distance this well (m).
 _LAYOUT_TOLERANCE = 1e-3
 
@@ -112,7 +113,8 @@ class RobomimicDataset:
     def read_demo(self, demo: str) -> dict:
         """The labeller's arrays of one demo: ``eef_pos``, ``eef_quat`` (xyzw),
         ``gripper_qpos``, ``gripper_command`` (last action column, or None without actions),
-        ``joint_pos`` (or None), ``object_pos`` (the object's world position, or None)."""
+        ``joint_pos`` (or None), ``object_pos`` and ``object_quat`` (the object's world pose,
+        xyzw, or None)."""
         try:
             arrays = self._read_unchecked(demo)
         except Exception:  # anything unusual: the checked path says what is wrong
@@ -149,20 +151,21 @@ class RobomimicDataset:
         return dict(self._data[demo].attrs)
 
 
-def object_position(state: np.ndarray | None, eef_pos: np.ndarray) -> np.ndarray | None:
-    """(T, 3) world position of the object from a 14-D ``object`` state, or None when the state
-    has another width (several objects) or neither layout of :data:`OBJECT_LAYOUTS` fits: the
-    layout is the one whose relative position is as long as the hand-object distance (a rotation
-    keeps lengths, so this holds whichever frame the relative position is in)."""
+def object_pose(state: np.ndarray | None, eef_pos: np.ndarray) -> np.ndarray | None:
+    """(T, 7) world pose of the object, ``[pos, quat xyzw]``, from a 14-D ``object`` state, or
+    None when the state has another width (several objects) or neither layout of
+    :data:`OBJECT_LAYOUTS` fits: the layout is the one whose relative position is as long as
+    the hand-object distance (a rotation keeps lengths, so this holds whichever frame the
+    relative position is in)."""
     if state is None or state.ndim != 2 or state.shape[1] != 14 or len(state) != len(eef_pos):
         return None
     fits = []
-    for absolute, relative in OBJECT_LAYOUTS.values():
+    for pose, relative in OBJECT_LAYOUTS.values():
         gap = np.abs(np.linalg.norm(state[:, relative], axis=1)
-                     - np.linalg.norm(eef_pos - state[:, absolute], axis=1))
+                     - np.linalg.norm(eef_pos - state[:, pose][:, :3], axis=1))
         if len(gap) and np.nanmax(gap) < _LAYOUT_TOLERANCE:
-            fits.append(absolute)
-    return np.ascontiguousarray(state[:, fits[0]]) if len(fits) == 1 else None
+            fits.append(pose)
+    return state[:, fits[0]] if len(fits) == 1 else None
 
 
 def _labeller_arrays(arrays: dict, where: str) -> dict:
@@ -173,7 +176,9 @@ def _labeller_arrays(arrays: dict, where: str) -> dict:
                            "column")
     arrays["gripper_command"] = (np.ascontiguousarray(actions[:, -1])
                                  if actions is not None else None)
-    arrays["object_pos"] = object_position(arrays.pop("object"), arrays["eef_pos"])
+    pose = object_pose(arrays.pop("object"), arrays["eef_pos"])
+    arrays["object_pos"] = None if pose is None else np.ascontiguousarray(pose[:, :3])
+    arrays["object_quat"] = None if pose is None else np.ascontiguousarray(pose[:, 3:])
     lengths = {k: len(v) for k, v in arrays.items() if v is not None}
     if len(set(lengths.values())) > 1:
         detail = ", ".join(f"{k} {n}" for k, n in lengths.items())

@@ -543,11 +543,22 @@ def _normalise_workflow(workflow) -> list[tuple[str, int, int]]:
     return events
 
 
+def object_lowest_point(pos: np.ndarray, quat: np.ndarray | None, config: dict) -> np.ndarray:
+    """Per frame: the height of the object's centre less goal_object_radius times the sine of
+    the angle between the object's z axis and the world's (the centre's without a quaternion)."""
+    radius = config["goal_object_radius"]
+    if quat is None or radius <= 0:
+        return pos[:, 2].copy()
+    z_axis = np.stack([oracle_quat_to_rotation(q)[:, 2] for q in quat])
+    return pos[:, 2] - radius * np.sqrt(np.clip(1.0 - z_axis[:, 2] ** 2, 0.0, 1.0))
+
+
 def match_events(workflow, n_frames: int, reference_length: int, intervals: list[dict],
                  timeline: list[tuple[int, int, tuple, int]] | np.ndarray,
                  moving: np.ndarray, assignment: list | None = None,
                  detach_onset: tuple[np.ndarray, float] | None = None,
-                 object_pos: np.ndarray | None = None, config: dict | None = None) -> dict:
+                 object_pos: np.ndarray | None = None, config: dict | None = None,
+                 object_quat: np.ndarray | None = None) -> dict:
     """Section 3. ``intervals`` is the final gripper interval list (dicts), ``timeline`` the
     ``(start, end, signature, ...)`` rows of step 1.10. Returns the event keys and flags.
 
@@ -676,10 +687,11 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
                     if (object_pos is not None and config["goal_height"] > 0
                             and grasp is not None):
                         final = object_pos[-1]
+                        low = object_lowest_point(object_pos, object_quat, config)
                         goal = next((t for t in range(used[grasp]["start"], r)
                                      if np.hypot(*(object_pos[t, :2] - final[:2]))
                                      < config["goal_radius"]
-                                     and object_pos[t, 2] - final[2] < config["goal_height"]),
+                                     and low[t] - low[-1] < config["goal_height"]),
                                     None)
                     if goal is not None:
                         frame = goal
@@ -1029,7 +1041,7 @@ def check_demo(demo: dict) -> str | None:
     if pos.shape[0] == 0:
         return "eef_pos: empty demo (T == 0)"
     for name in ("eef_pos", "eef_quat", "gripper_qpos", "gripper_command", "joint_pos",
-                 "object_pos"):
+                 "object_pos", "object_quat"):
         values = demo.get(name)
         if values is None:
             continue
@@ -1083,14 +1095,16 @@ def oracle_label_demo(demo: dict, config: dict, workflow: list[tuple[str, int, i
                                        result["gripper_width"], config)
     detach_onset = ((result["onset_speed"], config["onset_speed"])
                     if config["detach_at_onset"] else None)
-    object_pos = demo.get("object_pos")
+    object_pos, object_quat = demo.get("object_pos"), demo.get("object_quat")
     if object_pos is not None and config["object_events"]:
         object_pos = np.asarray(object_pos, dtype=np.float64).reshape(n_frames, 3)
+        if object_quat is not None:
+            object_quat = np.asarray(object_quat, dtype=np.float64).reshape(n_frames, 4)
     else:
-        object_pos = None
+        object_pos = object_quat = None
     events = match_events(workflow, n_frames, reference_length, intervals, timeline_rows,
                           result["moving"], None if aligned is None else aligned["assignment"],
-                          detach_onset, object_pos, config)
+                          detach_onset, object_pos, config, object_quat)
     flags = (aligned["flags"] if aligned is not None else []) + events.pop("_flags")
     result["notes"] = aligned["notes"] if aligned is not None else []
     if not intervals:

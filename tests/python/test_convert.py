@@ -79,6 +79,10 @@ def test_single_object_segments_label_on_the_contacts(converted, name):
     frames = {e.primitive: e.frame + start for e in labels.events}
     for primitive, frame in truth.items():
         assert abs(frames[primitive] - frame) <= 1, (primitive, frames[primitive], frame)
+    if name == "nut":
+        # Within 10 frames of the first nut-peg contact (863) or of the peg entering the hole
+        # (933), through a slow, tilted alignment.
+        assert min(abs(frames["interact"] - 863), abs(frames["interact"] - 933)) <= 10, frames
 
 
 @pytest.mark.parametrize("name", list(RECORDINGS))

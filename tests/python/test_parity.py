@@ -94,10 +94,12 @@ def test_object_aware_rules_match_oracle(task):
     workflow = shipped_workflow(task)
     followed = 0
     for where, demo in synthetic_demos(10, seed={"square": 9, "can": 10}[task]):
-        demo = {**demo, "object_pos": np.ascontiguousarray(demo["object"][:, 7:10])}
+        demo = {**demo, "object_pos": np.ascontiguousarray(demo["object"][:, 7:10]),
+                "object_quat": np.ascontiguousarray(demo["object"][:, 10:14])}
         labels, ref = label_both(demo, config, workflow)
         assert_same_labels(labels.arrays, ref, f"object {task} {where}")
-        hand_only, _ = label_both({**demo, "object_pos": None}, config, workflow)
+        hand_only, _ = label_both({**demo, "object_pos": None, "object_quat": None}, config,
+                                  workflow)
         followed += [e.frame for e in labels.events] != [e.frame for e in hand_only.events]
     assert followed >= 5, "the object-aware rules changed almost no event"
 

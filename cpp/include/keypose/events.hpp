@@ -3,6 +3,7 @@
 //! gripper timelines (docs/labelling.md, section 3).
 
 #include "keypose/gripper.hpp"
+#include "keypose/keypose.hpp"
 #include "keypose/segment.hpp"
 
 #include <cstdint>
@@ -57,6 +58,15 @@ struct EventConfig {
   double goal_height = 0.0;  //!< height above its final place at which the object meets its
                              //!< goal (m; Square: 0.13, the peg top over the resting nut); 0: off
   double goal_radius = 0.04; //!< horizontal distance from its final place within which (m)
+  //! The object's half-extent in its own x-y plane (m; Square: 0.044, the nut's ring): a tilted
+  //! object's lowest point is radius * sin(tilt) below its centre. 0: the centre's height.
+  double goal_object_radius = 0.0;
+};
+
+//! The object's track in the dataset: position (T, 3) m and orientation (T, 4) xyzw, or 0 rows.
+struct ObjectTrack {
+  Trajectory3 pos;
+  QuatMatrix quat;
 };
 
 //! The workflow frame scaled to a demo of n frames.
@@ -64,11 +74,11 @@ int source_frame(int vlm_frame, int reference_length, int n);
 
 //! Ordinal matching as the authors do it. Reasons for unmatched or clipped events are appended
 //! to problems. Equivalent to resolve_events(..., ordinal_assignment(...), ...).
-//! object_pos: (T, 3) the object's world position (m), or 0 rows without object state.
+//! object: the object's track (0 rows without object state; quat may have 0 rows).
 std::vector<Event> match_events(const Workflow& workflow, const MotionTimeline& motion,
                                 const GripperTimeline& gripper, const EventConfig& config,
                                 std::vector<std::string>& problems,
-                                const Trajectory3& object_pos = Trajectory3());
+                                const ObjectTrack& object = ObjectTrack());
 
 //! The authors' choice of gripper interval per grasp and release (the k-th grasp takes the
 //! k-th closing, the k-th release the k-th opening); -1 for other primitives and for events
@@ -83,7 +93,7 @@ std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline
                                   const GripperTimeline& gripper,
                                   const std::vector<int>& interval_of, const EventConfig& config,
                                   std::vector<std::string>& problems,
-                                  const Trajectory3& object_pos = Trajectory3());
+                                  const ObjectTrack& object = ObjectTrack());
 
 //! "grasp #2": the primitive and its 1-based number among the workflow's events of that
 //! primitive, as problems name events.

@@ -22,6 +22,7 @@ struct DemoInput {
   std::vector<double> gripper_command;                         //!< (T,) or empty
   Eigen::Map<const RowMatrix> joint_pos{nullptr, 0, 0};       //!< (T, J), J may be 0
   Eigen::Map<const Trajectory3> object_pos{nullptr, 0, 3};    //!< (T, 3) m, or 0 rows: none
+  Eigen::Map<const QuatMatrix> object_quat{nullptr, 0, 4};    //!< (T, 4) xyzw, or 0 rows: none
 };
 
 //! Which rules label a demo: the project's, or the authors' labeller exactly (authors.hpp).
