@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 
 from .errors import ConfigError
@@ -14,6 +15,8 @@ MATCHING_MODES = ("ordinal", "aligned")
 #: Values of ``LabelConfig.rules``: the project's labelling rules, or the authors' labeller
 #: reproduced exactly (docs/labelling.md, "Reference mode").
 RULES = ("keypose", "authors")
+#: Whole-number parameters are C++ ints.
+_INT_LIMIT = 2**31
 #: The interval the authors' labeller divides position differences by, seconds. The published
 #: thresholds were tuned on velocities 1.25 times the true ones, so the presets keep it.
 AUTHORS_VELOCITY_INTERVAL = 0.04
@@ -101,8 +104,36 @@ class LabelConfig:
     preset: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
+        self._check_types()
         self.theta = tuple(float(t) for t in self.theta)
         self.validate()
+
+    def _check_types(self) -> None:
+        """Every field has its declared kind: whole numbers for frame counts (a bool is not
+        one), finite real numbers for the rest, true/false for switches, 3 numbers for theta."""
+        for f in dataclasses.fields(self):
+            value, kind = getattr(self, f.name), f.type
+            if kind == "int":
+                ok = isinstance(value, int) and not isinstance(value, bool)
+                if ok and not -_INT_LIMIT < value < _INT_LIMIT:
+                    raise ConfigError(f"label config: {f.name} must be below 2**31 in size, "
+                                      f"got {value}")
+                expected = "a whole number"
+            elif kind == "float":
+                ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
+                      and math.isfinite(value))
+                expected = "a finite number"
+            elif kind == "bool":
+                ok, expected = isinstance(value, bool), "true or false"
+            elif kind == "str":  # the choices (matching, rules) are checked by validate
+                continue
+            else:  # theta
+                ok = (isinstance(value, (list, tuple)) and len(value) == 3 and all(
+                    isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)
+                    for t in value))
+                expected = "3 finite numbers, e.g. [0.035, 0.015, 0.03]"
+            if not ok:
+                raise ConfigError(f"label config: {f.name} must be {expected}, got {value!r}")
 
     def validate(self) -> None:
         def need(condition: bool, message: str) -> None:
@@ -110,7 +141,14 @@ class LabelConfig:
                 raise ConfigError(f"label config: {message}")
 
         need(self.window >= 1, f"window must be >= 1 frame, got {self.window}")
+        # The Savitzky-Golay window is used as given (shorter only on short demos); the authors'
+        # labeller lengthens an even one by a frame, so reference mode accepts it.
+        need(self.window % 2 == 1 or self.rules == "authors",
+             f"window must be odd (a Savitzky-Golay window), got {self.window}")
         need(0 <= self.polyorder < 10, f"polyorder must be in [0, 10), got {self.polyorder}")
+        # A window below 3 frames turns the smoothing off (docs/labelling.md, step 1).
+        need(self.window < 3 or self.polyorder < self.window,
+             f"polyorder must be below the window, got {self.polyorder} for window {self.window}")
         need(len(self.theta) == 3 and all(t >= 0 for t in self.theta),
              f"theta must be 3 non-negative velocities, got {self.theta}")
         need(self.velocity_interval > 0,

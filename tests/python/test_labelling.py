@@ -409,3 +409,28 @@ def test_label_files_of_format_1_are_read(dataset, tmp_path):
         for key, value in demo.items():
             if isinstance(value, np.ndarray):
                 np.testing.assert_array_equal(legacy["demos"][name][key], value, err_msg=key)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("window=1.5", "window must be a whole number, got 1.5"),
+    ("window=abc", "window must be a whole number, got 'abc'"),
+    ("window=2**40", "window must be a whole number, got '2**40'"),
+    ("window=1099511627776", "window must be below 2**31 in size"),
+    ("window=true", "window must be a whole number, got True"),
+    ("window=40", "window must be odd"),
+    ("theta=\"x\"", "theta must be 3 finite numbers"),
+    ("theta=3", "theta must be 3 finite numbers"),
+    ("theta=[[0.1],0.1,0.1]", "theta must be 3 finite numbers"),
+    ("theta=[1e999,0.1,0.1]", "theta must be 3 finite numbers"),
+    ("min_segment=100000000000000000000", "min_segment must be below 2**31 in size"),
+    ("merge_hiccups=yes", "merge_hiccups must be true or false, got 'yes'"),
+    ("polyorder=7", "polyorder must be below the window, got 7 for window 5"),
+])
+def test_bad_overrides_are_clear_errors(dataset, tmp_path, capsys, override, message):
+    out = tmp_path / "never.hdf5"
+    extra = ["--set", "window=5"] if override.startswith("polyorder") else []
+    assert cli.main(["label", str(dataset), "-o", str(out), "--quiet", *extra,
+                     "--set", override]) == 2
+    error = capsys.readouterr().err
+    assert message in error and "Traceback" not in error, error
+    assert not out.exists()
