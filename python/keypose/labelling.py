@@ -247,6 +247,7 @@ def label(dataset: str | Path, *, task: str = "square",
         digest = pool.submit(file_sha256, path)
         with RobomimicDataset(path) as ds:
             names = list(demos) if demos is not None else ds.demo_names
+            others = [] if demos is not None else ds.other_names
             if not names:
                 raise DatasetError(f"{path}: the 'data' group holds no demo_N groups")
             readable, arrays, unreadable = [], [], {}
@@ -265,5 +266,8 @@ def label(dataset: str | Path, *, task: str = "square",
         by_name = {d.name: d for d in result.demos}
         result.demos = [by_name[n] if n in by_name else _unreadable(n, 0, unreadable[n])
                         for n in names]
+    # A member of data not named demo_N is reported, not silently left out.
+    result.demos += [_unreadable(n, 0, f"data/{n} is not named demo_N, so it is not read as a "
+                                       "demo (rename it to label it)") for n in others]
     result.source = str(path)
     return result

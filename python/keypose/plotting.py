@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import KeyposeError
+
 #: Colour of each primitive's events and keyposes.
 PRIMITIVE_COLOURS = {"grasp": "#d62728", "release": "#2ca02c", "detach": "#ff7f0e",
                      "interact": "#9467bd", "land": "#17becf"}
@@ -55,8 +57,6 @@ def plot_demo(demo, config=None, title: str | None = None, path_3d: bool = True)
     ``demo`` is a :class:`~keypose.DemoLabels` that was labelled (has arrays); ``config`` the
     :class:`~keypose.LabelConfig` used, for the velocity thresholds (omitted: no threshold lines).
     """
-    from .errors import KeyposeError
-
     if not len(demo.arrays):
         raise KeyposeError(f"{demo.name}: nothing to plot: the demo was not labelled "
                            f"({'; '.join(demo.problems) or 'no arrays'})")
@@ -218,6 +218,10 @@ def save_figure(fig, path: str | Path, dpi: int | None = None) -> Path:
     """Saves a figure atomically (a temporary file renamed into place); the format follows the
     suffix (.png, .pdf, .svg)."""
     path = Path(path)
+    formats = fig.canvas.get_supported_filetypes()
+    if path.suffix and path.suffix[1:].lower() not in formats:
+        raise KeyposeError(f"{path}: cannot write a {path.suffix} figure; use one of "
+                           f"{', '.join('.' + f for f in sorted(formats))}")
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix or ".png",
                                          dir=path.parent)

@@ -66,6 +66,8 @@ class RobomimicDataset:
         self._data = self._file["data"]
         names = [name for name in self._data if _DEMO_NAME.match(name)]
         self.demo_names = sorted(names, key=lambda n: int(_DEMO_NAME.match(n).group(1)))
+        #: Members of ``data`` that are not named demo_N (robomimic's convention): not demos.
+        self.other_names = sorted(name for name in self._data if not _DEMO_NAME.match(name))
 
     def __enter__(self) -> "RobomimicDataset":
         return self
@@ -143,6 +145,9 @@ class RobomimicDataset:
         if demo not in self._data:
             raise DatasetError(f"{self.path}: no demo {demo!r}")
         group = self._data[demo]
+        if not isinstance(group, h5py.Group):
+            raise DatasetError(f"{self.path}: {demo} is a {type(group).__name__.lower()}, "
+                               "not a group of arrays")
         return {name: self._array(demo, key, columns) if required or key in group else None
                 for name, (key, columns, required) in DEMO_ARRAYS.items()}
 

@@ -147,14 +147,20 @@ def read_json_file(path: str | Path, what: str) -> object:
     ``what`` and where the JSON breaks."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8")
     except OSError as error:
         raise WorkflowError(f"cannot read {what} {path}: {error.strerror}") from None
+    except UnicodeDecodeError as error:
+        raise WorkflowError(f"{path}: not UTF-8 text (byte {error.start})") from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as error:
         raise WorkflowError(f"{path}: not valid JSON ({error.msg} at line {error.lineno}, "
                             f"column {error.colno})") from None
+    except RecursionError:
+        raise WorkflowError(f"{path}: JSON nested too deeply for a workflow") from None
+    except ValueError as error:  # e.g. an integer of thousands of digits
+        raise WorkflowError(f"{path}: unreadable JSON ({error})") from None
 
 
 def _parse_subtask(body: object, index: int, where: str,

@@ -434,3 +434,30 @@ def test_bad_overrides_are_clear_errors(dataset, tmp_path, capsys, override, mes
     error = capsys.readouterr().err
     assert message in error and "Traceback" not in error, error
     assert not out.exists()
+
+
+def test_odd_members_of_data_are_flagged_not_skipped(dataset, tmp_path):
+    copy = copy_dataset(dataset, tmp_path / "odd.hdf5")
+    with h5py.File(copy, "a") as f:
+        del f["data/demo_1"]
+        f["data/demo_1"] = np.zeros(3)          # a demo stored as a dataset
+        f.copy("data/demo_0", "data/demo_x")    # a group that is not named demo_N
+    result = keypose.label(copy, progress=False)
+    problems = {d.name: d.problems for d in result.flagged}
+    assert problems == {"demo_1": ["demo_1 is a dataset, not a group of arrays"],
+                        "demo_x": ["data/demo_x is not named demo_N, so it is not read as a "
+                                   "demo (rename it to label it)"]}
+    assert len(result) == 13
+
+
+@pytest.mark.parametrize("content, message", [
+    (b'{"subtask1": {"interaction": {"connections": [[["a", "b"], "grasp", ' + b"9" * 5000
+     + b"]]}}}", "unreadable JSON"),
+    (b"[" * 10000 + b"]" * 10000, "JSON nested too deeply"),
+    (b'{"subtask1": \xff}', "not UTF-8 text (byte 13)"),
+])
+def test_unreadable_workflow_files_are_clear_errors(tmp_path, content, message):
+    path = tmp_path / "workflow.json"
+    path.write_bytes(content)
+    with pytest.raises(keypose.WorkflowError, match=re.escape(message)):
+        keypose.Workflow.load(path)

@@ -93,3 +93,12 @@ def test_cli_demo_synthetic_prints_summary_and_writes_the_figure(tmp_path, capsy
     assert cli.main(["demo", "--synthetic", "-n", "4", "--out", str(out), "--plot-demo", "1"]) == 0
     assert "reusing" in capsys.readouterr().out
     assert (out / "timeline_demo_1.png").exists()
+
+
+def test_unknown_figure_format_is_a_clear_error(tmp_path):
+    import matplotlib.pyplot as plt
+
+    figure = plt.figure()
+    with pytest.raises(keypose.KeyposeError, match=r"cannot write a \.unknown figure; use one of"):
+        save_figure(figure, tmp_path / "figure.unknown")
+    assert not list(tmp_path.iterdir())
