@@ -27,6 +27,9 @@ std::string first_non_finite(const char* name, const Matrix& m) {
   return {};
 }
 
+// Largest coordinate (m) of a position the labeller accepts.
+constexpr double kMaxPosition = 1e3;
+
 // The first index whose value is below the threshold, -1 when there is none.
 template <typename Vector>
 Eigen::Index first_row_below(const Vector& values, double threshold) {
@@ -66,6 +69,18 @@ std::string input_problem(const DemoInput& demo) {
   }
   const Eigen::Index zero_quat = first_row_below(demo.eef_quat.rowwise().squaredNorm(), 1e-18);
   if (zero_quat >= 0) return "zero eef_quat at frame " + std::to_string(zero_quat);
+  // Values no robot produces: positions beyond a kilometre, quaternions far from unit length
+  // (normalising one of norm 1e300 overflows to a meaningless rotation).
+  for (Eigen::Index t = 0; t < n; ++t) {
+    const double q = demo.eef_quat.row(t).norm();
+    if (!(q < 1e3 && q > 1e-3)) {
+      return "eef_quat at frame " + std::to_string(t) + " has norm " + std::to_string(q) +
+             ": not a rotation quaternion";
+    }
+    if (!(demo.eef_pos.row(t).cwiseAbs().maxCoeff() < kMaxPosition)) {
+      return "eef_pos at frame " + std::to_string(t) + " is beyond 1 km: not a position in metres";
+    }
+  }
   return {};
 }
 

@@ -172,6 +172,11 @@ def label_arrays(demos: Sequence[dict], *, names: Sequence[str] | None = None,
     None for the task's shipped workflow. ``config`` defaults to the task's preset.
     """
     config = config or preset(task)
+    for i, demo in enumerate(demos):
+        for key, value in demo.items():
+            if value is not None and np.iscomplexobj(value):
+                raise KeyposeError(f"demo {i}: '{key}' holds complex numbers; positions, "
+                                   "rotations and commands are real")
     resolved = _resolve_workflow(workflow, task, config)
     names = list(names) if names is not None else [f"demo_{i}" for i in range(len(demos))]
     if len(names) != len(demos):

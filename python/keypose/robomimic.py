@@ -100,6 +100,11 @@ class RobomimicDataset:
             dataset = group[key]
         except KeyError:
             raise DatasetError(f"{self.path}: {demo}: missing '{key}'") from None
+        if not isinstance(dataset, h5py.Dataset):
+            raise DatasetError(f"{self.path}: {demo}: '{key}' is a group, not an array")
+        if dataset.dtype.kind not in "biuf":
+            raise DatasetError(f"{self.path}: {demo}: '{key}' holds {dataset.dtype} values, not "
+                               "real numbers")
         try:
             array = np.asarray(dataset[()], dtype=np.float64)
         except (OSError, TypeError, ValueError) as error:

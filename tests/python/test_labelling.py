@@ -461,3 +461,18 @@ def test_unreadable_workflow_files_are_clear_errors(tmp_path, content, message):
     path.write_bytes(content)
     with pytest.raises(keypose.WorkflowError, match=re.escape(message)):
         keypose.Workflow.load(path)
+
+
+def test_values_no_robot_produces_flag_the_demo(tmp_path):
+    demo = make_synthetic_demo(np.random.default_rng(1), kind="pick_place")
+    base = {k: demo[k] for k in ("eef_pos", "eef_quat", "gripper_qpos", "gripper_command")}
+    far = {**base, "eef_pos": base["eef_pos"].copy()}
+    far["eef_pos"][5] = 1e300
+    long = {**base, "eef_quat": base["eef_quat"].copy()}
+    long["eef_quat"][7] *= 1e300
+    result = keypose.label_arrays([far, long, base], workflow="auto")
+    assert [d.problems for d in result] == [
+        ["eef_pos at frame 5 is beyond 1 km: not a position in metres"],
+        ["eef_quat at frame 7 has norm inf: not a rotation quaternion"], []]
+    with pytest.raises(keypose.KeyposeError, match="'eef_pos' holds complex numbers"):
+        keypose.label_arrays([{**base, "eef_pos": base["eef_pos"] + 0.5j}])

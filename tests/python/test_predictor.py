@@ -3,6 +3,8 @@
 measurements and the `keypose train/export/assess predictor` commands."""
 from __future__ import annotations
 
+import re
+
 import math
 from pathlib import Path
 
@@ -232,10 +234,20 @@ def test_resume_refuses_other_data(labelled, trained, tmp_path):
 @pytest.mark.parametrize("name", ["eval_every", "checkpoint_every"])
 def test_zero_intervals_are_refused(labelled, tmp_path, name):
     _, labels = labelled
-    with pytest.raises(KeyposeError, match=f"{name} must be >= 1, got 0"):
+    with pytest.raises(KeyposeError, match=f"{name} must be a whole number >= 1, got 0"):
         train_predictor(labels, tmp_path / "x.ckpt", model_config=PredictorConfig(**TINY),
                         train_config=tiny_train_config(**{name: 0}), progress=False,
                         log=lambda m: None)
+
+
+@pytest.mark.parametrize("override, message", [
+    ({"lr": float("nan")}, "lr must be a positive number, got nan"),
+    ({"ema_decay": 1.0}, "ema_decay must be in [0, 1), got 1.0"),
+    ({"s1": 5}, "s1 must be a whole number > s0, got 5"),
+])
+def test_bad_training_settings_are_refused(override, message):
+    with pytest.raises(KeyposeError, match=re.escape(message)):
+        tiny_train_config(**override)
 
 
 def test_cpp_matches_pytorch_on_trained_weights(trained, tmp_path):

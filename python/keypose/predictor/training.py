@@ -70,6 +70,36 @@ class TrainConfig:
     eval_candidates: int = 24
     eval_max_rows: int = 512
 
+    def __post_init__(self) -> None:
+        def need(condition: bool, what: str, value) -> None:
+            if not condition:
+                raise KeyposeError(f"predictor training: {what}, got {value!r}")
+
+        def finite(value) -> bool:
+            return (isinstance(value, (int, float)) and not isinstance(value, bool)
+                    and math.isfinite(value))
+
+        for name in ("steps", "batch_size", "s0", "checkpoint_every", "eval_every",
+                     "eval_candidates", "eval_max_rows"):
+            value = getattr(self, name)
+            need(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+                 f"{name} must be a whole number >= 1", value)
+        need(isinstance(self.warmup_steps, int) and self.warmup_steps >= 0,
+             "warmup_steps must be a whole number >= 0", self.warmup_steps)
+        need(isinstance(self.s1, int) and self.s1 > self.s0, "s1 must be a whole number > s0",
+             self.s1)
+        need(finite(self.lr) and self.lr > 0, "lr must be a positive number", self.lr)
+        for name in ("weight_decay", "stage_weight"):
+            need(finite(getattr(self, name)) and getattr(self, name) >= 0,
+                 f"{name} must be a number >= 0", getattr(self, name))
+        for name in ("grad_clip", "rho", "p_std"):
+            need(finite(getattr(self, name)) and getattr(self, name) > 0,
+                 f"{name} must be a positive number", getattr(self, name))
+        need(finite(self.p_mean), "p_mean must be a finite number", self.p_mean)
+        for name in ("target_mu0", "ema_decay"):
+            need(finite(getattr(self, name)) and 0 <= getattr(self, name) < 1,
+                 f"{name} must be in [0, 1)", getattr(self, name))
+
     def to_dict(self) -> dict:
         return asdict(self)
 
@@ -244,9 +274,6 @@ def train_predictor(data: TrainingData | str | Path, output: str | Path, *, data
         mc = PredictorConfig.from_dict({**mc.to_dict(), "num_stages": data.num_stages})
     if mc.num_stages < data.num_stages:
         raise KeyposeError(f"the data has {data.num_stages} stages, the checkpoint's model {mc.num_stages}")
-    for name in ("steps", "batch_size", "eval_every", "checkpoint_every"):
-        if getattr(tc, name) < 1:
-            raise KeyposeError(f"{name} must be >= 1, got {getattr(tc, name)}")
     if resumed is not None:
         _check_resumed_data(resumed, data)
 
