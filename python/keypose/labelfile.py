@@ -6,8 +6,6 @@ leaves a half-written file and an existing file is replaced only by a complete o
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -17,6 +15,7 @@ import numpy as np
 from ._version import __version__
 from .errors import DatasetError
 from .labelling import LabelResult
+from .outputs import atomic_output
 
 FORMAT = "keypose-labels"
 #: Version 2 stores each per-demo array of all demos in one dataset (version 1: one group per
@@ -43,16 +42,9 @@ def write_labels(result: LabelResult, path: str | Path) -> Path:
     path = Path(path)
     if result.source and path.exists() and path.resolve() == Path(result.source).resolve():
         raise DatasetError(f"{path}: refusing to write labels over the input dataset")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    try:
+    with atomic_output(path) as temporary:
         with h5py.File(temporary, "w") as f:
             _write(f, result)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
     return path
 
 

@@ -15,13 +15,12 @@ Matplotlib runs with the Agg backend (no display needed). :func:`save_figure` wr
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .errors import KeyposeError
+from .outputs import atomic_output
 
 #: Colour of each primitive's events and keyposes.
 PRIMITIVE_COLOURS = {"grasp": "#d62728", "release": "#2ca02c", "detach": "#ff7f0e",
@@ -222,14 +221,7 @@ def save_figure(fig, path: str | Path, dpi: int | None = None) -> Path:
     if path.suffix and path.suffix[1:].lower() not in formats:
         raise KeyposeError(f"{path}: cannot write a {path.suffix} figure; use one of "
                            f"{', '.join('.' + f for f in sorted(formats))}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix or ".png",
-                                         dir=path.parent)
-    os.close(handle)
-    try:
-        fig.savefig(temporary, dpi=dpi)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    with atomic_output(path) as temporary:
+        # The temporary name ends in .tmp: the format is named, from the destination's suffix.
+        fig.savefig(temporary, dpi=dpi, format=(path.suffix[1:].lower() or "png"))
     return path

@@ -312,10 +312,12 @@ class ReachMap:
             return cls(_core.ReachMapCore.load(path), path)
 
     def save(self, path) -> None:
-        """Writes the map atomically (temporary file, then rename)."""
+        """Writes the map atomically (temporary file, then rename; keypose.outputs)."""
+        from .outputs import atomic_output
+
         path = os.fspath(path)
-        with _translate(ReachMapError):
-            self._core.save(path)
+        with atomic_output(path) as temporary, _translate(ReachMapError):
+            self._core.save(os.fspath(temporary))
         self.path = path
 
     # Header -----------------------------------------------------------------------------
@@ -780,12 +782,12 @@ def plot(reach_map: ReachMap, *, z: float | None = None, kind: str = "coverage",
     ax.set_title(f"{reach_map.robot} / {reach_map.task}: z = {z_lo:.2f} to {z_lo + res:.2f} m")
     ax.legend(loc="upper right", fontsize="small")
     if output is not None:
-        from .reach_mjcf import _atomic_write_bytes
-
         import io
+
+        from .outputs import write_bytes
 
         buffer = io.BytesIO()
         fig.savefig(buffer, format=os.path.splitext(os.fspath(output))[1][1:] or "png", dpi=120,
                     bbox_inches="tight")
-        _atomic_write_bytes(os.fspath(output), buffer.getvalue())
+        write_bytes(output, buffer.getvalue())
     return fig

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import KeyposeError
+from .outputs import write_text
 
 
 class ReachError(KeyposeError):
@@ -219,7 +220,7 @@ def compose(robot: str, task: str, *, gripper: str | None = None, path: str | No
     if path is None:
         fd, path = tempfile.mkstemp(prefix=f"keypose_{robot}_{task}_", suffix=".xml")
         os.close(fd)
-    _atomic_write_text(str(path), xml)
+    write_text(path, xml)
     lo = np.array([bounds_xy[0], bounds_xy[1], table_top])
     hi = np.array([bounds_xy[2], bounds_xy[3], table_top + WORKSPACE_HEIGHT])
     return ComposedModel(path=str(path), robot=robot, task=task, gripper=gripper_class,
@@ -228,24 +229,6 @@ def compose(robot: str, task: str, *, gripper: str | None = None, path: str | No
                          table_top=table_top, obstacles=obstacles)
 
 
-def _atomic_write_text(path: str, text: str) -> None:
-    _atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def _atomic_write_bytes(path: str, data: bytes) -> None:
-    """Writes ``data`` to a temporary file next to ``path``, then renames it into place."""
-    directory = os.path.dirname(os.path.abspath(path)) or "."
-    suffix = os.path.splitext(path)[1] or ".tmp"
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=suffix, dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _write_xml(m, d, *, robot, task, gripper, joint_names, site_name, base_name, home,

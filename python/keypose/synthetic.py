@@ -31,11 +31,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from .outputs import atomic_output
 
 #: Recording interval (20 Hz), seconds.
 DT = 0.05
@@ -560,9 +560,7 @@ def write_synthetic_dataset(path, n_demos: int = 10, seed: int = 0,
         valid = [names[-1]]
     train = [name for name in names if name not in valid]
 
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_output(path) as tmp:
         with h5py.File(tmp, "w", track_order=True) as f:
             data = f.create_group("data")
             total = 0
@@ -595,9 +593,4 @@ def write_synthetic_dataset(path, n_demos: int = 10, seed: int = 0,
                                 track_times=False)
             mask.create_dataset("valid", data=np.array([s.encode() for s in valid], dtype="S"),
                                 track_times=False)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import keypose
+
 import keypose.reach as reach
 from keypose.cli import main as cli_main
 
@@ -461,8 +463,10 @@ def test_save_is_atomic(small_map, tmp_path):
     out = tmp_path / "out.kpreach"
     m.save(out)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.kpreach"]
-    with pytest.raises(reach.ReachMapError):
-        m.save(tmp_path / "no_such_dir" / "x.kpreach")
+    m.save(tmp_path / "new_dir" / "x.kpreach")  # the folder is made, as for every output
+    assert reach.load(tmp_path / "new_dir" / "x.kpreach").dims == m.dims
+    with pytest.raises(keypose.KeyposeError, match="not a regular file"):
+        m.save(tmp_path / "new_dir")
     assert reach.load(out).dims == m.dims
 
 

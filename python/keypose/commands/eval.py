@@ -5,6 +5,8 @@ import argparse
 import json
 from pathlib import Path
 
+from ..outputs import write_text
+
 
 def register(subparsers) -> None:
     from ..transfer.evaluate import BACKENDS, MAX_STEPS
@@ -63,5 +65,5 @@ def run(args: argparse.Namespace) -> int:
           f"{summary['episodes']} episodes, mean {summary['mean_steps']:.0f} steps{acc}"
           + (f"; planning time {share:.0%} of simulation time" if share is not None else ""))
     if args.summary:
-        Path(args.summary).write_text(json.dumps(summary, indent=2) + "\n")
+        write_text(args.summary, json.dumps(summary, indent=2) + "\n")
     return 0

@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     exp = run_experiment(args.output, args.preset, tasks=_names(args.tasks, TASKS, "tasks"),
                          robots=_names(args.robots, ROBOTS, "robots"), methods=_names(args.methods, METHODS, "methods"),
                          max_minutes=args.max_minutes)
-    from ..reach_mjcf import _atomic_write_text as atomic_write_text
+    from ..outputs import write_text as atomic_write_text
     from ..transfer.report import markdown, plot
 
     table = exp.table()

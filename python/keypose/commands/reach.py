@@ -177,8 +177,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     for name, r in report.items():
         print(reach.evaluation_text(name, r))
     if args.json:
-        from ..reach_mjcf import _atomic_write_text
+        from ..outputs import write_text
 
-        _atomic_write_text(args.json, json.dumps(report, indent=2, sort_keys=True) + "\n")
+        write_text(args.json, json.dumps(report, indent=2, sort_keys=True) + "\n")
         print(f"wrote {args.json}")
     return 0

@@ -7,6 +7,8 @@ import sys
 import time
 from pathlib import Path
 
+from ..outputs import write_text
+
 #: Model and training settings of `--preset small`: trains in a few minutes on 2 CPU cores.
 SMALL_PRESET = {"embed_dim": 64, "hidden_dim": 128, "num_blocks": 2, "steps": 3000, "batch_size": 256,
                 "lr": 1e-3, "warmup_steps": 200, "eval_every": 500, "checkpoint_every": 1000}
@@ -226,7 +228,7 @@ def run_assess(args: argparse.Namespace) -> int:
                               check_hash=not args.no_hash_check, progress=not args.quiet)
     print(result.table())
     if args.json:
-        Path(args.json).write_text(result.to_json() + "\n")
+        write_text(args.json, result.to_json() + "\n")
         print(f"wrote {args.json}")
     return 0
 
@@ -360,6 +362,6 @@ def run_assess_policy(args: argparse.Namespace) -> int:
         result.plot(args.plot)
         print(f"wrote {args.plot}")
     if args.json:
-        Path(args.json).write_text(result.to_json() + "\n")
+        write_text(args.json, result.to_json() + "\n")
         print(f"wrote {args.json}")
     return 0

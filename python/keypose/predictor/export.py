@@ -20,7 +20,6 @@ import json
 import os
 import struct
 import subprocess
-import tempfile
 import zlib
 from datetime import datetime, timezone
 from pathlib import Path
@@ -29,6 +28,7 @@ import numpy as np
 
 from .._version import __version__
 from ..errors import KeyposeError
+from ..outputs import write_bytes
 
 MAGIC = b"KPWEIGHT"
 FORMAT_VERSION = 1
@@ -39,15 +39,6 @@ PREDICTOR_MODEL = "keypose-consistency-predictor"
 class WeightFileError(KeyposeError):
     """A weight file is missing, truncated, corrupt, of another version, or does not fit the
     architecture in its header."""
-
-
-def publish(temporary: str | Path, path: Path) -> None:
-    """Gives a finished temporary file the usual permissions (0666 less the umask; mkstemp
-    makes it 0600) and renames it into place."""
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(temporary, 0o666 & ~mask)
-    os.replace(temporary, path)
 
 
 def _pad(n: int) -> int:
@@ -82,18 +73,7 @@ def write_weight_file(path: str | Path, header: dict, tensors: dict[str, np.ndar
     prefix = MAGIC + struct.pack("<IQ", FORMAT_VERSION, len(text)) + text
     blob = prefix + b"\0" * _pad(len(prefix)) + data
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as f:
-            f.write(blob)
-            f.flush()
-            os.fsync(f.fileno())
-        publish(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    return path
+    return write_bytes(path, blob)
 
 
 def read_weight_file(path: str | Path) -> tuple[dict, dict[str, np.ndarray]]:

@@ -24,9 +24,7 @@ from __future__ import annotations
 import copy
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -37,8 +35,8 @@ from torch.nn import functional as F
 
 from ..errors import KeyposeError
 from .dataset import TrainingData, load_training_data
-from .export import publish
 from .model import KeyposeConsistencyModel, PredictorConfig
+from ..outputs import atomic_output
 
 CHECKPOINT_FORMAT = "keypose-predictor-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -150,15 +148,8 @@ def pseudo_huber(a: torch.Tensor, b: torch.Tensor, c: float) -> torch.Tensor:
 
 def save_checkpoint(path: Path, state: dict) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    try:
+    with atomic_output(path) as temporary:
         torch.save(state, temporary)
-        publish(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
     return path
 
 

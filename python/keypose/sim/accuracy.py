@@ -182,7 +182,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"accuracy: error: {error}", file=sys.stderr)
         return 2
     if args.json:
-        Path(args.json).write_text(json.dumps(reports, indent=1) + "\n")
+        from ..outputs import write_text
+
+        write_text(args.json, json.dumps(reports, indent=1) + "\n")
     return 0
 
 

@@ -7,14 +7,13 @@ never touches an existing file of that name until the new one is whole.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from ..errors import KeyposeError
+from ..outputs import check_output_path, new_temporary, publish
 from .episode import Episode, phases_json
 from .groundtruth import EVENT_TYPES
 
@@ -30,9 +29,8 @@ class DatasetWriter:
         directory = self.path.parent if str(self.path.parent) else Path(".")
         if not directory.is_dir():
             raise KeyposeError(f"{self.path}: directory {directory} does not exist")
-        handle, temp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=directory)
-        os.close(handle)
-        self._temp = Path(temp)
+        check_output_path(self.path)
+        self._temp = new_temporary(self.path)
         self._file = h5py.File(self._temp, "w")
         self._data = self._file.create_group("data")
         self._data.attrs["env_args"] = json.dumps(env_args)
@@ -109,11 +107,7 @@ class DatasetWriter:
         mask.create_dataset("train", data=np.array([n.encode() for n in train], dtype="S"))
         mask.create_dataset("valid", data=np.array([n.encode() for n in valid], dtype="S"))
         self._file.close()
-        # mkstemp makes the file private; give it the permissions a plain open() would.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(self._temp, 0o666 & ~umask)
-        os.replace(self._temp, self.path)
+        publish(self._temp, self.path)
         self.closed = True
         return self.path
 

@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -16,6 +14,7 @@ from .context import TaskContext, shipped_context
 from .frames import DemoImages, demo_images, to_data_url
 from .parse import SampledFrames, parse_answer
 from .prompt import build_messages, repair_message
+from ..outputs import write_text
 
 
 @dataclass
@@ -153,14 +152,4 @@ def format_workflow(document: dict) -> str:
 
 def write_workflow(document: dict, path: str | Path) -> Path:
     """Writes a workflow file atomically (a temporary file renamed into place)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "w") as f:
-            f.write(format_workflow(document))
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    return path
+    return write_text(path, format_workflow(document))

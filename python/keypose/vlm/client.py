@@ -20,7 +20,6 @@ import json
 import os
 import socket
 import sys
-import tempfile
 import time
 import urllib.error
 import urllib.request
@@ -30,6 +29,7 @@ from pathlib import Path
 
 from .._version import __version__
 from ..errors import KeyposeError
+from ..outputs import write_text
 
 #: The model of the paper's VLM step.
 DEFAULT_MODEL = "qwen3-vl-235b-a22b-instruct"
@@ -102,16 +102,7 @@ class ResponseCache:
                  "finish_reason": answer.finish_reason, "usage": answer.usage,
                  "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                  "keypose_version": __version__}
-        handle, temporary = tempfile.mkstemp(prefix=f".{key[:16]}.", suffix=".tmp",
-                                             dir=self.directory)
-        try:
-            with os.fdopen(handle, "w") as f:
-                json.dump(entry, f)
-            os.replace(temporary, self._path(key))
-        except BaseException:
-            Path(temporary).unlink(missing_ok=True)
-            raise
-        return self._path(key)
+        return write_text(self._path(key), json.dumps(entry))
 
 
 class ChatClient:

@@ -1,0 +1,122 @@
+"""Writing output files: whole or not at all, never over what is not a regular file, with the
+permissions an ordinary ``open(path, "w")`` would give.
+
+Every writer of keypose goes through :func:`atomic_output`: the content is written to a
+temporary file beside the destination (named ``.<name>.<pid>.<random>.tmp``), which is renamed
+over the destination only once complete. An exception, Ctrl-C or SIGTERM during the write
+deletes the temporary file and leaves the destination as it was; temporaries left by a process
+that was killed outright (SIGKILL) are removed by the next write to the same destination.
+"""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import tempfile
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from .errors import KeyposeError
+
+
+def check_output_path(path: str | Path) -> Path:
+    """``path`` as a Path; a KeyposeError when something that is not a regular file (a device
+    such as /dev/null, a FIFO, a directory) is already there."""
+    path = Path(path)
+    if path.exists() and not path.is_file():
+        raise KeyposeError(f"{path}: exists and is not a regular file; refusing to replace it "
+                           "(write to a file)")
+    return path
+
+
+def ordinary_permissions(path: str | Path) -> None:
+    """Gives a file 0666 less the umask (mkstemp makes its files 0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(path, 0o666 & ~mask)
+
+
+def _temporary_pattern(path: Path) -> re.Pattern:
+    return re.compile(rf"^\.{re.escape(path.name)}\.(\d+)\.[^.]+\.tmp$")
+
+
+def remove_stale_temporaries(path: Path) -> None:
+    """Deletes temporaries of ``path`` whose writing process no longer runs."""
+    pattern = _temporary_pattern(path)
+    for candidate in path.parent.glob(f".{path.name}.*.tmp"):
+        match = pattern.match(candidate.name)
+        if not match or int(match.group(1)) == os.getpid():
+            continue
+        try:
+            os.kill(int(match.group(1)), 0)
+        except ProcessLookupError:
+            candidate.unlink(missing_ok=True)
+        except (PermissionError, OverflowError):  # alive under another user, or not a pid
+            pass
+
+
+def new_temporary(path: Path) -> Path:
+    """An empty temporary file beside ``path`` (the directory is made if needed)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(path)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp",
+                                         dir=path.parent)
+    os.close(handle)
+    return Path(temporary)
+
+
+def publish(temporary: str | Path, path: str | Path) -> None:
+    """Gives a finished temporary file the ordinary permissions and renames it into place."""
+    check_output_path(path)
+    ordinary_permissions(temporary)
+    os.replace(temporary, path)
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    # SIGTERM ends a process without unwinding; during a write it raises KeyboardInterrupt
+    # instead, so that the temporary file is removed. Only the main thread can set handlers.
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextmanager
+def atomic_output(path: str | Path) -> Iterator[Path]:
+    """Yields the temporary path to write; publishes it over ``path`` when the block ends
+    normally, deletes it when it raises (KeyboardInterrupt and SIGTERM included)."""
+    path = check_output_path(path)
+    temporary = new_temporary(path)
+    try:
+        with _sigterm_as_interrupt():
+            yield temporary
+            publish(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+
+
+def write_bytes(path: str | Path, data: bytes) -> Path:
+    """Writes ``data`` to ``path`` atomically (see :func:`atomic_output`)."""
+    with atomic_output(path) as temporary:
+        with open(temporary, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+    return Path(path)
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Writes UTF-8 ``text`` to ``path`` atomically."""
+    return write_bytes(path, text.encode("utf-8"))
