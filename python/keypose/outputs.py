@@ -74,33 +74,41 @@ def publish(temporary: str | Path, path: str | Path) -> None:
     os.replace(temporary, path)
 
 
-@contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    # SIGTERM ends a process without unwinding; during a write it raises KeyboardInterrupt
-    # instead, so that the temporary file is removed. Only the main thread can set handlers.
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
+class _Interrupts:
+    """While a write runs: SIGTERM and SIGINT raise KeyboardInterrupt (SIGTERM would otherwise
+    end the process without unwinding), and are remembered, so that an interrupt some library
+    swallowed (h5py ignores exceptions raised inside its finalisers) still stops the publish."""
 
-    def interrupt(signum, frame):
+    def __init__(self) -> None:
+        self.caught = None
+        self._previous = {}
+
+    def __enter__(self) -> "_Interrupts":
+        if threading.current_thread() is threading.main_thread():  # only it may set handlers
+            for signum in (signal.SIGTERM, signal.SIGINT):
+                self._previous[signum] = signal.signal(signum, self._interrupt)
+        return self
+
+    def _interrupt(self, signum, frame):
+        self.caught = signum
         raise KeyboardInterrupt(f"signal {signum}")
 
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    def __exit__(self, *exc) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
 
 
 @contextmanager
 def atomic_output(path: str | Path) -> Iterator[Path]:
     """Yields the temporary path to write; publishes it over ``path`` when the block ends
-    normally, deletes it when it raises (KeyboardInterrupt and SIGTERM included)."""
+    normally, deletes it when it raises or was interrupted (Ctrl-C, SIGTERM)."""
     path = check_output_path(path)
     temporary = new_temporary(path)
     try:
-        with _sigterm_as_interrupt():
+        with _Interrupts() as interrupts:
             yield temporary
+            if interrupts.caught is not None:
+                raise KeyboardInterrupt(f"signal {interrupts.caught}")
             publish(temporary, path)
     except BaseException:
         temporary.unlink(missing_ok=True)

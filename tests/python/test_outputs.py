@@ -92,3 +92,18 @@ def test_sigterm_during_a_write_removes_the_temporary(tmp_path):
     child.wait(timeout=30)
     assert child.returncode != 0
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_interrupt_swallowed_during_the_write_still_stops_the_publish(tmp_path):
+    target = tmp_path / "out.txt"
+    target.write_text("old")
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_output(target) as temporary:
+            temporary.write_text("new")
+            try:  # as h5py's finalisers do with an exception raised inside them
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(1)
+            except KeyboardInterrupt:
+                pass
+    assert target.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.txt"]
