@@ -507,3 +507,68 @@ def test_the_example_in_the_prompt_uses_frames_that_exist():
         example = json.loads(prompt_text(context, sampled).rsplit("\n", 1)[1])
         document = parse_answer(json.dumps(example), sampled, context)  # a valid answer
         assert document["subtask1"]["interaction"]["connections"][0][0] == ["robot", "can"]
+
+
+def test_the_api_key_never_appears_in_messages(server, dataset, tmp_path, monkeypatch):
+    monkeypatch.setenv("KEYPOSE_VLM_API_KEY", "sk-secret-4711")
+    # A 401 whose body echoes the request's Authorization header, and a non-chat answer that
+    # does the same.
+    server.fail(401, "bad key: Bearer sk-secret-4711")
+    with pytest.raises(VLMError) as refused:
+        analyze(dataset, client_for(server, tmp_path, retries=0))
+    assert "sk-secret-4711" not in str(refused.value) and "***" in str(refused.value)
+    server.script.append({"raw": '{"echo": "Authorization: Bearer sk-secret-4711"}'})
+    with pytest.raises(VLMError) as odd:
+        analyze(dataset, client_for(server, tmp_path, retries=0), use_cache=False)
+    assert "sk-secret-4711" not in str(odd.value)
+
+
+def test_redirects_are_not_followed(server, dataset, tmp_path, monkeypatch):
+    monkeypatch.setenv("KEYPOSE_VLM_API_KEY", "sk-secret-4711")
+    elsewhere = ReplayServer()
+    try:
+        elsewhere.answer(answer_for(GOOD))
+        server.script.append({"status": 307, "raw": "", "headers": {"Location": elsewhere.url}})
+        with pytest.raises(VLMError, match="redirect to .* does not follow redirects"):
+            analyze(dataset, client_for(server, tmp_path, retries=0))
+        assert elsewhere.requests == []  # the key went nowhere else
+    finally:
+        elsewhere.close()
+
+
+def test_slow_drip_and_huge_answers_are_bounded(dataset, tmp_path):
+    import socketserver
+
+    class Drip(socketserver.BaseRequestHandler):
+        def handle(self):
+            self.request.recv(65536)
+            self.request.sendall(b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\n"
+                                 b"Content-Length: 100000\r\n\r\n")
+            for _ in range(200):  # a byte every 0.05 s: each read is quick, the whole is not
+                try:
+                    self.request.sendall(b" ")
+                except OSError:
+                    return
+                time.sleep(0.05)
+
+    drip = socketserver.ThreadingTCPServer(("127.0.0.1", 0), Drip)
+    drip.daemon_threads = True
+    threading.Thread(target=drip.serve_forever, daemon=True).start()
+    try:
+        client = ChatClient(f"http://127.0.0.1:{drip.server_address[1]}/v1", timeout=0.5,
+                            retries=0, verbose=False)
+        start = time.monotonic()
+        with pytest.raises(VLMError, match="no answer within 0.5 s"):
+            client.complete([{"role": "user", "content": "hi"}])
+        assert time.monotonic() - start < 3
+    finally:
+        drip.shutdown()
+        drip.server_close()
+    big = ReplayServer()
+    try:
+        big.answer("x" * 5000)
+        client = ChatClient(big.url, retries=0, verbose=False, max_answer_bytes=1000)
+        with pytest.raises(VLMError, match="sent more than 1000 bytes"):
+            client.complete([{"role": "user", "content": "hi"}])
+    finally:
+        big.close()

@@ -105,19 +105,36 @@ class ResponseCache:
         return write_text(self._path(key), json.dumps(entry))
 
 
+class _NoRedirects(urllib.request.HTTPRedirectHandler):
+    """Turns every redirect into an HTTPError, so that no request (and no API key) is sent on."""
+
+    def redirect_request(self, req, fp, code, msg, headers, newurl):
+        return None
+
+
+#: The opener of every VLM request: urllib's default, without following redirects.
+_OPENER = urllib.request.build_opener(_NoRedirects)
+#: The largest answer accepted by default (bytes): a chat completion is a few kilobytes.
+MAX_ANSWER_BYTES = 32 << 20
+
+
 class ChatClient:
     """Sends chat-completions requests; see the module docstring for the configuration.
 
-    ``timeout`` (seconds) bounds each attempt; ``retries`` more attempts follow a 429, a 5xx, a
-    timeout or a refused connection, after ``backoff * 2**attempt`` seconds (at most
-    ``max_backoff``; a ``Retry-After`` header is honoured within that bound).
+    ``timeout`` (seconds) bounds each attempt as a whole (connecting, and reading an answer that
+    arrives slowly); ``retries`` more attempts follow a 429, a 5xx, a timeout or a refused
+    connection, after ``backoff * 2**attempt`` seconds (at most ``max_backoff``; a
+    ``Retry-After`` header is honoured within that bound). An answer larger than
+    ``max_answer_bytes`` is refused. Redirects are not followed (they would carry the API key
+    to wherever they point), and the key never appears in a message.
     """
 
     def __init__(self, base_url: str | None = None, model: str | None = None, *,
                  api_key_env: str = DEFAULT_API_KEY_ENV, timeout: float = 120.0,
                  retries: int = 4, backoff: float = 1.0, max_backoff: float = 30.0,
                  temperature: float = 0.0, max_tokens: int = 4096,
-                 cache: ResponseCache | None = None, verbose: bool = True):
+                 cache: ResponseCache | None = None, verbose: bool = True,
+                 max_answer_bytes: int = MAX_ANSWER_BYTES):
         base_url = base_url or os.environ.get(BASE_URL_ENV)
         if not base_url:
             raise VLMError(f"no VLM server configured: pass --base-url or set {BASE_URL_ENV} "
@@ -134,6 +151,7 @@ class ChatClient:
         self.temperature, self.max_tokens = float(temperature), int(max_tokens)
         self.cache = cache
         self.verbose = verbose
+        self.max_answer_bytes = int(max_answer_bytes)
 
     # -- requests ------------------------------------------------------------------------------
 
@@ -171,11 +189,18 @@ class ChatClient:
             request = urllib.request.Request(self.url, data=data, headers=self._headers(),
                                              method="POST")
             try:
-                with urllib.request.urlopen(request, timeout=self.timeout) as response:
-                    raw = response.read()
+                deadline = time.monotonic() + self.timeout
+                with _OPENER.open(request, timeout=self.timeout) as response:
+                    raw = self._read_bounded(response, deadline)
                 return self._answer(raw)
             except urllib.error.HTTPError as error:
-                detail = _error_detail(error)
+                if 300 <= error.code < 400:
+                    raise VLMError(self._redact(
+                        f"VLM server {self.url} answered HTTP {error.code}, a redirect to "
+                        f"{error.headers.get('Location') if error.headers else '?'}; keypose does "
+                        "not follow redirects (they would carry the API key): use the final URL "
+                        "as --base-url")) from None
+                detail = self._redact(_error_detail(error))
                 if error.code not in RETRY_STATUSES:
                     raise VLMError(self._refusal(error.code, detail)) from None
                 last = f"HTTP {error.code}{': ' + detail if detail else ''}"
@@ -199,8 +224,28 @@ class ChatClient:
                     print(f"keypose: VLM request failed ({last}); retrying in {delay:.1f} s "
                           f"({attempt + 2}/{attempts})", file=sys.stderr)
                 time.sleep(delay)
-        raise VLMError(f"VLM server {self.url}: {last} (gave up after {attempts} attempt"
-                       f"{'s' if attempts > 1 else ''})")
+        raise VLMError(self._redact(f"VLM server {self.url}: {last} (gave up after {attempts} "
+                                    f"attempt{'s' if attempts > 1 else ''})"))
+
+    def _read_bounded(self, response, deadline: float) -> bytes:
+        """The answer's bytes, within the deadline and the size limit."""
+        chunks, size = [], 0
+        while True:
+            if time.monotonic() > deadline:
+                raise TimeoutError("the answer did not arrive within the timeout")
+            chunk = response.read1(1 << 16)
+            if not chunk:
+                return b"".join(chunks)
+            size += len(chunk)
+            if size > self.max_answer_bytes:
+                raise VLMError(f"VLM server {self.url} sent more than {self.max_answer_bytes} "
+                               "bytes; refusing the answer (raise max_answer_bytes if it is real)")
+            chunks.append(chunk)
+
+    def _redact(self, text: str) -> str:
+        """``text`` with the API key replaced by ``***``."""
+        key = os.environ.get(self.api_key_env, "").strip()
+        return text.replace(key, "***") if len(key) >= 4 else text
 
     def _refusal(self, code: int, detail: str) -> str:
         hint = ""
@@ -220,8 +265,8 @@ class ChatClient:
             message = choice["message"]
             content = message.get("content")
         except (ValueError, KeyError, IndexError, TypeError, AttributeError):
-            raise VLMError(f"VLM server {self.url} sent a response that is not a chat completion: "
-                           f"{raw[:200]!r}") from None
+            raise VLMError(self._redact(f"VLM server {self.url} sent a response that is not a "
+                                        f"chat completion: {raw[:200]!r}")) from None
         if isinstance(content, list):  # content parts
             content = "".join(part.get("text", "") for part in content if isinstance(part, dict))
         if content is None:
