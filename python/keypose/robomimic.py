@@ -64,10 +64,16 @@ class RobomimicDataset:
             self._file.close()
             raise DatasetError(f"{self.path}: no 'data' group; not a robomimic dataset")
         self._data = self._file["data"]
-        names = [name for name in self._data if _DEMO_NAME.match(name)]
+        try:
+            members = list(self._data)
+        except Exception as error:  # a corrupt group index
+            self._file.close()
+            raise DatasetError(f"{self.path}: cannot list the demos of 'data' "
+                               f"({type(error).__name__}: {error}); the file is damaged") from None
+        names = [name for name in members if _DEMO_NAME.match(name)]
         self.demo_names = sorted(names, key=lambda n: int(_DEMO_NAME.match(n).group(1)))
         #: Members of ``data`` that are not named demo_N (robomimic's convention): not demos.
-        self.other_names = sorted(name for name in self._data if not _DEMO_NAME.match(name))
+        self.other_names = sorted(name for name in members if not _DEMO_NAME.match(name))
 
     def __enter__(self) -> "RobomimicDataset":
         return self
@@ -125,7 +131,13 @@ class RobomimicDataset:
         try:
             arrays = self._read_unchecked(demo)
         except Exception:  # anything unusual: the checked path says what is wrong
-            arrays = self._read_checked(demo)
+            try:
+                arrays = self._read_checked(demo)
+            except DatasetError:
+                raise
+            except Exception as error:  # a corrupt file: h5py's own errors, named for the demo
+                raise DatasetError(f"{self.path}: {demo}: unreadable ({type(error).__name__}: "
+                                   f"{error})") from None
         return _labeller_arrays(arrays, f"{self.path}: {demo}")
 
     def _read_unchecked(self, demo: str) -> dict:
