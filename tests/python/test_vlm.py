@@ -572,3 +572,12 @@ def test_slow_drip_and_huge_answers_are_bounded(dataset, tmp_path):
             client.complete([{"role": "user", "content": "hi"}])
     finally:
         big.close()
+
+
+def test_pathological_answers_are_clear_errors():
+    from keypose.errors import WorkflowError
+
+    with pytest.raises(WorkflowError, match="nested too deeply"):
+        extract_json('{"a": ' * 5000 + "1" + "}" * 5000)
+    with pytest.raises(WorkflowError, match="unreadable JSON"):
+        extract_json('{"frame": ' + "9" * 5000 + "}")

@@ -137,6 +137,11 @@ def extract_json(text: str, where: str = "VLM answer") -> object:
         except json.JSONDecodeError as error:
             if first_error is None:
                 first_error = (error, candidate)
+        except RecursionError:
+            raise WorkflowError(f"{where}: the JSON object is nested too deeply for a "
+                                "workflow") from None
+        except ValueError as error:  # e.g. an integer of thousands of digits
+            raise WorkflowError(f"{where}: unreadable JSON ({error})") from None
     if first_error is None:
         raise WorkflowError(f"{where}: no JSON object in the answer "
                             f"(it begins {text.strip()[:60]!r})")
