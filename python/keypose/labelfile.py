@@ -126,31 +126,42 @@ def read_labels(path: str | Path) -> dict:
         f = h5py.File(path, "r")
     except OSError as error:
         raise DatasetError(f"{path}: not a readable HDF5 file ({error})") from None
-    with f:
-        if f.attrs.get("format") != FORMAT:
-            raise DatasetError(f"{path}: not a keypose label file")
-        version = int(f.attrs.get("format_version", -1))
-        if version not in READABLE_VERSIONS:
-            raise DatasetError(f"{path}: label format version {version}, this keypose reads "
-                               f"versions {', '.join(map(str, READABLE_VERSIONS))}")
-        out = {
-            "attrs": {k: f.attrs[k] for k in f.attrs},
-            "config": json.loads(f.attrs["config"]),
-            "workflow": None if f.attrs["workflow"] == "auto" else json.loads(f.attrs["workflow"]),
-            "normaliser": ({"low": f["normaliser/low"][()], "high": f["normaliser/high"][()]}
-                           if "normaliser" in f else None),
-        }
-        out["demos"] = _read_demos_v2(f) if version == 2 else _read_demos_v1(f)
-        for demo in out["demos"].values():
-            columns = [demo.pop(key) for key in EVENT_COLUMNS]
-            demo["events"] = [
-                {"primitive": _text(t), "edge": tuple(_text(x) for x in edge),
-                 "frame": int(frame), "source_frame": int(source), "matched": bool(m)}
-                for t, edge, frame, source, m in zip(*columns)]
-            if "keyposes" in demo and "keypose_events" not in demo:
-                # Older writers made a keypose of every event.
-                demo["keypose_events"] = np.arange(len(demo["keyposes"]), dtype=np.int64)
-        return out
+    try:
+        return _read_labels(f, path)
+    except DatasetError:
+        raise
+    except (KeyError, ValueError, TypeError, OSError) as error:  # a part missing or damaged
+        raise DatasetError(f"{path}: an incomplete or damaged label file "
+                           f"({type(error).__name__}: {error})") from None
+    finally:
+        f.close()
+
+
+def _read_labels(f: h5py.File, path: Path) -> dict:
+    if f.attrs.get("format") != FORMAT:
+        raise DatasetError(f"{path}: not a keypose label file")
+    version = int(f.attrs.get("format_version", -1))
+    if version not in READABLE_VERSIONS:
+        raise DatasetError(f"{path}: label format version {version}, this keypose reads "
+                           f"versions {', '.join(map(str, READABLE_VERSIONS))}")
+    out = {
+        "attrs": {k: f.attrs[k] for k in f.attrs},
+        "config": json.loads(f.attrs["config"]),
+        "workflow": None if f.attrs["workflow"] == "auto" else json.loads(f.attrs["workflow"]),
+        "normaliser": ({"low": f["normaliser/low"][()], "high": f["normaliser/high"][()]}
+                       if "normaliser" in f else None),
+    }
+    out["demos"] = _read_demos_v2(f) if version == 2 else _read_demos_v1(f)
+    for demo in out["demos"].values():
+        columns = [demo.pop(key) for key in EVENT_COLUMNS]
+        demo["events"] = [
+            {"primitive": _text(t), "edge": tuple(_text(x) for x in edge),
+             "frame": int(frame), "source_frame": int(source), "matched": bool(m)}
+            for t, edge, frame, source, m in zip(*columns)]
+        if "keyposes" in demo and "keypose_events" not in demo:
+            # Older writers made a keypose of every event.
+            demo["keypose_events"] = np.arange(len(demo["keyposes"]), dtype=np.int64)
+    return out
 
 
 def _text(value) -> str:

@@ -476,3 +476,14 @@ def test_values_no_robot_produces_flag_the_demo(tmp_path):
         ["eef_quat at frame 7 has norm inf: not a rotation quaternion"], []]
     with pytest.raises(keypose.KeyposeError, match="'eef_pos' holds complex numbers"):
         keypose.label_arrays([{**base, "eef_pos": base["eef_pos"] + 0.5j}])
+
+
+def test_damaged_label_files_are_clear_errors(dataset, tmp_path):
+    good = tmp_path / "labels.hdf5"
+    keypose.write_labels(keypose.label(dataset, progress=False), good)
+    for part in ("demos/status", "arrays/keyposes_shape", "demos"):
+        damaged = copy_dataset(good, tmp_path / f"damaged_{part.replace('/', '_')}.hdf5")
+        with h5py.File(damaged, "a") as f:
+            del f[part]
+        with pytest.raises(keypose.DatasetError, match="an incomplete or damaged label file"):
+            keypose.read_labels(damaged)
