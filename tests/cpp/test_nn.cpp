@@ -44,7 +44,7 @@ std::string le64(std::uint64_t v) {
 // layout; the package's writer is keypose.predictor.export, tested against this reader in
 // pytest).
 std::string weight_bytes(const std::string& extra_header, const std::vector<std::pair<std::string, Tensor>>& tensors,
-                         std::uint32_t version = kWeightFormatVersion) {
+                         std::uint32_t version = 1) {
   std::string data;
   std::ostringstream table;
   table << "[";
@@ -62,7 +62,7 @@ std::string weight_bytes(const std::string& extra_header, const std::vector<std:
          << ",\"data_bytes\":" << data.size() << ",\"data_crc32\":" << crc32(data.data(), data.size()) << "}";
   const std::string h = header.str();
   std::string bytes(kWeightMagic, 8);
-  bytes += le32(version) + le64(h.size()) + h;
+  bytes += le32(version) + le64(h.size()) + (version >= 2 ? le32(crc32(h.data(), h.size())) : "") + h;
   while (bytes.size() % 64) bytes.push_back('\0');
   return bytes + data;
 }
@@ -181,7 +181,13 @@ TEST_SUITE("nn") {
     std::string bad = good;
     bad[0] = 'X';
     CHECK(error_of(bad).find("wrong magic") != std::string::npos);
-    CHECK(error_of(weight_bytes("", {{"a", a}}, 2)).find("version 2") != std::string::npos);
+    CHECK(error_of(weight_bytes("", {{"a", a}}, 3)).find("version 3") != std::string::npos);
+    // Version 2: the header carries a checksum, so an edit that keeps its length is caught.
+    const std::string v2 = weight_bytes("", {{"a", a}}, 2);
+    CHECK_NOTHROW(parse_weight_bytes(v2, "v2"));
+    std::string edited_v2 = v2;
+    edited_v2[edited_v2.find("float32") + 5] = '6';  // "float62"
+    CHECK(error_of(edited_v2).find("header is corrupt or was edited") != std::string::npos);
     CHECK(error_of(good.substr(0, good.size() - 4)).find("truncated") != std::string::npos);
     CHECK(error_of(good + "junk").find("size mismatch") != std::string::npos);
     CHECK(error_of(good.substr(0, 30)).find("truncated") != std::string::npos);

@@ -126,7 +126,7 @@ def test_header_records_architecture_normaliser_and_training(weights):
     assert set(tensors) == {t["name"] for t in header["tensors"]}
     assert all(t["offset"] % 64 == 0 for t in header["tensors"])
     raw = weights.read_bytes()
-    assert raw[:8] == MAGIC and struct.unpack("<I", raw[8:12])[0] == 1
+    assert raw[:8] == MAGIC and struct.unpack("<I", raw[8:12])[0] == 2
 
 
 def test_bad_input_is_a_clear_error(weights):
@@ -167,12 +167,15 @@ def test_corrupt_weight_files_are_refused_with_the_reason(weights, tmp_path):
 
     cases = {
         "magic": (magic, "wrong magic"),
-        "version": (version, "weight format version 7, this keypose reads version 1"),
+        "version": (version, "weight format version 7, this keypose reads versions 1 and 2"),
         "truncated": (lambda raw: raw[:-100], "truncated"),
         "longer": (lambda raw: raw + b"\0" * 8, "size mismatch"),
         "checksum": (flip, "checksum mismatch"),
         "empty": (lambda raw: b"", "wrong magic"),
         "header": (lambda raw: raw[:40], "truncated or corrupt"),
+        # An edit of the header that keeps its length (a changed normaliser value, say).
+        "edited header": (lambda raw: raw.replace(b'"float32"', b'"float33"', 1),
+                          "the header is corrupt or was edited"),
     }
     for name, (edit, message) in cases.items():
         path = _rewrite(weights, tmp_path / f"{name}.kpw", edit)
@@ -230,11 +233,14 @@ def test_writer_is_atomic_and_refuses_non_finite_tensors(weights, tmp_path):
         write_weight_file(target, {"tensors": []}, {})
 
 
-def test_reader_checks_the_crc_of_the_data_section(weights):
+def test_reader_checks_the_crc_of_the_header_and_the_data_section(weights):
+    """The layout of docs/predictor.md, read here byte by byte (independently of the C++)."""
     raw = weights.read_bytes()
-    header_len = struct.unpack("<Q", raw[12:20])[0]
-    header = json.loads(raw[20:20 + header_len])
-    offset = (20 + header_len + 63) // 64 * 64
+    header_len, header_crc = struct.unpack("<QI", raw[12:24])
+    header_text = raw[24:24 + header_len]
+    assert zlib.crc32(header_text) == header_crc
+    header = json.loads(header_text)
+    offset = (24 + header_len + 63) // 64 * 64
     assert zlib.crc32(raw[offset:]) == header["data_crc32"]
     assert len(raw) - offset == header["data_bytes"]
 

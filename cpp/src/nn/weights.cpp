@@ -57,24 +57,34 @@ WeightFile parse_weight_bytes(const std::string& bytes, const std::string& sourc
   };
   const auto* raw = reinterpret_cast<const unsigned char*>(bytes.data());
   const std::size_t size = bytes.size();
-  constexpr std::size_t kPrefix = 20;
   if (size < 8 || std::memcmp(raw, kWeightMagic, 8) != 0) {
     throw fail("not a keypose weight file (wrong magic; expected \"KPWEIGHT\")");
   }
-  if (size < kPrefix) throw fail("truncated (" + std::to_string(size) + " bytes, shorter than the fixed prefix)");
+  if (size < 20) throw fail("truncated (" + std::to_string(size) + " bytes, shorter than the fixed prefix)");
   WeightFile file;
   file.source = source;
   file.version = static_cast<std::uint32_t>(read_le(raw + 8, 4));
-  if (file.version != kWeightFormatVersion) {
-    throw fail("weight format version " + std::to_string(file.version) + ", this keypose reads version " +
-               std::to_string(kWeightFormatVersion));
+  if (file.version != 1 && file.version != kWeightFormatVersion) {
+    throw fail("weight format version " + std::to_string(file.version) +
+               ", this keypose reads versions 1 and " + std::to_string(kWeightFormatVersion));
   }
+  // Version 2 adds the header's CRC-32 to the prefix.
+  const std::size_t kPrefix = file.version == 1 ? 20 : 24;
+  if (size < kPrefix) throw fail("truncated (" + std::to_string(size) + " bytes, shorter than the fixed prefix)");
   const std::uint64_t header_bytes = read_le(raw + 12, 8);
   if (header_bytes > kMaxHeaderBytes || kPrefix + header_bytes > size) {
     throw fail("truncated or corrupt: header of " + std::to_string(header_bytes) + " bytes in a file of " +
                std::to_string(size) + " bytes");
   }
   file.header_text.assign(bytes.data() + kPrefix, static_cast<std::size_t>(header_bytes));
+  if (file.version >= 2) {
+    const auto stored = static_cast<std::uint32_t>(read_le(raw + 20, 4));
+    const std::uint32_t actual = crc32(file.header_text.data(), file.header_text.size());
+    if (stored != actual) {
+      throw fail("checksum mismatch: the header is corrupt or was edited (CRC-32 " + std::to_string(actual) +
+                 ", the prefix says " + std::to_string(stored) + ")");
+    }
+  }
   try {
     file.header = Json::parse(file.header_text, "header");
   } catch (const std::runtime_error& e) {

@@ -31,7 +31,7 @@ from ..errors import KeyposeError
 from ..outputs import write_bytes
 
 MAGIC = b"KPWEIGHT"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the prefix holds the header's CRC-32; version 1 is still read
 ALIGNMENT = 64
 PREDICTOR_MODEL = "keypose-consistency-predictor"
 
@@ -70,7 +70,8 @@ def write_weight_file(path: str | Path, header: dict, tensors: dict[str, np.ndar
     full = {"format": "keypose-weights", **header, "tensors": table, "data_bytes": len(data),
             "data_crc32": zlib.crc32(data) & 0xFFFFFFFF}
     text = json.dumps(full, separators=(",", ":"), allow_nan=False).encode("utf-8")
-    prefix = MAGIC + struct.pack("<IQ", FORMAT_VERSION, len(text)) + text
+    prefix = (MAGIC + struct.pack("<IQI", FORMAT_VERSION, len(text), zlib.crc32(text) & 0xFFFFFFFF)
+              + text)
     blob = prefix + b"\0" * _pad(len(prefix)) + data
 
     return write_bytes(path, blob)

@@ -5,7 +5,8 @@
 //!   bytes 0..7    magic "KPWEIGHT"
 //!   bytes 8..11   format version, uint32 (kWeightFormatVersion)
 //!   bytes 12..19  header length H, uint64
-//!   bytes 20..    the header: H bytes of UTF-8 JSON
+//!   bytes 20..23  CRC-32 of the header's H bytes, uint32 (version 2; version 1 has none)
+//!   bytes 24..    the header: H bytes of UTF-8 JSON (bytes 20.. in version 1)
 //!   zero padding up to the data offset, the next multiple of 64
 //!   data          "data_bytes" bytes; tensor i starts at data offset + tensors[i].offset
 //!
@@ -28,7 +29,7 @@
 namespace keypose::nn {
 
 constexpr char kWeightMagic[8] = {'K', 'P', 'W', 'E', 'I', 'G', 'H', 'T'};
-constexpr std::uint32_t kWeightFormatVersion = 1;
+constexpr std::uint32_t kWeightFormatVersion = 2;  //!< written; version 1 is still read
 constexpr std::size_t kWeightAlignment = 64;
 //! Headers larger than this are refused (a corrupt length field would otherwise allocate).
 constexpr std::uint64_t kMaxHeaderBytes = 64ull << 20;
