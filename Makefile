@@ -9,6 +9,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMPS := .stamps
 CPP_BUILD := build/cpp
+SANITIZE_BUILD := build/sanitize
 # pip warns about every package missing from this machine's local wheel folders; drop the noise.
 QUIET_PIP := 2>&1 | { grep -v "^WARNING: Location" || true; }
 JOBS ?= $(shell nproc)
@@ -22,7 +23,7 @@ PACKAGE_SOURCES := pyproject.toml CMakeLists.txt $(shell find cpp bindings pytho
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup demo test test-cpp test-python bench clean
+.PHONY: setup demo test test-cpp test-sanitize test-python bench clean
 
 setup: $(STAMPS)/installed
 
@@ -60,10 +61,21 @@ test-cpp: $(STAMPS)/apt $(STAMPS)/deps
 	$(VENV)/bin/cmake --build $(CPP_BUILD) -j $(JOBS)
 	cd $(CPP_BUILD) && ../../$(VENV)/bin/ctest --output-on-failure
 
+# The C++ suites again, built with AddressSanitizer and UndefinedBehaviorSanitizer: any memory
+# error, leak or undefined behaviour fails the run.
+test-sanitize: $(STAMPS)/apt $(STAMPS)/deps
+	$(VENV)/bin/cmake -S . -B $(SANITIZE_BUILD) -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+	  -DKEYPOSE_BUILD_TESTS=ON \
+	  -DCMAKE_CXX_FLAGS="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all" \
+	  >/dev/null
+	$(VENV)/bin/cmake --build $(SANITIZE_BUILD) -j $(JOBS) --target keypose_tests
+	cd $(SANITIZE_BUILD) && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 \
+	  UBSAN_OPTIONS=print_stacktrace=1 ../../$(VENV)/bin/ctest --output-on-failure
+
 test-python: setup
 	$(PY) -m pytest -q tests/python
 
-test: test-cpp test-python
+test: test-cpp test-sanitize test-python
 
 bench: setup
 	$(PY) benchmarks/bench_label.py
