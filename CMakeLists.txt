@@ -71,6 +71,7 @@ if(KEYPOSE_BUILD_TESTS)
     tests/cpp/test_events.cpp
     tests/cpp/test_keypose.cpp
     tests/cpp/test_align.cpp
+    tests/cpp/test_authors.cpp
   )
   target_link_libraries(keypose_tests PRIVATE keypose_core doctest::doctest)
   # One ctest entry per doctest suite, so ctest names what failed.
@@ -78,6 +79,7 @@ if(KEYPOSE_BUILD_TESTS)
     add_test(NAME ${suite} COMMAND keypose_tests --test-suite=${suite})
   endforeach()
   add_test(NAME align COMMAND keypose_tests --test-suite=align)
+  add_test(NAME authors COMMAND keypose_tests --test-suite=authors)
 endif()
 
 if(KEYPOSE_BUILD_BENCHMARKS)
