@@ -25,15 +25,7 @@ struct OwnedDemo {
   keypose::RowMatrix joint_pos;
 
   keypose::DemoInput view() const {
-    keypose::DemoInput d;
-    new (&d.eef_pos) Eigen::Map<const keypose::Trajectory3>(eef_pos.data(), eef_pos.rows(), 3);
-    new (&d.eef_quat) Eigen::Map<const keypose::QuatMatrix>(eef_quat.data(), eef_quat.rows(), 4);
-    new (&d.gripper_qpos)
-        Eigen::Map<const keypose::GripperQpos>(gripper_qpos.data(), gripper_qpos.rows(), 2);
-    new (&d.joint_pos)
-        Eigen::Map<const keypose::RowMatrix>(joint_pos.data(), joint_pos.rows(), joint_pos.cols());
-    d.gripper_command = gripper_command;
-    return d;
+    return keypose::demo_input(eef_pos, eef_quat, gripper_qpos, gripper_command, joint_pos);
   }
 };
 

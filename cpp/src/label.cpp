@@ -7,6 +7,7 @@
 #include <cmath>
 #include <exception>
 #include <string>
+#include <utility>
 
 namespace keypose {
 
@@ -85,6 +86,19 @@ std::string input_problem(const DemoInput& demo) {
 }
 
 }  // namespace
+
+DemoInput demo_input(const Trajectory3& eef_pos, const QuatMatrix& eef_quat,
+                     const GripperQpos& gripper_qpos, std::vector<double> gripper_command,
+                     const RowMatrix& joint_pos) {
+  // Eigen maps are re-pointed by constructing them in place.
+  DemoInput d;
+  new (&d.eef_pos) Eigen::Map<const Trajectory3>(eef_pos.data(), eef_pos.rows(), 3);
+  new (&d.eef_quat) Eigen::Map<const QuatMatrix>(eef_quat.data(), eef_quat.rows(), 4);
+  new (&d.gripper_qpos) Eigen::Map<const GripperQpos>(gripper_qpos.data(), gripper_qpos.rows(), 2);
+  new (&d.joint_pos) Eigen::Map<const RowMatrix>(joint_pos.data(), joint_pos.rows(), joint_pos.cols());
+  d.gripper_command = std::move(gripper_command);
+  return d;
+}
 
 DemoLabels label_demo(const DemoInput& demo, const Workflow* workflow, const LabelConfig& config) {
   DemoLabels out;

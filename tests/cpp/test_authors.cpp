@@ -19,14 +19,7 @@ struct OwnedDemo {
   GripperQpos qpos;
   std::vector<double> command;
 
-  DemoInput view() const {
-    DemoInput d;
-    new (&d.eef_pos) Eigen::Map<const Trajectory3>(pos.data(), pos.rows(), 3);
-    new (&d.eef_quat) Eigen::Map<const QuatMatrix>(quat.data(), quat.rows(), 4);
-    new (&d.gripper_qpos) Eigen::Map<const GripperQpos>(qpos.data(), qpos.rows(), 2);
-    d.gripper_command = command;
-    return d;
-  }
+  DemoInput view() const { return demo_input(pos, quat, qpos, command); }
 };
 
 // n frames: the hand moves along x, the command closes on [close, open) and the fingers follow

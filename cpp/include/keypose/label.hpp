@@ -28,6 +28,11 @@ struct DemoInput {
 //! Which rules label a demo: the project's, or the authors' labeller exactly (authors.hpp).
 enum class Rules : std::int8_t { Keypose = 0, Authors = 1 };
 
+//! A DemoInput viewing matrices the caller owns (they must outlive it); joint_pos may be empty.
+DemoInput demo_input(const Trajectory3& eef_pos, const QuatMatrix& eef_quat,
+                     const GripperQpos& gripper_qpos, std::vector<double> gripper_command = {},
+                     const RowMatrix& joint_pos = RowMatrix());
+
 struct LabelConfig {
   Rules rules = Rules::Keypose;  //!< Authors: matching, align and events are not used
   SegmentConfig segment;
