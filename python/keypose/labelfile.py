@@ -188,9 +188,6 @@ def _read_demos_v2(f: h5py.File) -> dict:
             size = int(np.prod(shape))
             demos[name][key] = values[offset:offset + size].reshape(shape)
             offset += size
-        for name in names:  # event columns exist for every demo
-            if key in EVENT_COLUMNS:
-                demos[name].setdefault(key, values[:0])
     return demos
 
 

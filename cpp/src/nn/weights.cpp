@@ -69,14 +69,14 @@ WeightFile parse_weight_bytes(const std::string& bytes, const std::string& sourc
                ", this keypose reads versions 1 and " + std::to_string(kWeightFormatVersion));
   }
   // Version 2 adds the header's CRC-32 to the prefix.
-  const std::size_t kPrefix = file.version == 1 ? 20 : 24;
-  if (size < kPrefix) throw fail("truncated (" + std::to_string(size) + " bytes, shorter than the fixed prefix)");
+  const std::size_t prefix = file.version == 1 ? 20 : 24;
+  if (size < prefix) throw fail("truncated (" + std::to_string(size) + " bytes, shorter than the fixed prefix)");
   const std::uint64_t header_bytes = read_le(raw + 12, 8);
-  if (header_bytes > kMaxHeaderBytes || kPrefix + header_bytes > size) {
+  if (header_bytes > kMaxHeaderBytes || prefix + header_bytes > size) {
     throw fail("truncated or corrupt: header of " + std::to_string(header_bytes) + " bytes in a file of " +
                std::to_string(size) + " bytes");
   }
-  file.header_text.assign(bytes.data() + kPrefix, static_cast<std::size_t>(header_bytes));
+  file.header_text.assign(bytes.data() + prefix, static_cast<std::size_t>(header_bytes));
   if (file.version >= 2) {
     const auto stored = static_cast<std::uint32_t>(read_le(raw + 20, 4));
     const std::uint32_t actual = crc32(file.header_text.data(), file.header_text.size());
@@ -91,7 +91,7 @@ WeightFile parse_weight_bytes(const std::string& bytes, const std::string& sourc
     throw fail(e.what());
   }
   const std::uint64_t data_offset =
-      (kPrefix + header_bytes + kWeightAlignment - 1) / kWeightAlignment * kWeightAlignment;
+      (prefix + header_bytes + kWeightAlignment - 1) / kWeightAlignment * kWeightAlignment;
   try {
     const Json& h = file.header;
     if (!h.is_object()) throw std::runtime_error("header: expected a JSON object");
