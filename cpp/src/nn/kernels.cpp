@@ -176,20 +176,27 @@ template <typename V>
 KP_INLINE void storev(float* p, V v) { std::memcpy(p, &v, sizeof(v)); }
 
 template <typename V, int MR, int NC>
-KP_INLINE void micro_tile(const float* x, int ldx, const float* wt, int ld, const float* bias, float* y, int ldy,
+KP_INLINE void micro_tile(const float* x, int ldx, const float* wt, int j0, const float* bias, float* y, int ldy,
                           int K, int ncols, bool accumulate) {
   constexpr int L = lanes_of<V>();
+  static_assert(kPanel % L == 0, "a vector must not straddle two weight panels");
+  // Vector c of the tile reads columns j0 + c L .. of its panel: one contiguous stream per panel.
+  const float* wc[NC];
+#pragma GCC unroll 4
+  for (int c = 0; c < NC; ++c) {
+    const int j = j0 + c * L;
+    wc[c] = wt + static_cast<std::ptrdiff_t>(j / kPanel) * K * kPanel + j % kPanel;
+  }
   V acc[MR][NC];
 #pragma GCC unroll 8
   for (int r = 0; r < MR; ++r) {
 #pragma GCC unroll 4
-    for (int c = 0; c < NC; ++c) acc[r][c] = loadv<V>(bias + c * L);
+    for (int c = 0; c < NC; ++c) acc[r][c] = loadv<V>(bias + j0 + c * L);
   }
   for (int k = 0; k < K; ++k) {
     V w[NC];
-    const float* wk = wt + static_cast<std::ptrdiff_t>(k) * ld;
 #pragma GCC unroll 4
-    for (int c = 0; c < NC; ++c) w[c] = loadv<V>(wk + c * L);
+    for (int c = 0; c < NC; ++c) w[c] = loadv<V>(wc[c] + static_cast<std::ptrdiff_t>(k) * kPanel);
 #pragma GCC unroll 8
     for (int r = 0; r < MR; ++r) {
       const float a = x[static_cast<std::ptrdiff_t>(r) * ldx + k];
@@ -215,64 +222,61 @@ KP_INLINE void micro_tile(const float* x, int ldx, const float* wt, int ld, cons
 }
 
 template <typename V, int MR, int NCMAX>
-KP_INLINE void micro_rows(int nc, const float* x, int ldx, const float* wt, int ld, const float* bias, float* y,
+KP_INLINE void micro_rows(int nc, const float* x, int ldx, const float* wt, int j0, const float* bias, float* y,
                           int ldy, int K, int ncols, bool accumulate) {
   if constexpr (NCMAX >= 4) {
-    if (nc >= 4) return micro_tile<V, MR, 4>(x, ldx, wt, ld, bias, y, ldy, K, ncols, accumulate);
+    if (nc >= 4) return micro_tile<V, MR, 4>(x, ldx, wt, j0, bias, y, ldy, K, ncols, accumulate);
   }
   if constexpr (NCMAX >= 3) {
-    if (nc == 3) return micro_tile<V, MR, 3>(x, ldx, wt, ld, bias, y, ldy, K, ncols, accumulate);
+    if (nc == 3) return micro_tile<V, MR, 3>(x, ldx, wt, j0, bias, y, ldy, K, ncols, accumulate);
   }
-  if (nc >= 2) return micro_tile<V, MR, 2>(x, ldx, wt, ld, bias, y, ldy, K, ncols, accumulate);
-  micro_tile<V, MR, 1>(x, ldx, wt, ld, bias, y, ldy, K, ncols, accumulate);
+  if (nc >= 2) return micro_tile<V, MR, 2>(x, ldx, wt, j0, bias, y, ldy, K, ncols, accumulate);
+  micro_tile<V, MR, 1>(x, ldx, wt, j0, bias, y, ldy, K, ncols, accumulate);
 }
 
 template <typename V, int MR, int NCMAX>
-KP_INLINE void linear_body(const float* x, int ldx, const float* wt, int ld, const float* bias, float* y, int ldy,
-                           int M, int K, int N, bool accumulate) {
+KP_INLINE void linear_body(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy, int M, int K,
+                           int N, bool accumulate) {
   constexpr int L = lanes_of<V>();
-  // Column panels outermost: one K x (NCMAX * L) panel of W stays in cache while every row
-  // block uses it.
+  // Column blocks outermost: one K x (NCMAX * L) block of W stays in cache while every row
+  // block uses it, so the weights stream from memory once per call.
   for (int j0 = 0; j0 < N; j0 += NCMAX * L) {
     const int ncols = std::min(NCMAX * L, N - j0);
     const int nc = (ncols + L - 1) / L;
-    const float* wp = wt + j0;
-    const float* bp = bias + j0;
     int i0 = 0;
     for (; i0 + MR <= M; i0 += MR) {
-      micro_rows<V, MR, NCMAX>(nc, x + static_cast<std::ptrdiff_t>(i0) * ldx, ldx, wp, ld, bp,
+      micro_rows<V, MR, NCMAX>(nc, x + static_cast<std::ptrdiff_t>(i0) * ldx, ldx, wt, j0, bias,
                                y + static_cast<std::ptrdiff_t>(i0) * ldy + j0, ldy, K, ncols, accumulate);
     }
     const float* xp = x + static_cast<std::ptrdiff_t>(i0) * ldx;
     float* yp = y + static_cast<std::ptrdiff_t>(i0) * ldy + j0;
     switch (M - i0) {
       case 0: break;
-      case 1: micro_rows<V, 1, NCMAX>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
-      case 2: micro_rows<V, 2, NCMAX>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
-      case 3: micro_rows<V, 3, NCMAX>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
-      case 4: micro_rows<V, 4, NCMAX>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
-      default: micro_rows<V, 5, NCMAX>(nc, xp, ldx, wp, ld, bp, yp, ldy, K, ncols, accumulate); break;
+      case 1: micro_rows<V, 1, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate); break;
+      case 2: micro_rows<V, 2, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate); break;
+      case 3: micro_rows<V, 3, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate); break;
+      case 4: micro_rows<V, 4, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate); break;
+      default: micro_rows<V, 5, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate); break;
     }
   }
 }
 
-using LinearFn = void (*)(const float*, int, const float*, int, const float*, float*, int, int, int, int, bool);
+using LinearFn = void (*)(const float*, int, const float*, const float*, float*, int, int, int, int, bool);
 
 #if KP_HAVE_CLONES
-__attribute__((target("arch=x86-64-v4"))) void linear_avx512(const float* x, int ldx, const float* wt, int ld,
-                                                              const float* bias, float* y, int ldy, int M, int K,
-                                                              int N, bool accumulate) {
-  linear_body<vf16, 6, 4>(x, ldx, wt, ld, bias, y, ldy, M, K, N, accumulate);
+__attribute__((target("arch=x86-64-v4"))) void linear_avx512(const float* x, int ldx, const float* wt,
+                                                              const float* bias, float* y, int ldy, int M, int K, int N,
+                                                              bool accumulate) {
+  linear_body<vf16, 6, 4>(x, ldx, wt, bias, y, ldy, M, K, N, accumulate);
 }
-__attribute__((target("arch=x86-64-v3"))) void linear_avx2(const float* x, int ldx, const float* wt, int ld,
-                                                            const float* bias, float* y, int ldy, int M, int K, int N,
-                                                            bool accumulate) {
-  linear_body<vf8, 6, 2>(x, ldx, wt, ld, bias, y, ldy, M, K, N, accumulate);
+__attribute__((target("arch=x86-64-v3"))) void linear_avx2(const float* x, int ldx, const float* wt, const float* bias,
+                                                            float* y, int ldy, int M, int K, int N, bool accumulate) {
+  linear_body<vf8, 6, 2>(x, ldx, wt, bias, y, ldy, M, K, N, accumulate);
 }
 #endif
-void linear_portable(const float* x, int ldx, const float* wt, int ld, const float* bias, float* y, int ldy, int M,
-                     int K, int N, bool accumulate) {
-  linear_body<vf4, 4, 3>(x, ldx, wt, ld, bias, y, ldy, M, K, N, accumulate);
+void linear_portable(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy, int M, int K,
+                     int N, bool accumulate) {
+  linear_body<vf4, 4, 3>(x, ldx, wt, bias, y, ldy, M, K, N, accumulate);
 }
 
 LinearFn linear_for_level(const std::string& level) {
@@ -285,10 +289,10 @@ LinearFn linear_for_level(const std::string& level) {
 
 LinearFn select_linear() { return linear_for_level(simd_level()); }
 
-void linear_impl(const float* x, int ldx, const float* wt, int ld, const float* bias, float* y, int ldy, int M, int K,
-                 int N, bool accumulate) {
+void linear_impl(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy, int M, int K, int N,
+                 bool accumulate) {
   static const LinearFn fn = select_linear();
-  fn(x, ldx, wt, ld, bias, y, ldy, M, K, N, accumulate);
+  fn(x, ldx, wt, bias, y, ldy, M, K, N, accumulate);
 }
 
 // ----------------------------------------------------------------------------------------
@@ -469,11 +473,12 @@ PackedLinear pack_linear(const float* w, const float* b, int out, int in) {
   PackedLinear p;
   p.in = in;
   p.out = out;
-  p.ld = (out + kLanes - 1) / kLanes * kLanes;
-  p.wt.assign(static_cast<std::size_t>(in) * p.ld, 0.0f);
-  p.bias.assign(static_cast<std::size_t>(p.ld), 0.0f);
+  const int padded = (out + kPanel - 1) / kPanel * kPanel;
+  p.wt.assign(static_cast<std::size_t>(in) * padded, 0.0f);
+  p.bias.assign(static_cast<std::size_t>(padded), 0.0f);
   for (int n = 0; n < out; ++n) {
-    for (int k = 0; k < in; ++k) p.wt[static_cast<std::size_t>(k) * p.ld + n] = w[static_cast<std::size_t>(n) * in + k];
+    float* panel = p.wt.data() + static_cast<std::size_t>(n / kPanel) * in * kPanel + n % kPanel;
+    for (int k = 0; k < in; ++k) panel[static_cast<std::size_t>(k) * kPanel] = w[static_cast<std::size_t>(n) * in + k];
     if (b) p.bias[static_cast<std::size_t>(n)] = b[n];
   }
   return p;
@@ -481,7 +486,7 @@ PackedLinear pack_linear(const float* w, const float* b, int out, int in) {
 
 void linear(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, int M) {
   if (M <= 0) return;
-  linear_impl(x, ldx, p.wt.data(), p.ld, p.bias.data(), y, ldy, M, p.in, p.out, false);
+  linear_impl(x, ldx, p.wt.data(), p.bias.data(), y, ldy, M, p.in, p.out, false);
 }
 
 namespace {
@@ -504,12 +509,12 @@ void linear_at_level(const std::string& level, const float* x, int ldx, const Pa
     throw std::invalid_argument("linear_at_level: this CPU cannot run level '" + level + "'");
   }
   if (M <= 0) return;
-  linear_for_level(level)(x, ldx, p.wt.data(), p.ld, p.bias.data(), y, ldy, M, p.in, p.out, accumulate);
+  linear_for_level(level)(x, ldx, p.wt.data(), p.bias.data(), y, ldy, M, p.in, p.out, accumulate);
 }
 
 void linear_accumulate(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, int M) {
   if (M <= 0) return;
-  linear_impl(x, ldx, p.wt.data(), p.ld, p.bias.data(), y, ldy, M, p.in, p.out, true);
+  linear_impl(x, ldx, p.wt.data(), p.bias.data(), y, ldy, M, p.in, p.out, true);
 }
 
 Activation activation_from_name(const std::string& name) {

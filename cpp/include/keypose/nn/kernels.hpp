@@ -21,12 +21,16 @@ namespace keypose::nn::kernels {
 //! b may be null. Naive reference.
 void linear_ref(const float* x, int ldx, const float* w, const float* b, float* y, int ldy, int M, int K, int N);
 
-//! A linear layer's weight repacked for the fast kernel: transposed to (K, N) with the row
-//! stride padded to a multiple of 16 floats (zeros beyond N), plus the bias (zeros if none).
+//! Columns per panel of a packed weight (one 64-byte cache line of floats).
+constexpr int kPanel = 16;
+
+//! A linear layer's weight repacked for the fast kernel: W^T (K, N) cut into column panels of
+//! kPanel floats, each stored as one contiguous K x kPanel block (zeros beyond N), so that the
+//! kernel streams the weights sequentially (row-major W^T would touch a new page every row for
+//! wide layers); plus the bias padded the same way (zeros if none).
 struct PackedLinear {
   int in = 0;   //!< K
   int out = 0;  //!< N
-  int ld = 0;   //!< padded row stride of wt
   AlignedFloats wt;
   AlignedFloats bias;
 };
