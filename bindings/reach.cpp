@@ -314,7 +314,7 @@ void register_reach(py::module_& m) {
           "query_exact",
           [](const kr::ReachMap& map, const kr::RobotModel& robot, const F64& pos, const F64& quat,
              U8 reachable, F32 score, int seeds, int max_iterations, double stall_ratio,
-             int threads) {
+             int colliding_seeds, int threads) {
             const py::ssize_t n = rows_of(pos, 3, "pos");
             same_rows(n, rows_of(quat, 4, "quat"), "pos", "quat");
             check_output(reachable, n, "reachable");
@@ -326,7 +326,14 @@ void register_reach(py::module_& m) {
             kr::ExactOptions o;
             o.seeds = seeds;
             o.ik.max_iterations = max_iterations;
-            o.neighbour_stall_ratio = stall_ratio;
+            if (!(stall_ratio >= 0.0 && stall_ratio <= 1.0)) {
+              throw py::value_error("stall_ratio must be in [0, 1], got " + std::to_string(stall_ratio));
+            }
+            if (colliding_seeds < 0) {
+              throw py::value_error("colliding_seeds must be >= 0, got " + std::to_string(colliding_seeds));
+            }
+            o.ik.stall_ratio = stall_ratio;
+            o.colliding_seeds = colliding_seeds;
             o.threads = threads;
             const double* p = pos.data();
             const double* w = quat.data();
@@ -337,14 +344,15 @@ void register_reach(py::module_& m) {
           },
           py::arg("robot"), py::arg("pos"), py::arg("quat"), py::arg("reachable").noconvert(),
           py::arg("score").noconvert(), py::arg("seeds"), py::arg("max_iterations"),
-          py::arg("stall_ratio"), py::arg("threads"))
+          py::arg("stall_ratio"), py::arg("colliding_seeds"), py::arg("threads"))
       .def_static("exact_defaults",
                   [] {
                     const kr::ExactOptions o;
                     py::dict d;
                     d["seeds"] = o.seeds;
                     d["max_iterations"] = o.ik.max_iterations;
-                    d["stall_ratio"] = o.neighbour_stall_ratio;
+                    d["stall_ratio"] = o.ik.stall_ratio;
+                    d["colliding_seeds"] = o.colliding_seeds;
                     return d;
                   })
       .def(

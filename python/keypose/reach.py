@@ -362,14 +362,16 @@ class ReachMap:
               threshold: float = 0.5, min_score: float | None = None, threads: int = 1,
               seeds: int = EXACT_DEFAULTS["seeds"],
               max_iterations: int = EXACT_DEFAULTS["max_iterations"],
-              stall_ratio: float = EXACT_DEFAULTS["stall_ratio"]) -> tuple[np.ndarray, np.ndarray]:
+              stall_ratio: float = EXACT_DEFAULTS["stall_ratio"],
+              colliding_seeds: int = EXACT_DEFAULTS["colliding_seeds"]) -> tuple[np.ndarray, np.ndarray]:
         """Reachability of site poses: ``(reachable, score)`` of the batch shape of
         ``pos`` (..., 3) and ``quat`` (..., 4, xyzw, any non-zero norm).
 
         ``rule="exact"`` (default): reachable when damped-least-squares IK from the stored
         configurations of the pose's cell and of its reached neighbours (up to ``seeds``,
-        ``max_iterations`` each; the neighbours' stop early once their error stalls by less
-        than ``stall_ratio``) puts the site exactly there (1 mm, 0.01 rad), collision-free, on
+        ``max_iterations`` each, each stopping early once its error stalls by less than
+        ``stall_ratio``; the pose is given up after ``colliding_seeds`` seeds that reach it in
+        collision, 0: never) puts the site exactly there (1 mm, 0.01 rad), collision-free, on
         :attr:`model` (docs/reach.md, "Exact queries"; ``threads`` OpenMP threads).
 
         One lookup, the pose's cell decides: ``rule="any"`` (optimistic: reachable when some
@@ -399,7 +401,8 @@ class ReachMap:
             model = self.model
             with _translate(PoseError):
                 self._core.query_exact(model._core, p, w, reachable, score, int(seeds),
-                                       int(max_iterations), float(stall_ratio), int(threads))
+                                       int(max_iterations), float(stall_ratio), int(colliding_seeds),
+                                       int(threads))
             return reachable.view(bool).reshape(batch), score.reshape(batch)
         min_value = 1
         if min_score is not None:

@@ -574,6 +574,18 @@ TEST_SUITE("reach") {
     std::vector<std::uint8_t> exact2(n);
     map.query_exact(r, pos.data(), quat.data(), n, exact2.data(), nullptr, two);
     CHECK(exact2 == exact);
+    // Giving up after colliding seeds can only turn answers into "no": with no limit, every
+    // default positive stays positive.
+    ExactOptions unlimited;
+    unlimited.colliding_seeds = 0;
+    std::vector<std::uint8_t> exact_all(n);
+    map.query_exact(r, pos.data(), quat.data(), n, exact_all.data(), nullptr, unlimited);
+    int gained = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      CHECK((exact[i] == 0 || exact_all[i] == 1));
+      gained += exact_all[i] > exact[i];
+    }
+    MESSAGE("with no limit on colliding seeds " << gained << " more reachable");
     // A map without configurations, or another arm, is a clear error.
     const ReachMap bare(map.header(), map.cells());
     CHECK(error_of([&] { bare.query_exact(r, pos.data(), quat.data(), 1, exact.data(), nullptr); })

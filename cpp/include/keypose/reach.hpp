@@ -285,22 +285,27 @@ struct CellSeeds {
 };
 
 //! IK of the exact queries: the ground truth's tolerances (1 mm, 0.01 rad), collision
-//! checked, from a seed that already reaches the pose's cell.
+//! checked, from a seed that already reaches the pose's cell or a neighbour. Each seed stops
+//! once its error stalls (stall_ratio): an unreachable pose then costs a few iterations per
+//! seed instead of max_iterations (measured: the same answers as running the cell's own seed
+//! to max_iterations, with a quarter fewer iterations; docs/reach.md, "Exact queries").
 inline IkOptions exact_ik_defaults() {
   IkOptions o;
   o.max_iterations = 25;
+  o.stall_ratio = 0.98;
   return o;
 }
 
 //! Options of ReachMap::query_exact.
 struct ExactOptions {
   int seeds = 12;     //!< warm starts tried per pose: the cell's own, then reached neighbours'
-  IkOptions ik = exact_ik_defaults();  //!< for the cell's own seed
-  //! The neighbours' seeds stop once their error stalls (IkOptions::stall_ratio): an
-  //! unreachable pose then costs a few iterations per seed instead of max_iterations.
-  double neighbour_stall_ratio = 0.98;
+  IkOptions ik = exact_ik_defaults();
   //! Seeds tried for a pose whose own cell the build never reached (from its neighbours).
   int unreached_seeds = 2;
+  //! Give up after this many seeds converged to the pose in collision: the pose is then
+  //! blocked (a bin floor, the table) rather than out of reach, and further seeds mostly find
+  //! the same colliding posture. 0: no limit.
+  int colliding_seeds = 4;
   int threads = 1;    //!< OpenMP threads over the poses
 };
 

@@ -44,10 +44,21 @@ class DampedStep {
     if (o_.stall_ratio > 0 && it >= 4 && err > o_.stall_ratio * before_last_) return false;
     before_last_ = last_;
     last_ = err;
-    Eigen::Matrix<double, 6, 6> A = J * J.transpose();
-    A.diagonal().array() += lambda2_;
-    const Eigen::Matrix<double, 6, 1> y = A.ldlt().solve(e);
-    dq_.noalias() = J.transpose() * y;
+    // A = J J^T + lambda^2 I is symmetric positive definite: Cholesky, no pivoting. Formed
+    // with fixed-size loops (J has a run-time column count, which sends Eigen's product and
+    // LDLT down their generic paths).
+    Eigen::Matrix<double, 6, 6> A;
+    const int n = static_cast<int>(J.cols());
+    for (int r = 0; r < 6; ++r) {
+      for (int c = 0; c <= r; ++c) {
+        double sum = 0.0;
+        for (int i = 0; i < n; ++i) sum += J(r, i) * J(c, i);
+        A(r, c) = A(c, r) = sum;
+      }
+      A(r, r) += lambda2_;
+    }
+    const Eigen::Matrix<double, 6, 1> y = A.llt().solve(e);
+    for (int i = 0; i < n; ++i) dq_[i] = J.col(i).dot(y);
     const double step = dq_.cwiseAbs().maxCoeff();
     if (step > o_.max_step) dq_ *= o_.max_step / step;
     for (std::size_t i = 0; i < q.size(); ++i) q[i] += dq_[i];

@@ -341,8 +341,6 @@ void ReachMap::query_exact(const RobotModel& robot, const double* pos, const dou
   const std::int64_t dims[3] = {header_.dims[0], header_.dims[1], header_.dims[2]};
   const std::size_t max_nb = max_cell_neighbours(*grid_);
   const int dof = robot.dof();
-  IkOptions neighbour_ik = o.ik;
-  neighbour_ik.stall_ratio = o.neighbour_stall_ratio;
 #pragma omp parallel num_threads(o.threads > 0 ? o.threads : omp_get_max_threads())
   {
     std::vector<std::int64_t> nb(max_nb);
@@ -358,11 +356,15 @@ void ReachMap::query_exact(const RobotModel& robot, const double* pos, const dou
         const int k = cell_neighbours(dims, *grid_, c, nb.data());
         // A cell the build never reached is rarely reachable: fewer tries.
         const int budget = cells_[c] != 0 ? o.seeds : std::min(o.seeds, o.unreached_seeds);
-        int tried = 0;
+        int tried = 0, colliding = 0;
         for (int j = -1; j < k && tried < budget && !ok; ++j) {
           if (!cell_seed(j < 0 ? c : nb[j], seed.data())) continue;
           ++tried;
-          ok = solve_ik(robot, target, seed.data(), j < 0 ? o.ik : neighbour_ik).success;
+          const IkResult r = solve_ik(robot, target, seed.data(), o.ik);
+          ok = r.success;
+          const bool converged = r.position_error <= o.ik.position_tolerance &&
+                                 r.orientation_error <= o.ik.orientation_tolerance;
+          if (!ok && converged && ++colliding == o.colliding_seeds) break;
         }
       }
       if (reachable) reachable[i] = ok;
