@@ -42,14 +42,15 @@ $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip $(QUIET_PIP)
 
-$(STAMPS)/deps: $(STAMPS)/apt $(PY) pyproject.toml
-	$(PY) -m pip install -q "scikit-build-core>=0.10" "pybind11>=2.12" "cmake>=3.18" ninja \
-	  "torch==2.13.0" "diffusers>=0.27" "robosuite==1.5.2" "mujoco==3.3.7" \
-	  "pytest>=7" "nbclient>=0.8" "nbformat>=5.9" "ipykernel>=6" "jsonschema>=4.0" $(QUIET_PIP)
+# Build tools, then every runtime dependency with the extras, at the versions of constraints.txt.
+$(STAMPS)/deps: $(STAMPS)/apt $(PY) pyproject.toml constraints.txt
+	$(PY) -m pip install -q -c constraints.txt "scikit-build-core>=0.10" "pybind11>=2.12" "cmake>=3.18" ninja \
+	  torch diffusers robosuite mujoco "pytest>=7" "nbclient>=0.8" "nbformat>=5.9" "ipykernel>=6" \
+	  "jsonschema>=4.0" $(QUIET_PIP)
 	@touch $@
 
 $(STAMPS)/installed: $(STAMPS)/deps $(PACKAGE_SOURCES)
-	$(PY) -m pip install -q --no-build-isolation ".[test]" $(QUIET_PIP)
+	$(PY) -m pip install -q -c constraints.txt --no-build-isolation ".[all,test]" $(QUIET_PIP)
 	@touch $@
 
 demo: setup

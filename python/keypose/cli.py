@@ -29,6 +29,15 @@ COMMANDS = {
     "experiment": "keypose.commands.experiment",
 }
 
+# Optional dependencies (pyproject.toml's extras): the top-level module and the extra that
+# installs it. The labeller needs none of them.
+EXTRA_OF_MODULE = {"torch": "train", "diffusers": "train", "robosuite": "sim", "mujoco": "sim", "ray": "ray"}
+
+
+def missing_extra(error: ModuleNotFoundError) -> str | None:
+    """The extra that provides the module an import failed on, or None if it is not optional."""
+    return EXTRA_OF_MODULE.get((error.name or "").split(".")[0])
+
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser of every subcommand, or only of ``command``'s module (a command starts
@@ -56,6 +65,13 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except (KeyposeError, OSError) as error:
         print(f"keypose {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as error:
+        extra = missing_extra(error)
+        if extra is None:
+            raise
+        print(f"keypose {args.command}: error: this command needs {error.name.split('.')[0]}, an optional "
+              f"dependency: pip install 'keypose[{extra}]'", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"keypose {args.command}: interrupted", file=sys.stderr)

@@ -71,7 +71,7 @@ def import_robosuite():
         import robosuite
     except ImportError as error:  # pragma: no cover - depends on the installation
         raise SimError(f"robosuite is needed for simulation but cannot be imported ({error}); "
-                       "install robosuite==1.5.2 and mujoco==3.3.7") from error
+                       "pip install 'keypose[sim]'") from error
     logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
     for handler in logging.getLogger("robosuite_logs").handlers:
         handler.setLevel(logging.ERROR)
