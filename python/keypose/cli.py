@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from ._version import __version__
@@ -47,6 +48,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         description="Automatic keypose labelling of robot demonstrations.",
     )
     parser.add_argument("--version", action="version", version=f"keypose {__version__}")
+    parser.add_argument("--verbose", action="store_true",
+                        help="also show the libraries' own start-up warnings (robosuite's)")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules = [COMMANDS[command]] if command in COMMANDS else COMMANDS.values()
     for name in dict.fromkeys(modules):
@@ -56,8 +59,11 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = build_parser(argv[0] if argv else None)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(command)
     args = parser.parse_args(argv)
+    if args.verbose:
+        os.environ["KEYPOSE_VERBOSE"] = "1"  # read where robosuite is imported, also by workers
     if not hasattr(args, "func"):
         parser.print_help()
         return 2

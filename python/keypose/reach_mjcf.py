@@ -166,13 +166,12 @@ def _hull(vertices: np.ndarray, tolerance: float = HULL_TOLERANCE) -> tuple[np.n
 
 def _make_env(robot: str, task: str, gripper: str):
     os.environ.setdefault("MUJOCO_GL", "osmesa")
-    import logging
+    from .sim.env import SimError, import_robosuite
 
     try:
-        import robosuite as suite  # noqa: F401  (configures its logger on import)
-    except ImportError as error:  # pragma: no cover - robosuite is a dependency
-        raise ReachModelError(f"robosuite is needed to compose robot models: {error}") from error
-    logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
+        suite = import_robosuite()
+    except SimError as error:
+        raise ReachModelError(f"composing robot models: {error}") from error
     try:
         env = suite.make(TASK_ENVS[task], robots=robot, gripper_types=gripper,
                          has_renderer=False, has_offscreen_renderer=False,

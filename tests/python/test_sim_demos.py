@@ -173,6 +173,9 @@ def test_parallel_workers_write_the_same_file(tmp_path):
                              "-o", str(parallel)], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert "expert success rate" in result.stdout
+    # robosuite's start-up warnings (macro file, robosuite_models, mink) stay out of the output,
+    # the workers' included; `keypose --verbose` lets them through.
+    assert "robosuite WARNING" not in result.stderr + result.stdout, result.stderr
     with h5py.File(serial, "r") as a, h5py.File(parallel, "r") as b:
         assert sorted(a["data"]) == sorted(b["data"]) == ["demo_0", "demo_1"]
         for name in a["data"]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import logging
+import os
 import warnings
 from dataclasses import dataclass
 
@@ -64,17 +65,28 @@ def task_spec(task: str) -> TaskSpec:
     raise SimError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
 
 
+class _ErrorsOnly(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.ERROR
+
+
 def import_robosuite():
-    """Import robosuite with its log noise turned down; a clear error when it is missing."""
-    warnings.filterwarnings("ignore", module=r"robosuite(\..*)?")
+    """Import robosuite with its log noise turned down; a clear error when it is missing.
+
+    robosuite's start-up warnings (no private macro file, robosuite_models, mink) say nothing to
+    a user of this tool: only its errors pass, unless KEYPOSE_VERBOSE is set (`keypose
+    --verbose`). The filter sits on robosuite's logger before the import, so it also holds in
+    worker processes, which import robosuite themselves."""
+    if not os.environ.get("KEYPOSE_VERBOSE"):
+        warnings.filterwarnings("ignore", module=r"robosuite(\..*)?")
+        logger = logging.getLogger("robosuite_logs")
+        if not any(isinstance(f, _ErrorsOnly) for f in logger.filters):
+            logger.addFilter(_ErrorsOnly())
     try:
         import robosuite
     except ImportError as error:  # pragma: no cover - depends on the installation
         raise SimError(f"robosuite is needed for simulation but cannot be imported ({error}); "
                        "pip install 'keypose[sim]'") from error
-    logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
-    for handler in logging.getLogger("robosuite_logs").handlers:
-        handler.setLevel(logging.ERROR)
     return robosuite
 
 
