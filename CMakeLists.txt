@@ -48,7 +48,6 @@ if(KEYPOSE_BUILD_PYTHON)
     bindings/module.cpp
     bindings/common.cpp
     bindings/segment.cpp
-    bindings/gripper.cpp
     bindings/keypose.cpp
     bindings/label.cpp
     bindings/select.cpp

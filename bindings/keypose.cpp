@@ -52,21 +52,4 @@ void register_keypose(py::module_& m) {
       },
       py::arg("keyposes"), py::arg("min_range") = 1e-6,
       "Per-dimension (low, high), each (1, 11), over stacked keyposes.");
-
-  m.def(
-      "normalise",
-      [](const Array& x, const Array& low, const Array& high, double min_range, bool inverse) {
-        require_matrix(x, keypose::kKeyposeDim, "x");
-        require_matrix(low, keypose::kKeyposeDim, "low");
-        require_matrix(high, keypose::kKeyposeDim, "high");
-        keypose::Normaliser n;
-        n.low = Eigen::Map<const Eigen::Matrix<double, 1, keypose::kKeyposeDim>>(low.data());
-        n.high = Eigen::Map<const Eigen::Matrix<double, 1, keypose::kKeyposeDim>>(high.data());
-        n.min_range = min_range;
-        const keypose::KeyposeMatrix k =
-            Eigen::Map<const keypose::KeyposeMatrix>(x.data(), x.shape(0), keypose::kKeyposeDim);
-        return to_numpy(inverse ? n.denormalise(k) : n.normalise(k));
-      },
-      py::arg("x"), py::arg("low"), py::arg("high"), py::arg("min_range") = 1e-6,
-      py::arg("inverse") = false, "Min-max normalisation of (N, 11) keyposes to [-1, 1], or back.");
 }

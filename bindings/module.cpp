@@ -4,7 +4,6 @@
 namespace py = pybind11;
 
 void register_segment(py::module_& m);
-void register_gripper(py::module_& m);
 void register_keypose(py::module_& m);
 void register_label(py::module_& m);
 void register_select(py::module_& m);
@@ -14,7 +13,6 @@ void register_nn(py::module_& m);
 PYBIND11_MODULE(_core, m) {
   m.doc() = "keypose C++ core (private: use the keypose package)";
   register_segment(m);
-  register_gripper(m);
   register_keypose(m);
   register_label(m);
   register_select(m);

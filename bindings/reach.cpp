@@ -132,7 +132,6 @@ void register_reach(py::module_& m) {
                                                  : py::none();
                                return d;
                              })
-      .def("collision_pairs", &kr::RobotModel::collision_pairs, py::arg("pruned") = false)
       .def(
           "fk",
           [](const kr::RobotModel& r, const F64& q, bool reference) {

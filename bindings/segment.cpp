@@ -93,24 +93,4 @@ void register_segment(py::module_& m) {
         return intervals_to_numpy(keypose::combine_phases(segments));
       },
       py::arg("bounds"), py::arg("signatures"), "Step 1.8: (bounds, signatures) of the phases.");
-
-  m.def(
-      "segment_motion",
-      [](const Array& positions, const py::dict& config) {
-        require_matrix(positions, 3, "positions");
-        if (positions.shape(0) < 1) throw py::value_error("positions has no frames");
-        const keypose::LabelConfig c = label_config_from_dict(config);
-        const keypose::Trajectory3 p =
-            Eigen::Map<const keypose::Trajectory3>(positions.data(), positions.shape(0), 3);
-        keypose::MotionTimeline motion;
-        {
-          py::gil_scoped_release release;
-          motion = keypose::segment_motion(p, c.segment);
-        }
-        py::dict out;
-        for (const std::string& name : motion_array_names()) out[name.c_str()] = motion_array(motion, name);
-        return out;
-      },
-      py::arg("positions"), py::arg("config"),
-      "Double-layer motion segmentation of a (T, 3) path (docs/labelling.md section 1).");
 }

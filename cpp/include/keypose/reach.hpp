@@ -45,7 +45,8 @@ struct ModelSpec {
   std::string site;                 //!< the site whose pose the map is about
   std::vector<std::string> joints;  //!< arm joints (hinges), in configuration order
   //! Random configurations of the "never in collision" pair filter at load time (0: keep
-  //! every pair); see RobotModel::collision_pairs.
+  //! every pair): a pair that reaches the narrow phase in at least a fifth of them and never
+  //! collides is not tested by in_collision (in_collision_reference tests every pair).
   int prune_samples = 4000;
 };
 
@@ -90,11 +91,6 @@ class RobotModel {
   //! The same question answered by MuJoCo's mj_collision over the same pairs, pruned ones
   //! included (the slow reference); penetration deeper than `depth` (m) counts.
   bool in_collision_reference(const double* q, double depth = 0.0) const;
-  //! Geom pairs that in_collision tests: those of the adjacency, contype/conaffinity and
-  //! exclude filters, less (pruned = false) or only (pruned = true) the pairs dropped at load
-  //! time because they reached the narrow phase in at least a fifth of the
-  //! ModelSpec::prune_samples random configurations and never collided.
-  std::vector<std::pair<std::string, std::string>> collision_pairs(bool pruned = false) const;
   bool within_limits(const double* q) const;
 
   RobotModel(RobotModel&&) noexcept;

@@ -98,8 +98,8 @@ struct ModelData {
   Frame site_offset;
   std::vector<CollisionGeom> geoms;
   std::vector<std::pair<int, int>> all_pairs;  // after the adjacency and contype filters
-  std::vector<std::pair<int, int>> pairs;      // what in_collision tests (all_pairs - pruned)
-  std::vector<std::pair<int, int>> pruned;     // never in collision in the load-time sample
+  // What in_collision tests: all_pairs less those never in collision in the load-time sample.
+  std::vector<std::pair<int, int>> pairs;
   std::vector<int> body_frame;             // MuJoCo body -> frame
 
   // Frames of a configuration: index 0 is the world.
@@ -519,13 +519,9 @@ void prune_pairs(ModelData& d, int samples) {
   }
   std::vector<std::size_t> order;
   d.pairs.clear();
-  d.pruned.clear();
   for (std::size_t p = 0; p < n; ++p) {
-    if (samples > 0 && hits[p] == 0 && tested[p] * 5 >= samples) {
-      d.pruned.push_back(d.all_pairs[p]);
-    } else {
-      order.push_back(p);
-    }
+    const bool never_collides = samples > 0 && hits[p] == 0 && tested[p] * 5 >= samples;
+    if (!never_collides) order.push_back(p);
   }
   std::stable_sort(order.begin(), order.end(),
                    [&](std::size_t x, std::size_t y) { return hits[x] > hits[y]; });
@@ -565,17 +561,6 @@ bool RobotModel::in_collision_reference(const double* q, double depth) const {
   }
   mj_deleteData(data);
   return hit;
-}
-
-std::vector<std::pair<std::string, std::string>> RobotModel::collision_pairs(bool pruned) const {
-  const mjModel* m = d_->model.get();
-  auto name = [&](int g) {
-    const char* n = mj_id2name(m, mjOBJ_GEOM, d_->geoms[g].mj_geom);
-    return n ? std::string(n) : "geom" + std::to_string(d_->geoms[g].mj_geom);
-  };
-  std::vector<std::pair<std::string, std::string>> out;
-  for (const auto& [a, b] : pruned ? d_->pruned : d_->pairs) out.emplace_back(name(a), name(b));
-  return out;
 }
 
 Mat3 quat_to_matrix(const double* q) {
