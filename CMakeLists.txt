@@ -19,6 +19,11 @@ if(NOT Eigen3_FOUND)
   message(FATAL_ERROR "Eigen 3.4 not found: install the Debian package libeigen3-dev "
                       "(apt-get install libeigen3-dev).")
 endif()
+find_package(ZLIB QUIET)
+if(NOT ZLIB_FOUND)
+  message(FATAL_ERROR "zlib not found: install the Debian package zlib1g-dev "
+                      "(apt-get install zlib1g-dev).")
+endif()
 find_package(OpenMP QUIET COMPONENTS CXX)
 if(NOT OpenMP_CXX_FOUND)
   message(FATAL_ERROR "OpenMP not found: install a compiler with OpenMP support "
@@ -132,7 +137,7 @@ add_library(keypose_reach STATIC
   cpp/src/reach/build.cpp
 )
 target_include_directories(keypose_reach PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp/include)
-target_link_libraries(keypose_reach PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX
+target_link_libraries(keypose_reach PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX ZLIB::ZLIB
                       PRIVATE keypose_mujoco fcl)
 target_compile_options(keypose_reach PRIVATE
   $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic>)
@@ -170,7 +175,7 @@ add_library(keypose_nn STATIC
 set_source_files_properties(cpp/src/nn/scheduler.cpp PROPERTIES COMPILE_OPTIONS
   "$<$<CXX_COMPILER_ID:GNU,Clang>:-ffp-contract=off>")
 target_include_directories(keypose_nn PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp/include)
-target_link_libraries(keypose_nn PUBLIC OpenMP::OpenMP_CXX)
+target_link_libraries(keypose_nn PUBLIC OpenMP::OpenMP_CXX ZLIB::ZLIB)
 target_compile_options(keypose_nn PRIVATE
   $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic -ffp-contract=fast>
   $<$<CXX_COMPILER_ID:GNU>:-Wno-psabi>)

@@ -2,6 +2,7 @@
 // naive references, and the predictor's fast path against its reference path.
 #include <doctest/doctest.h>
 
+#include "keypose/crc32.hpp"
 #include "keypose/nn.hpp"
 
 #include <cmath>
@@ -59,10 +60,10 @@ std::string weight_bytes(const std::string& extra_header, const std::vector<std:
   table << "]";
   std::ostringstream header;
   header << "{\"format\":\"keypose-weights\"," << extra_header << "\"tensors\":" << table.str()
-         << ",\"data_bytes\":" << data.size() << ",\"data_crc32\":" << crc32(data.data(), data.size()) << "}";
+         << ",\"data_bytes\":" << data.size() << ",\"data_crc32\":" << keypose::crc32(data.data(), data.size()) << "}";
   const std::string h = header.str();
   std::string bytes(kWeightMagic, 8);
-  bytes += le32(version) + le64(h.size()) + (version >= 2 ? le32(crc32(h.data(), h.size())) : "") + h;
+  bytes += le32(version) + le64(h.size()) + (version >= 2 ? le32(keypose::crc32(h.data(), h.size())) : "") + h;
   while (bytes.size() % 64) bytes.push_back('\0');
   return bytes + data;
 }
@@ -156,9 +157,11 @@ TEST_SUITE("nn") {
     CHECK_THROWS_WITH(shape_numel({1LL << 32, 1LL << 32}), doctest::Contains("too large"));
   }
 
-  TEST_CASE("crc32 matches zlib") {
+  TEST_CASE("crc32: the IEEE check value, in one call and continued") {
     const std::string s = "123456789";
-    CHECK(crc32(s.data(), s.size()) == 0xCBF43926u);
+    CHECK(keypose::crc32(s.data(), s.size()) == 0xCBF43926u);
+    CHECK(keypose::crc32(s.data() + 4, 5, keypose::crc32(s.data(), 4)) == 0xCBF43926u);
+    CHECK(keypose::crc32(s.data(), 0, 7u) == 7u);
   }
 
   TEST_CASE("weight file: round trip and every check") {

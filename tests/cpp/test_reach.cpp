@@ -2,6 +2,7 @@
 // of tests/cpp/data/reach_arm.xml (seeded random trials).
 #include <doctest/doctest.h>
 
+#include "keypose/crc32.hpp"
 #include "keypose/reach.hpp"
 
 #include <mujoco/mujoco.h>
@@ -299,12 +300,6 @@ TEST_SUITE("reach") {
     CHECK(error_of([] { OrientationGrid g(0); }).find("steps per axis") != std::string::npos);
   }
 
-  TEST_CASE("crc32 is zlib's") {
-    const char* s = "123456789";
-    CHECK(crc32(s, 9) == 0xCBF43926u);
-    CHECK(crc32(s + 4, 5, crc32(s, 4)) == 0xCBF43926u);
-  }
-
   TEST_CASE("map queries match a slow reference and reject bad poses") {
     const ReachMap& map = small_map();
     const MapHeader& h = map.header();
@@ -477,7 +472,7 @@ TEST_SUITE("reach") {
     // The trailer is the CRC-32 of everything before it.
     std::uint32_t stored;
     std::memcpy(&stored, bytes.data() + bytes.size() - 4, 4);
-    CHECK(stored == crc32(bytes.data(), bytes.size() - 4));
+    CHECK(stored == keypose::crc32(bytes.data(), bytes.size() - 4));
 
     const std::string bad = temp_path("bad.kpreach");
     auto expect = [&](std::vector<char> b, const std::string& what) {

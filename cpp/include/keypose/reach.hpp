@@ -384,8 +384,6 @@ void ground_truth(const RobotModel& robot, const double* pos, const double* quat
                   int restarts, std::uint64_t seed, const IkOptions& options,
                   std::uint8_t* reachable, const Progress& progress = {});
 
-//! CRC-32 (IEEE 802.3, as zlib's crc32) of a byte range, continuing from `crc`.
-std::uint32_t crc32(const void* data, std::size_t size, std::uint32_t crc = 0);
 
 //! True when every component of the xyzw quaternion is below 1e-12 in magnitude: no usable
 //! direction (the orientation bins divide by the largest component). Every pose check uses it;

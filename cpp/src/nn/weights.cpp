@@ -1,6 +1,7 @@
 #include "keypose/nn/weights.hpp"
 
-#include <array>
+#include "keypose/crc32.hpp"
+
 #include <cstring>
 #include <fstream>
 #include <sstream>
@@ -8,16 +9,6 @@
 namespace keypose::nn {
 
 namespace {
-
-std::array<std::uint32_t, 256> make_crc_table() {
-  std::array<std::uint32_t, 256> table{};
-  for (std::uint32_t i = 0; i < 256; ++i) {
-    std::uint32_t c = i;
-    for (int k = 0; k < 8; ++k) c = (c & 1u) ? 0xEDB88320u ^ (c >> 1) : c >> 1;
-    table[i] = c;
-  }
-  return table;
-}
 
 std::uint64_t read_le(const unsigned char* p, int bytes) {
   std::uint64_t v = 0;
@@ -33,14 +24,6 @@ bool host_is_little_endian() {
 }
 
 }  // namespace
-
-std::uint32_t crc32(const void* data, std::size_t size, std::uint32_t crc) {
-  static const std::array<std::uint32_t, 256> table = make_crc_table();
-  const auto* p = static_cast<const unsigned char*>(data);
-  crc = ~crc;
-  for (std::size_t i = 0; i < size; ++i) crc = table[(crc ^ p[i]) & 0xFFu] ^ (crc >> 8);
-  return ~crc;
-}
 
 WeightFile read_weight_file(const std::string& path) {
   std::ifstream in(path, std::ios::binary);

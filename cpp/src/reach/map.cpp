@@ -1,6 +1,7 @@
 // Reachability maps: cells, batched queries, the versioned file format (docs/reach.md).
 #include "keypose/reach.hpp"
 #include "cells.hpp"
+#include "keypose/crc32.hpp"
 
 #include <omp.h>
 
@@ -86,22 +87,6 @@ class Reader {
 };
 
 }  // namespace
-
-std::uint32_t crc32(const void* data, std::size_t size, std::uint32_t crc) {
-  static std::uint32_t table[256];
-  static std::once_flag once;
-  std::call_once(once, [] {
-    for (std::uint32_t i = 0; i < 256; ++i) {
-      std::uint32_t c = i;
-      for (int k = 0; k < 8; ++k) c = (c & 1) ? 0xEDB88320u ^ (c >> 1) : c >> 1;
-      table[i] = c;
-    }
-  });
-  const auto* p = static_cast<const std::uint8_t*>(data);
-  crc = ~crc;
-  for (std::size_t i = 0; i < size; ++i) crc = table[(crc ^ p[i]) & 0xFF] ^ (crc >> 8);
-  return ~crc;
-}
 
 ReachMap::ReachMap(MapHeader header, std::vector<std::uint8_t> cells, CellSeeds seeds)
     : header_(std::move(header)), cells_(std::move(cells)), seeds_(std::move(seeds)) {

@@ -39,8 +39,6 @@ class WeightFileError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-//! CRC-32 (IEEE 802.3 polynomial, as zlib.crc32) of a byte range.
-std::uint32_t crc32(const void* data, std::size_t size, std::uint32_t crc = 0);
 
 struct WeightFile {
   std::string source;             //!< file name, or what the bytes came from
