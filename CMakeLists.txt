@@ -175,7 +175,12 @@ add_library(keypose_nn STATIC
 set_source_files_properties(cpp/src/nn/scheduler.cpp PROPERTIES COMPILE_OPTIONS
   "$<$<CXX_COMPILER_ID:GNU,Clang>:-ffp-contract=off>")
 target_include_directories(keypose_nn PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp/include)
-target_link_libraries(keypose_nn PUBLIC OpenMP::OpenMP_CXX ZLIB::ZLIB)
+find_package(nlohmann_json 3.9 QUIET)
+if(NOT nlohmann_json_FOUND)
+  message(FATAL_ERROR "nlohmann-json not found: install the Debian package nlohmann-json3-dev "
+                      "(apt-get install nlohmann-json3-dev).")
+endif()
+target_link_libraries(keypose_nn PUBLIC OpenMP::OpenMP_CXX ZLIB::ZLIB PRIVATE nlohmann_json::nlohmann_json)
 target_compile_options(keypose_nn PRIVATE
   $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic -ffp-contract=fast>
   $<$<CXX_COMPILER_ID:GNU>:-Wno-psabi>)

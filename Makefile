@@ -15,7 +15,7 @@ QUIET_PIP := 2>&1 | { grep -v "^WARNING: Location" || true; }
 JOBS ?= $(shell nproc)
 
 APT_PACKAGES := g++ libeigen3-dev libmujoco-dev libfcl-dev libccd-dev doctest-dev zlib1g-dev \
-                libosmesa6 libgl1 libglib2.0-0
+                nlohmann-json3-dev libosmesa6 libgl1 libglib2.0-0
 # Sources whose change triggers a rebuild of the installed package.
 PACKAGE_SOURCES := pyproject.toml CMakeLists.txt $(shell find cpp bindings python -type f \
                    -not -path '*/__pycache__/*' 2>/dev/null)

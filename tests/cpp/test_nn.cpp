@@ -148,6 +148,18 @@ TEST_SUITE("nn") {
     CHECK_THROWS_AS(Json::parse("[1.5"), std::runtime_error);
     CHECK_THROWS_AS(Json::parse(std::string(100, '[')), std::runtime_error);
     CHECK_THROWS_AS((void)Json::parse("2.5").as_int(), std::runtime_error);
+    // Errors say where: the byte of a syntax error, the path of a duplicate, the depth limit.
+    CHECK_THROWS_WITH(Json::parse("{\"a\": 1,}", "h"), doctest::Contains("h: invalid JSON: at byte 9: "));
+    CHECK_THROWS_WITH(Json::parse(R"({"x": {"a": 1, "a": 2}})", "h"),
+                      "h: invalid JSON: h.x: duplicate member 'a'");
+    const std::string deep = std::string(65, '[') + std::string(65, ']');
+    CHECK_THROWS_WITH(Json::parse(deep), doctest::Contains("nesting deeper than 64 levels"));
+    CHECK(Json::parse(std::string(64, '[') + std::string(64, ']')).is_array());
+    // Members keep file order; element paths are indexed.
+    const Json order = Json::parse(R"({"z": 1, "a": [[0], {"k": 2}]})", "o");
+    CHECK(order.as_object().front().first == "z");
+    CHECK(order.at("a").at(1).at("k").path() == "o.a[1].k");
+    CHECK(Json::parse("123456789012").as_int() == 123456789012LL);
   }
 
   TEST_CASE("tensor sizes: negative and overflowing shapes are refused") {

@@ -1,227 +1,114 @@
-// A small recursive-descent JSON parser; enough for the weight-file header.
+// The weight-file header's JSON: nlohmann-json parses (RFC 8259, escapes, numbers, byte
+// offsets in its errors) and its SAX events build the project's path-aware value, which also
+// refuses duplicate members and nesting deeper than 64 levels.
 #include "keypose/nn/json.hpp"
 
-#include <charconv>
+#include <nlohmann/json.hpp>
+
 #include <cmath>
-#include <system_error>
-#include <cstdlib>
-#include <limits>
 #include <stdexcept>
 
 namespace keypose::nn {
 
 class JsonParser {
  public:
-  JsonParser(std::string_view text, const std::string& what) : text_(text), what_(what) {}
+  using json = nlohmann::json;
 
-  Json parse_document() {
-    Json value = parse_value(what_, 0);
-    skip_space();
-    if (pos_ != text_.size()) fail("unexpected text after the JSON value");
-    return value;
-  }
+  explicit JsonParser(const std::string& what) : what_(what) { root_.path_ = what; }
 
- private:
-  static constexpr int kMaxDepth = 64;
-
-  [[noreturn]] void fail(const std::string& message) const {
-    throw std::runtime_error(what_ + ": invalid JSON at byte " + std::to_string(pos_) + ": " + message);
-  }
-
-  void skip_space() {
-    while (pos_ < text_.size() &&
-           (text_[pos_] == ' ' || text_[pos_] == '\t' || text_[pos_] == '\n' || text_[pos_] == '\r')) {
-      ++pos_;
+  Json parse(std::string_view text) {
+    if (!json::sax_parse(text.begin(), text.end(), this, json::input_format_t::json, true)) {
+      throw std::runtime_error(what_ + ": invalid JSON" + (error_.empty() ? std::string() : ": " + error_));
     }
+    return std::move(root_);
   }
 
-  char peek() {
-    skip_space();
-    if (pos_ >= text_.size()) fail("unexpected end of text");
-    return text_[pos_];
+  // The SAX interface of nlohmann::json::sax_parse.
+  bool null() { return scalar(Json::Type::Null) != nullptr; }
+  bool boolean(bool b) {
+    Json* v = scalar(Json::Type::Bool);
+    return v != nullptr && (v->bool_ = b, true);
   }
-
-  void expect(char c) {
-    if (peek() != c) fail(std::string("expected '") + c + "'");
-    ++pos_;
+  bool number_integer(json::number_integer_t n) { return number(static_cast<double>(n)); }
+  bool number_unsigned(json::number_unsigned_t n) { return number(static_cast<double>(n)); }
+  bool number_float(json::number_float_t x, const json::string_t&) { return number(x); }
+  bool string(json::string_t& s) {
+    Json* v = scalar(Json::Type::String);
+    return v != nullptr && (v->string_ = std::move(s), true);
   }
-
-  bool consume_word(const char* word) {
-    const std::string_view w(word);
-    if (text_.substr(pos_, w.size()) == w) {
-      pos_ += w.size();
-      return true;
+  bool binary(json::binary_t&) { return refuse("binary values are not JSON"); }
+  bool start_object(std::size_t) { return open(Json::Type::Object); }
+  bool key(json::string_t& k) {
+    Json& object = *open_.back();
+    for (const auto& member : object.object_) {
+      if (member.first == k) return refuse(object.path_ + ": duplicate member '" + k + "'");
     }
+    key_ = std::move(k);
+    return true;
+  }
+  bool end_object() { return close(); }
+  bool start_array(std::size_t) { return open(Json::Type::Array); }
+  bool end_array() { return close(); }
+  bool parse_error(std::size_t byte, const std::string&, const nlohmann::detail::exception& error) {
+    if (error_.empty()) error_ = "at byte " + std::to_string(byte) + ": " + error.what();
     return false;
   }
 
-  Json parse_value(const std::string& path, int depth) {
-    if (depth > kMaxDepth) fail("nesting deeper than 64 levels");
-    Json v;
-    v.path_ = path;
-    const char c = peek();
-    if (c == '{') {
-      v.type_ = Json::Type::Object;
-      ++pos_;
-      if (peek() == '}') {
-        ++pos_;
-        return v;
-      }
-      while (true) {
-        if (peek() != '"') fail("expected a member name in double quotes");
-        std::string key = parse_string();
-        expect(':');
-        for (const auto& member : v.object_) {
-          if (member.first == key) fail("duplicate member '" + key + "'");
-        }
-        Json child = parse_value(path + "." + key, depth + 1);
-        v.object_.emplace_back(std::move(key), std::move(child));
-        const char d = peek();
-        ++pos_;
-        if (d == '}') break;
-        if (d != ',') fail("expected ',' or '}' in an object");
-      }
-    } else if (c == '[') {
-      v.type_ = Json::Type::Array;
-      ++pos_;
-      if (peek() == ']') {
-        ++pos_;
-        return v;
-      }
-      while (true) {
-        v.array_.push_back(parse_value(path + "[" + std::to_string(v.array_.size()) + "]", depth + 1));
-        const char d = peek();
-        ++pos_;
-        if (d == ']') break;
-        if (d != ',') fail("expected ',' or ']' in an array");
-      }
-    } else if (c == '"') {
-      v.type_ = Json::Type::String;
-      v.string_ = parse_string();
-    } else if (consume_word("true")) {
-      v.type_ = Json::Type::Bool;
-      v.bool_ = true;
-    } else if (consume_word("false")) {
-      v.type_ = Json::Type::Bool;
-    } else if (consume_word("null")) {
-      v.type_ = Json::Type::Null;
-    } else if (c == '-' || (c >= '0' && c <= '9')) {
-      v.type_ = Json::Type::Number;
-      v.number_ = parse_number();
+ private:
+  static constexpr std::size_t kMaxDepth = 64;
+
+  bool refuse(std::string message) {
+    error_ = std::move(message);
+    return false;
+  }
+
+  //! The next value's slot: the root, a new array element or the member named by key_.
+  Json* slot(Json::Type type) {
+    Json* v;
+    if (open_.empty()) {
+      if (root_done_) return nullptr;
+      root_done_ = true;
+      v = &root_;
+    } else if (open_.back()->type_ == Json::Type::Array) {
+      Json& array = *open_.back();
+      array.array_.emplace_back();
+      v = &array.array_.back();
+      v->path_ = array.path_ + "[" + std::to_string(array.array_.size() - 1) + "]";
     } else {
-      fail(std::string("unexpected character '") + c + "'");
+      Json& object = *open_.back();
+      object.object_.emplace_back(key_, Json());
+      v = &object.object_.back().second;
+      v->path_ = object.path_ + "." + key_;
     }
+    v->type_ = type;
     return v;
   }
-
-  double parse_number() {
-    const std::size_t start = pos_;
-    auto digits = [&] {
-      const std::size_t s = pos_;
-      while (pos_ < text_.size() && text_[pos_] >= '0' && text_[pos_] <= '9') ++pos_;
-      return pos_ > s;
-    };
-    if (text_[pos_] == '-') ++pos_;
-    if (!digits()) fail("expected digits");
-    if (pos_ < text_.size() && text_[pos_] == '.') {
-      ++pos_;
-      if (!digits()) fail("expected digits after '.'");
-    }
-    if (pos_ < text_.size() && (text_[pos_] == 'e' || text_[pos_] == 'E')) {
-      ++pos_;
-      if (pos_ < text_.size() && (text_[pos_] == '+' || text_[pos_] == '-')) ++pos_;
-      if (!digits()) fail("expected digits in the exponent");
-    }
-    // from_chars: locale-independent, unlike strtod.
-    const char* first = text_.data() + start;
-    const char* last = text_.data() + pos_;
-    double value = 0.0;
-    const auto result = std::from_chars(first, last, value);
-    if (result.ec != std::errc() || result.ptr != last) {
-      fail("malformed or out-of-range number '" + std::string(first, last) + "'");
-    }
-    return value;
+  Json* scalar(Json::Type type) { return slot(type); }
+  bool number(double x) {
+    Json* v = scalar(Json::Type::Number);
+    return v != nullptr && (v->number_ = x, true);
+  }
+  bool open(Json::Type type) {
+    if (open_.size() >= kMaxDepth) return refuse("nesting deeper than 64 levels");
+    Json* v = slot(type);
+    if (v == nullptr) return false;
+    open_.push_back(v);  // its parent's container does not grow until it is closed
+    return true;
+  }
+  bool close() {
+    open_.pop_back();
+    return true;
   }
 
-  static void append_utf8(std::string& out, std::uint32_t cp) {
-    if (cp < 0x80) {
-      out += static_cast<char>(cp);
-    } else if (cp < 0x800) {
-      out += static_cast<char>(0xC0 | (cp >> 6));
-      out += static_cast<char>(0x80 | (cp & 0x3F));
-    } else if (cp < 0x10000) {
-      out += static_cast<char>(0xE0 | (cp >> 12));
-      out += static_cast<char>(0x80 | ((cp >> 6) & 0x3F));
-      out += static_cast<char>(0x80 | (cp & 0x3F));
-    } else {
-      out += static_cast<char>(0xF0 | (cp >> 18));
-      out += static_cast<char>(0x80 | ((cp >> 12) & 0x3F));
-      out += static_cast<char>(0x80 | ((cp >> 6) & 0x3F));
-      out += static_cast<char>(0x80 | (cp & 0x3F));
-    }
-  }
-
-  std::uint32_t parse_hex4() {
-    if (pos_ + 4 > text_.size()) fail("truncated \\u escape");
-    std::uint32_t cp = 0;
-    for (int i = 0; i < 4; ++i) {
-      const char h = text_[pos_++];
-      cp <<= 4;
-      if (h >= '0' && h <= '9') cp |= static_cast<std::uint32_t>(h - '0');
-      else if (h >= 'a' && h <= 'f') cp |= static_cast<std::uint32_t>(h - 'a' + 10);
-      else if (h >= 'A' && h <= 'F') cp |= static_cast<std::uint32_t>(h - 'A' + 10);
-      else fail("bad hex digit in a \\u escape");
-    }
-    return cp;
-  }
-
-  std::string parse_string() {
-    expect('"');
-    std::string out;
-    while (true) {
-      if (pos_ >= text_.size()) fail("unterminated string");
-      const char c = text_[pos_++];
-      if (c == '"') break;
-      if (static_cast<unsigned char>(c) < 0x20) fail("control character in a string");
-      if (c != '\\') {
-        out += c;
-        continue;
-      }
-      if (pos_ >= text_.size()) fail("unterminated escape");
-      const char e = text_[pos_++];
-      switch (e) {
-        case '"': out += '"'; break;
-        case '\\': out += '\\'; break;
-        case '/': out += '/'; break;
-        case 'b': out += '\b'; break;
-        case 'f': out += '\f'; break;
-        case 'n': out += '\n'; break;
-        case 'r': out += '\r'; break;
-        case 't': out += '\t'; break;
-        case 'u': {
-          std::uint32_t cp = parse_hex4();
-          if (cp >= 0xD800 && cp < 0xDC00) {  // a surrogate pair
-            if (text_.substr(pos_, 2) != "\\u") fail("unpaired surrogate");
-            pos_ += 2;
-            const std::uint32_t low = parse_hex4();
-            if (low < 0xDC00 || low >= 0xE000) fail("unpaired surrogate");
-            cp = 0x10000 + ((cp - 0xD800) << 10) + (low - 0xDC00);
-          }
-          append_utf8(out, cp);
-          break;
-        }
-        default: fail(std::string("unknown escape '\\") + e + "'");
-      }
-    }
-    return out;
-  }
-
-  std::string_view text_;
   std::string what_;
-  std::size_t pos_ = 0;
+  Json root_;
+  bool root_done_ = false;
+  std::vector<Json*> open_;
+  std::string key_;
+  std::string error_;
 };
 
-Json Json::parse(std::string_view text, const std::string& what) { return JsonParser(text, what).parse_document(); }
+Json Json::parse(std::string_view text, const std::string& what) { return JsonParser(what).parse(text); }
 
 namespace {
 const char* type_name(Json::Type t) {

@@ -1,8 +1,8 @@
 #pragma once
-//! A minimal JSON value and parser (RFC 8259: objects, arrays, strings with escapes, numbers,
-//! true, false, null) for the header of the weight file. Errors name the byte offset, and the
-//! typed accessors name the key path, e.g. "header.architecture.hidden_dim: expected an
-//! integer, got a string".
+//! A JSON value for the header of the weight file, parsed by nlohmann-json (RFC 8259). Parse
+//! errors name the byte offset; duplicate members and nesting deeper than 64 levels are
+//! refused; the typed accessors name the key path, e.g. "header.architecture.hidden_dim:
+//! expected an integer, got a string". Numbers are held as doubles (integers exact to 2^53).
 
 #include <cstdint>
 #include <map>
