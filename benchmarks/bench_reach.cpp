@@ -101,9 +101,7 @@ int build_bench(const char* mjcf) {
     std::fprintf(stderr, "%s records no keypose_bounds\n", mjcf);
     return 2;
   }
-  o.bounds = robot.info().bounds;
-  o.fk_samples = 4'000'000;
-  o.ik_rounds = 30;
+  o.bounds = robot.info().bounds;  // the other options: the defaults of `keypose reach build`
   std::vector<BuildPhase> phases;
   const auto t = Clock::now();
   const ReachMap map = build_map(robot, o, {}, &phases);

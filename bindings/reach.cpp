@@ -344,6 +344,18 @@ void register_reach(py::module_& m) {
           py::arg("robot"), py::arg("pos"), py::arg("quat"), py::arg("reachable").noconvert(),
           py::arg("score").noconvert(), py::arg("seeds"), py::arg("max_iterations"),
           py::arg("stall_ratio"), py::arg("colliding_seeds"), py::arg("threads"))
+      .def_static("build_defaults",
+                  [] {
+                    const kr::BuildOptions o;
+                    py::dict d;
+                    d["resolution"] = o.resolution;
+                    d["orientation_steps"] = o.orientation_n;
+                    d["samples"] = o.fk_samples;
+                    d["ik_rounds"] = o.ik_rounds;
+                    d["ik_seeds"] = o.ik_seeds;
+                    d["ik_iterations"] = o.ik.max_iterations;
+                    return d;
+                  })
       .def_static("exact_defaults",
                   [] {
                     const kr::ExactOptions o;

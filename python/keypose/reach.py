@@ -511,9 +511,9 @@ def topdown_bins(n: int = 8, *, max_tilt_deg: float = 30.0) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # Building
 
-#: Default build parameters (docs/reach.md, "Building"); chosen to fit 120 s on 2 cores.
-BUILD_DEFAULTS = dict(resolution=0.05, orientation_steps=8, samples=4_000_000, ik_rounds=30,
-                      ik_seeds=2, ik_iterations=20)
+#: Default build parameters (docs/reach.md, "Building"; chosen to fit 120 s on 2 cores): the C++
+#: core's (reach.hpp, BuildOptions), read from the binding.
+BUILD_DEFAULTS = _core.ReachMapCore.build_defaults()
 
 
 def build(robot: str | None = None, task: str | None = None, *, model: RobotModel | None = None,

@@ -232,8 +232,10 @@ struct BuildOptions {
   double resolution = 0.05;                      //!< voxel edge (m)
   std::array<double, 6> bounds{};                //!< lo xyz, hi xyz (m); the grid covers it
   int orientation_n = 8;                         //!< OrientationGrid n
-  std::uint64_t fk_samples = 20'000'000;         //!< random configurations in phase 1
-  int ik_rounds = 6;                             //!< frontier-filling rounds of phase 2
+  //! Defaults chosen to build a map within 120 s on 2 cores (docs/reach.md, "Building"); Python
+  //! reads them from here (keypose.reach.BUILD_DEFAULTS).
+  std::uint64_t fk_samples = 4'000'000;          //!< random configurations in phase 1
+  int ik_rounds = 30;                            //!< frontier-filling rounds of phase 2
   int ik_seeds = 2;                              //!< neighbour seeds tried per frontier cell
   int ik_attempts = 2;                           //!< rounds in which one cell may be tried
   //! Phase 2 aims IK at any point of a cell (true: the cell is reachable when some pose in it

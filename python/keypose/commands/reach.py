@@ -8,6 +8,8 @@ import time
 
 
 def register(subparsers) -> None:
+    from .. import reach
+
     p = subparsers.add_parser(
         "reach", help="build, inspect and plot reachability maps",
         description="Reachability maps of Panda, Kinova3 and UR5e in the Can and Square arenas "
@@ -28,12 +30,15 @@ def register(subparsers) -> None:
     b.add_argument("--site", default=None, help="site name for --mjcf")
     b.add_argument("--joints", default=None, help="comma-separated arm joints for --mjcf")
     b.add_argument("-o", "--output", required=True, help="map file to write")
-    b.add_argument("--resolution", type=float, default=0.05, help="voxel edge, m (0.05)")
-    b.add_argument("--orientation-steps", type=int, default=8,
+    b.add_argument("--resolution", type=float, default=reach.BUILD_DEFAULTS["resolution"],
+                   help=f"voxel edge, m ({reach.BUILD_DEFAULTS['resolution']})")
+    b.add_argument("--orientation-steps", type=int, default=reach.BUILD_DEFAULTS["orientation_steps"],
                    help="orientation grid steps per axis n; 4 n^3 bins (8: 2048 bins of at "
                         "most 19.4 degrees)")
-    b.add_argument("--samples", type=int, default=None, help="FK samples of phase 1")
-    b.add_argument("--ik-rounds", type=int, default=None, help="IK frontier rounds (30)")
+    b.add_argument("--samples", type=int, default=None,
+                   help=f"FK samples of phase 1 ({reach.BUILD_DEFAULTS['samples']:,})")
+    b.add_argument("--ik-rounds", type=int, default=None,
+                   help=f"IK frontier rounds ({reach.BUILD_DEFAULTS['ik_rounds']})")
     b.add_argument("--bounds", type=float, nargs=6, default=None,
                    metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
                    help="workspace box, m (default: the arena's table top to 0.5 m above)")

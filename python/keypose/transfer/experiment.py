@@ -42,7 +42,7 @@ class ExperimentPreset:
     keep_epochs: list[int]
     episodes: int
     workers: int = 2
-    map_samples: int = 4_000_000
+    map_samples: int | None = None  # FK samples of each map; None: keypose reach build's default
 
 
 PRESETS = {
@@ -131,7 +131,8 @@ class Experiment:
                 if self._out_of_time():
                     return False
                 if any(m.startswith("kp+reach") for m in self.methods) and not self.reach_map(robot, task).exists():
-                    self._cli(["reach", "build", "--robot", robot, "--task", task, "--samples", str(p.map_samples),
+                    samples = [] if p.map_samples is None else ["--samples", str(p.map_samples)]
+                    self._cli(["reach", "build", "--robot", robot, "--task", task, *samples,
                                "-o", str(self.reach_map(robot, task))])
         for task, robot, method, seed, epoch in self.cells():
             if self._out_of_time():
