@@ -183,7 +183,6 @@ void register_reach(py::module_& m) {
               seed_array = seeds.cast<F64>();
               same_rows(n, rows_of(seed_array, r.dof(), "seeds"), "pos", "seeds");
             }
-            if (restarts < 0) throw py::value_error("restarts must be >= 0");
             const kr::IkOptions o =
                 ik_options(max_iterations, position_tolerance, orientation_tolerance,
                            check_collision);
@@ -194,28 +193,9 @@ void register_reach(py::module_& m) {
             const double* s = seeds.is_none() ? nullptr : seed_array.data();
             std::uint8_t* ok_out = ok.mutable_data();
             double* q_out = q.mutable_data();
-            const int dof = r.dof();
             {
               py::gil_scoped_release release;
-              for (py::ssize_t i = 0; i < n; ++i) {
-                for (int a = 0; a < 4; ++a) {
-                  if (!std::isfinite(w[4 * i + a]) || (a < 3 && !std::isfinite(p[3 * i + a]))) {
-                    throw kr::ReachError("pose " + std::to_string(i) + " is not finite");
-                  }
-                }
-                if (kr::is_zero_quaternion(w + 4 * i)) {
-                  throw kr::ReachError("pose " + std::to_string(i) + " has a zero quaternion");
-                }
-                kr::Frame target;
-                target.p = kr::Vec3(p[3 * i], p[3 * i + 1], p[3 * i + 2]);
-                target.R = kr::quat_to_matrix(w + 4 * i);
-                std::vector<std::vector<double>> starts;
-                if (s) starts.emplace_back(s + i * dof, s + (i + 1) * dof);
-                const kr::IkResult res =
-                    kr::solve_ik_multistart(r, target, starts, restarts, seed + i, o);
-                ok_out[i] = res.success;
-                std::copy(res.q.begin(), res.q.end(), q_out + i * dof);
-              }
+              kr::solve_ik_batch(r, p, w, static_cast<std::size_t>(n), s, restarts, seed, o, ok_out, q_out);
             }
             return py::make_tuple(ok, q);
           },

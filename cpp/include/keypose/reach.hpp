@@ -130,6 +130,7 @@ struct CellRegion;
 
 //! Multi-start IK: each seed in turn, then `random_restarts` uniform random configurations
 //! drawn from `rng_seed`; stops at the first collision-free success.
+//! (Batched over poses: solve_ik_batch below.)
 IkResult solve_ik_multistart(const RobotModel& robot, const Frame& target,
                              const std::vector<std::vector<double>>& seeds, int random_restarts,
                              std::uint64_t rng_seed, const IkOptions& options = {});
@@ -379,6 +380,13 @@ struct BuildPhase {
 ReachMap build_map(const RobotModel& robot, const BuildOptions& options,
                    const Progress& progress = {}, std::vector<BuildPhase>* phases = nullptr);
 
+//! Multi-start IK for n poses (checked by check_poses): from seeds[i] (n x dof, or null: none)
+//! then `restarts` random starts of pose_rng_seed(seed, i). Writes success[i] and the final
+//! configuration q (n x dof), also of failures.
+void solve_ik_batch(const RobotModel& robot, const double* pos, const double* quat, std::size_t n,
+                    const double* seeds, int restarts, std::uint64_t seed, const IkOptions& options,
+                    std::uint8_t* success, double* q);
+
 //! Ground truth for evaluation: a careful multi-start IK (many random restarts, collision
 //! checked) for each of n poses. Writes 1 when a collision-free configuration within limits
 //! reaches the pose within the tolerances of `options`.
@@ -396,8 +404,27 @@ inline bool is_zero_quaternion(const double* q_xyzw) {
          std::fabs(q_xyzw[2]) < kMin && std::fabs(q_xyzw[3]) < kMin;
 }
 
+//! Every batched function's pose check: throws ReachError naming pose i when a position or
+//! quaternion component is NaN or infinite, or the quaternion is zero (is_zero_quaternion).
+void check_pose(const double* pos, const double* quat_xyzw, std::size_t i);
+//! check_pose for poses 0..n-1 of (n x 3) positions and (n x 4) quaternions.
+void check_poses(const double* pos, const double* quat_xyzw, std::size_t n);
+
+//! The random stream of pose i of a batch drawn from `seed`: the same pose gets the same
+//! restarts whatever the thread count and whichever batched function asks.
+inline std::uint64_t pose_rng_seed(std::uint64_t seed, std::size_t i) {
+  return seed * 0x9E3779B97F4A7C15ull + i;
+}
+
 //! Rotation matrix of an xyzw quaternion (any non-zero norm) and back (unit, w >= 0).
 Mat3 quat_to_matrix(const double* q_xyzw);
 void matrix_to_quat(const Mat3& R, double* q_xyzw);
+//! The frame of a pose: position (3, m) and xyzw quaternion (any non-zero norm).
+inline Frame pose_frame(const double* pos, const double* quat_xyzw) {
+  Frame f;
+  f.p = Vec3(pos[0], pos[1], pos[2]);
+  f.R = quat_to_matrix(quat_xyzw);
+  return f;
+}
 
 }  // namespace keypose::reach

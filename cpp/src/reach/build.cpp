@@ -46,13 +46,6 @@ struct Grid {
   }
 };
 
-Frame frame_of(const double* pos, const double* quat) {
-  Frame f;
-  f.p = Vec3(pos[0], pos[1], pos[2]);
-  f.R = quat_to_matrix(quat);
-  return f;
-}
-
 int thread_count(int requested) { return requested > 0 ? requested : omp_get_max_threads(); }
 
 }  // namespace
@@ -203,7 +196,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
           const std::int64_t c = frontier[f];
           double pos[3], quat[4];
           g.centre(og, c, pos, quat);
-          const Frame target = frame_of(pos, quat);
+          const Frame target = pose_frame(pos, quat);
           CellRegion region;
           region.grid = &og;
           region.bin = static_cast<int>(c % g.bins);
@@ -270,7 +263,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
         if (centre[c]) continue;
         double pos[3], quat[4];
         g.centre(og, c, pos, quat);
-        const Frame target = frame_of(pos, quat);
+        const Frame target = pose_frame(pos, quat);
         const float* s = &configs[static_cast<std::size_t>(config_of[c]) * dof];
         for (int i = 0; i < dof; ++i) seed[i] = s[i];
         IkResult r = solve_ik(robot, target, seed.data(), centre_ik);
@@ -298,7 +291,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
         if (centre[c]) continue;
         double pos[3], quat[4];
         g.centre(og, c, pos, quat);
-        const Frame target = frame_of(pos, quat);
+        const Frame target = pose_frame(pos, quat);
         const int k = cell_neighbours(g.dims.data(), og, c, nb.data());
         int tried = 0;
         for (int j = 0; j < k && tried < o.ik_seeds; ++j) {
@@ -379,21 +372,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
 void ground_truth(const RobotModel& robot, const double* pos, const double* quat, std::size_t n,
                   int restarts, std::uint64_t seed, const IkOptions& options,
                   std::uint8_t* reachable, const Progress& progress) {
-  for (std::size_t i = 0; i < n; ++i) {
-    for (int a = 0; a < 3; ++a) {
-      if (!std::isfinite(pos[3 * i + a])) {
-        throw ReachError("pose " + std::to_string(i) + " is not finite (NaN or infinity)");
-      }
-    }
-    for (int a = 0; a < 4; ++a) {
-      if (!std::isfinite(quat[4 * i + a])) {
-        throw ReachError("pose " + std::to_string(i) + " is not finite (NaN or infinity)");
-      }
-    }
-    if (is_zero_quaternion(quat + 4 * i)) {
-      throw ReachError("pose " + std::to_string(i) + " has a zero quaternion");
-    }
-  }
+  check_poses(pos, quat, n);
   constexpr std::size_t kBatch = 256;
   if (progress) progress("ground truth", 0, n);
   for (std::size_t first = 0; first < n; first += kBatch) {
@@ -401,9 +380,8 @@ void ground_truth(const RobotModel& robot, const double* pos, const double* quat
 #pragma omp parallel for schedule(dynamic, 1)
     for (std::int64_t i = static_cast<std::int64_t>(first); i < static_cast<std::int64_t>(last);
          ++i) {
-      const Frame target = frame_of(pos + 3 * i, quat + 4 * i);
-      const IkResult r = solve_ik_multistart(robot, target, {}, restarts,
-                                             seed * 0x9E3779B97F4A7C15ull + i, options);
+      const Frame target = pose_frame(pos + 3 * i, quat + 4 * i);
+      const IkResult r = solve_ik_multistart(robot, target, {}, restarts, pose_rng_seed(seed, i), options);
       reachable[i] = r.success ? 1 : 0;
     }
     if (progress) progress("ground truth", last, n);

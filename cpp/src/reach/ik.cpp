@@ -193,4 +193,20 @@ IkResult solve_ik_multistart(const RobotModel& robot, const Frame& target,
   return best;
 }
 
+void solve_ik_batch(const RobotModel& robot, const double* pos, const double* quat, std::size_t n,
+                    const double* seeds, int restarts, std::uint64_t seed, const IkOptions& options,
+                    std::uint8_t* success, double* q) {
+  if (restarts < 0) throw ReachError("IK restarts must be >= 0, got " + std::to_string(restarts));
+  check_poses(pos, quat, n);
+  const int dof = robot.dof();
+  for (std::size_t i = 0; i < n; ++i) {
+    const Frame target = pose_frame(pos + 3 * i, quat + 4 * i);
+    std::vector<std::vector<double>> starts;
+    if (seeds) starts.emplace_back(seeds + i * dof, seeds + (i + 1) * dof);
+    const IkResult r = solve_ik_multistart(robot, target, starts, restarts, pose_rng_seed(seed, i), options);
+    success[i] = r.success ? 1 : 0;
+    std::copy(r.q.begin(), r.q.end(), q + i * dof);
+  }
+}
+
 }  // namespace keypose::reach

@@ -171,7 +171,9 @@ std::int64_t ReachMap::cell_of(const double* pos, const double* quat) const {
 namespace {
 
 //! Throws for pose i with a non-finite number or a zero quaternion.
-inline void check_pose(const double* p, const double* q, std::size_t i) {
+}  // namespace
+
+void check_pose(const double* p, const double* q, std::size_t i) {
   // x - x is 0 for finite x and NaN otherwise; one test covers all seven numbers.
   const double finite = (p[0] - p[0]) + (p[1] - p[1]) + (p[2] - p[2]) + (q[0] - q[0]) +
                         (q[1] - q[1]) + (q[2] - q[2]) + (q[3] - q[3]);
@@ -183,7 +185,9 @@ inline void check_pose(const double* p, const double* q, std::size_t i) {
   }
 }
 
-}  // namespace
+void check_poses(const double* pos, const double* quat, std::size_t n) {
+  for (std::size_t i = 0; i < n; ++i) check_pose(pos + 3 * i, quat + 4 * i, i);
+}
 
 void ReachMap::query(const double* pos, const double* quat, std::size_t n,
                      std::uint8_t* reachable, float* score, int min_score,
@@ -322,7 +326,7 @@ void ReachMap::query_exact(const RobotModel& robot, const double* pos, const dou
   }
   if (o.seeds < 1) throw ReachError("exact query: seeds must be at least 1");
   // Checked here: cell_of below must not throw inside the parallel region.
-  for (std::size_t i = 0; i < n; ++i) check_pose(pos + 3 * i, quat + 4 * i, i);
+  check_poses(pos, quat, n);
   const std::int64_t dims[3] = {header_.dims[0], header_.dims[1], header_.dims[2]};
   const std::size_t max_nb = max_cell_neighbours(*grid_);
   const int dof = robot.dof();
@@ -335,9 +339,7 @@ void ReachMap::query_exact(const RobotModel& robot, const double* pos, const dou
       bool ok = false;
       const std::int64_t c = cell_of(pos + 3 * i, quat + 4 * i);
       if (c >= 0) {
-        Frame target;
-        target.p = Vec3(pos[3 * i], pos[3 * i + 1], pos[3 * i + 2]);
-        target.R = quat_to_matrix(quat + 4 * i);
+        const Frame target = pose_frame(pos + 3 * i, quat + 4 * i);
         const int k = cell_neighbours(dims, *grid_, c, nb.data());
         // A cell the build never reached is rarely reachable: fewer tries.
         const int budget = cells_[c] != 0 ? o.seeds : std::min(o.seeds, o.unreached_seeds);
