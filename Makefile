@@ -45,7 +45,7 @@ $(PY):
 # Build tools, then every runtime dependency with the extras, at the versions of constraints.txt.
 $(STAMPS)/deps: $(STAMPS)/apt $(PY) pyproject.toml constraints.txt
 	$(PY) -m pip install -q -c constraints.txt "scikit-build-core>=0.10" "pybind11>=2.12" "cmake>=3.18" ninja \
-	  torch diffusers robosuite mujoco "pytest>=7" "nbclient>=0.8" "nbformat>=5.9" "ipykernel>=6" \
+	  torch diffusers robosuite mujoco "pytest>=7" "hypothesis>=6" "nbclient>=0.8" "nbformat>=5.9" "ipykernel>=6" \
 	  "jsonschema>=4.0" $(QUIET_PIP)
 	@touch $@
 

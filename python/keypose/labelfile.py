@@ -130,7 +130,7 @@ def read_labels(path: str | Path) -> dict:
         return _read_labels(f, path)
     except DatasetError:
         raise
-    except (KeyError, ValueError, TypeError, OSError) as error:  # a part missing or damaged
+    except (KeyError, ValueError, TypeError, OSError, RuntimeError) as error:  # a part missing or damaged
         raise DatasetError(f"{path}: an incomplete or damaged label file "
                            f"({type(error).__name__}: {error})") from None
     finally:

@@ -60,15 +60,17 @@ class RobomimicDataset:
             self._file = h5py.File(self.path, "r")
         except OSError as error:
             raise DatasetError(f"{self.path}: not a readable HDF5 file ({error})") from None
-        if "data" not in self._file or not isinstance(self._file["data"], h5py.Group):
-            self._file.close()
-            raise DatasetError(f"{self.path}: no 'data' group; not a robomimic dataset")
-        self._data = self._file["data"]
         try:
+            if "data" not in self._file or not isinstance(self._file["data"], h5py.Group):
+                raise DatasetError(f"{self.path}: no 'data' group; not a robomimic dataset")
+            self._data = self._file["data"]
             members = list(self._data)
-        except Exception as error:  # a corrupt group index
+        except DatasetError:
             self._file.close()
-            raise DatasetError(f"{self.path}: cannot list the demos of 'data' "
+            raise
+        except (RuntimeError, OSError, KeyError) as error:  # h5py's errors of a damaged file
+            self._file.close()
+            raise DatasetError(f"{self.path}: cannot read the 'data' group and its demos "
                                f"({type(error).__name__}: {error}); the file is damaged") from None
         names = [name for name in members if _DEMO_NAME.match(name)]
         self.demo_names = sorted(names, key=lambda n: int(_DEMO_NAME.match(n).group(1)))
@@ -183,8 +185,9 @@ def object_pose(state: np.ndarray | None, eef_pos: np.ndarray) -> np.ndarray | N
         return None
     fits = []
     for pose, relative in OBJECT_LAYOUTS.values():
-        gap = np.abs(np.linalg.norm(state[:, relative], axis=1)
-                     - np.linalg.norm(eef_pos - state[:, pose][:, :3], axis=1))
+        with np.errstate(over="ignore", invalid="ignore"):  # a damaged state just fits no layout
+            gap = np.abs(np.linalg.norm(state[:, relative], axis=1)
+                         - np.linalg.norm(eef_pos - state[:, pose][:, :3], axis=1))
         if len(gap) and np.nanmax(gap) < _LAYOUT_TOLERANCE:
             fits.append(pose)
     return state[:, fits[0]] if len(fits) == 1 else None

@@ -35,6 +35,11 @@ std::string le32(std::uint32_t v) {
   for (int i = 0; i < 4; ++i) s[i] = static_cast<char>((v >> (8 * i)) & 0xFF);
   return s;
 }
+std::uint64_t read_le64(const char* p) {
+  std::uint64_t v = 0;
+  for (int i = 7; i >= 0; --i) v = (v << 8) | static_cast<unsigned char>(p[i]);
+  return v;
+}
 std::string le64(std::uint64_t v) {
   std::string s(8, '\0');
   for (int i = 0; i < 8; ++i) s[i] = static_cast<char>((v >> (8 * i)) & 0xFF);
@@ -203,6 +208,14 @@ TEST_SUITE("nn") {
     std::string edited_v2 = v2;
     edited_v2[edited_v2.find("float32") + 5] = '6';  // "float62"
     CHECK(error_of(edited_v2).find("header is corrupt or was edited") != std::string::npos);
+    // The zeros between the header and the 64-byte aligned data are checked too (no checksum
+    // covers them).
+    const std::uint64_t header_end = 24 + read_le64(v2.data() + 12);
+    REQUIRE(header_end % 64 != 0);
+    std::string padded = v2;
+    padded[header_end] = '\x01';
+    CHECK(error_of(padded).find("non-zero padding byte at offset " + std::to_string(header_end)) !=
+          std::string::npos);
     CHECK(error_of(good.substr(0, good.size() - 4)).find("truncated") != std::string::npos);
     CHECK(error_of(good + "junk").find("size mismatch") != std::string::npos);
     CHECK(error_of(good.substr(0, 30)).find("truncated") != std::string::npos);

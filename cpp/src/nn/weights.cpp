@@ -89,6 +89,10 @@ WeightFile parse_weight_bytes(const std::string& bytes, const std::string& sourc
       throw std::runtime_error((size < expected_size ? "truncated: " : "size mismatch: ") + std::to_string(size) +
                                " bytes, the header describes " + std::to_string(expected_size));
     }
+    // The padding to the data offset is covered by no checksum: it must be the writer's zeros.
+    for (std::uint64_t i = prefix + header_bytes; i < data_offset; ++i) {
+      if (raw[i] != 0) throw std::runtime_error("corrupt: non-zero padding byte at offset " + std::to_string(i));
+    }
     const unsigned char* data = raw + data_offset;
     const auto stored_crc = static_cast<std::uint32_t>(h.at("data_crc32").as_int());
     const std::uint32_t actual_crc = crc32(data, static_cast<std::size_t>(data_bytes));
