@@ -199,3 +199,28 @@ if(KEYPOSE_BUILD_BENCHMARKS)
   add_executable(bench_policy benchmarks/bench_policy.cpp)
   target_link_libraries(bench_policy PRIVATE keypose_nn)
 endif()
+
+# --- fuzzing ---
+# libFuzzer harnesses of the C++ entry points that read untrusted bytes (tests/fuzz). With
+# KEYPOSE_BUILD_FUZZERS (clang; the libraries should then be built with
+# -fsanitize=fuzzer-no-link,address,undefined, as `make fuzz` does) each harness is a fuzzer;
+# with the tests, each is also linked to a plain driver that replays its seed corpus.
+option(KEYPOSE_BUILD_FUZZERS "Build libFuzzer harnesses (clang only)" OFF)
+set(KEYPOSE_FUZZ_HARNESSES weights:keypose_nn map:keypose_reach label:keypose_core)
+foreach(entry ${KEYPOSE_FUZZ_HARNESSES})
+  string(REPLACE ":" ";" parts ${entry})
+  list(GET parts 0 name)
+  list(GET parts 1 library)
+  if(KEYPOSE_BUILD_FUZZERS)
+    add_executable(fuzz_${name} tests/fuzz/fuzz_${name}.cpp)
+    target_compile_options(fuzz_${name} PRIVATE -fsanitize=fuzzer,address,undefined)
+    target_link_options(fuzz_${name} PRIVATE -fsanitize=fuzzer,address,undefined)
+    target_link_libraries(fuzz_${name} PRIVATE ${library})
+  endif()
+  if(KEYPOSE_BUILD_TESTS)
+    add_executable(replay_${name} tests/fuzz/fuzz_${name}.cpp tests/fuzz/replay_main.cpp)
+    target_link_libraries(replay_${name} PRIVATE ${library})
+    add_test(NAME fuzz_corpus_${name}
+             COMMAND replay_${name} ${CMAKE_CURRENT_SOURCE_DIR}/tests/fuzz/corpus/${name})
+  endif()
+endforeach()

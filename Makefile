@@ -23,7 +23,7 @@ PACKAGE_SOURCES := pyproject.toml CMakeLists.txt $(shell find cpp bindings pytho
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup demo test test-cpp test-sanitize test-python bench clean
+.PHONY: setup demo test test-cpp test-sanitize test-python bench fuzz clean
 
 setup: $(STAMPS)/installed
 
@@ -69,9 +69,31 @@ test-sanitize: $(STAMPS)/apt $(STAMPS)/deps
 	  -DKEYPOSE_BUILD_TESTS=ON \
 	  -DCMAKE_CXX_FLAGS="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all" \
 	  >/dev/null
-	$(VENV)/bin/cmake --build $(SANITIZE_BUILD) -j $(JOBS) --target keypose_tests
+	$(VENV)/bin/cmake --build $(SANITIZE_BUILD) -j $(JOBS) --target keypose_tests replay_weights replay_map replay_label
 	cd $(SANITIZE_BUILD) && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 \
 	  UBSAN_OPTIONS=print_stacktrace=1 ../../$(VENV)/bin/ctest --output-on-failure
+
+# libFuzzer on the C++ readers and the labeller (tests/fuzz), FUZZ_SECONDS each (not part of
+# `make test`): clang, ASan + UBSan, starting from the seed corpora; new inputs that reach new
+# code go to build/fuzz/corpus/<harness>, crashes to build/fuzz/crash-*.
+FUZZ_PACKAGES := clang libclang-rt-14-dev libomp-dev
+FUZZ_SECONDS ?= 600
+FUZZ_BUILD := build/fuzz
+fuzz: $(STAMPS)/apt $(STAMPS)/deps
+	@missing=$$(for p in $(FUZZ_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing >/dev/null; \
+	fi
+	$(VENV)/bin/cmake -S . -B $(FUZZ_BUILD) -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+	  -DCMAKE_CXX_COMPILER=clang++ -DKEYPOSE_BUILD_FUZZERS=ON \
+	  -DCMAKE_CXX_FLAGS="-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=all" >/dev/null
+	$(VENV)/bin/cmake --build $(FUZZ_BUILD) -j $(JOBS) --target fuzz_weights fuzz_map fuzz_label
+	for h in weights map label; do \
+	  mkdir -p $(FUZZ_BUILD)/corpus/$$h && \
+	  (cd $(FUZZ_BUILD) && ./fuzz_$$h -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=4096 -print_final_stats=1 \
+	    corpus/$$h ../../tests/fuzz/corpus/$$h 2>&1 | tail -12) || exit 1; \
+	done
 
 test-python: setup
 	$(PY) -m pytest -q tests/python

@@ -354,6 +354,8 @@ class ReachMap {
   //! Reads a map; throws ReachError on a missing, truncated or corrupt file, a wrong magic or
   //! an unknown version.
   static ReachMap load(const std::string& path);
+  //! The same from the bytes of a map file; `path` names it in the errors.
+  static ReachMap parse(const std::vector<char>& bytes, const std::string& path);
 
  private:
   MapHeader header_;

@@ -16,11 +16,16 @@
 #include <stdexcept>
 
 #if defined(__x86_64__) && defined(__linux__) && (defined(__GNUC__) || defined(__clang__))
+#define KP_HAVE_CLONES 1  // the linear kernel's per-level functions, picked at run time
+#else
+#define KP_HAVE_CLONES 0
+#endif
+// The element-wise kernels as GCC function clones. Clang (14) refuses the 16-float helper
+// vectors inside an AVX2 clone ("changes the ABI"), so a clang build runs their baseline code.
+#if KP_HAVE_CLONES && !defined(__clang__)
 #define KP_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
-#define KP_HAVE_CLONES 1
 #else
 #define KP_CLONES
-#define KP_HAVE_CLONES 0
 #endif
 
 #if defined(__GNUC__) || defined(__clang__)

@@ -446,11 +446,17 @@ ReachMap ReachMap::load(const std::string& path) {
   }
   std::ifstream in(path, std::ios::binary | std::ios::ate);
   if (!in) throw ReachError("reach map " + path + ": no such file or not readable");
-  const std::streamoff size = in.tellg();
+  const std::streamoff length = in.tellg();
   in.seekg(0);
-  std::vector<char> bytes(static_cast<std::size_t>(size));
-  in.read(bytes.data(), size);
+  std::vector<char> bytes(static_cast<std::size_t>(length));
+  in.read(bytes.data(), length);
   if (!in) throw ReachError("reach map " + path + ": read error");
+  return parse(bytes, path);
+}
+
+ReachMap ReachMap::parse(const std::vector<char>& bytes, const std::string& path) {
+  if (!little_endian()) throw ReachError("reach map: only little-endian hosts are supported");
+  const auto size = static_cast<std::streamoff>(bytes.size());
   if (size < 28) throw ReachError("reach map " + path + ": truncated (" +
                                   std::to_string(size) + " bytes, too short for a header)");
   if (std::memcmp(bytes.data(), kMagic, 8) != 0) {
