@@ -21,7 +21,10 @@ from keypose.commands.train import _export as export_predictor_checkpoint
 from keypose.robomimic import RobomimicDataset
 from keypose.sim import env as simenv
 from keypose.sim.generate import generate
-from keypose.transfer.rollout import Planner, action_to_env, episode_seed, obs_vector, run_episode
+from keypose.transfer.rollout import (EEF_QUAT, HOME_ANGLE_TOLERANCE, HOME_POSITION_TOLERANCE, Planner,
+                                      action_to_env, canonical_quaternion, copy_objects, drive_home, episode_seed,
+                                      home_pose,
+                                      obs_vector, quaternion_reference, run_episode)
 
 
 @pytest.fixture(scope="module")
@@ -93,6 +96,48 @@ def test_short_episodes_run_every_method(can, method):
     assert again.env_seed == result.env_seed
 
 
+def test_hand_quaternions_reach_the_networks_on_the_training_side(can):
+    policy = can["policies"]["dp"]
+    reference = quaternion_reference(policy)
+    with RobomimicDataset(can["data"]) as ds:
+        train = ds._array("demo_0", "obs/robot0_eef_quat", 4)
+    assert EEF_QUAT == slice(17, 21)
+    assert np.all(train @ reference > 0.9)  # the demos' own quaternions are on its side
+    obs = np.arange(23, dtype=float)
+    obs[EEF_QUAT] = -train[0]
+    flipped = canonical_quaternion(obs, reference)
+    np.testing.assert_array_equal(flipped[EEF_QUAT], train[0])
+    np.testing.assert_array_equal(np.delete(flipped, np.r_[17:21]), np.delete(obs, np.r_[17:21]))
+    assert obs[17] == -train[0][0]  # the input is not modified
+    same = obs.copy()
+    same[EEF_QUAT] = train[0]
+    assert canonical_quaternion(same, reference) is same
+
+
+def test_another_arm_starts_where_the_panda_starts(can):
+    """UR5e's reset pose is 12 cm from the Panda's (and its hand quaternion has the other
+    sign); homing brings its grip site to the Panda's start pose of the same episode."""
+    panda, ur5e = simenv.make_env("can", "Panda"), simenv.make_env("can", "UR5e")
+    target_pos, target_quat = home_pose(panda, episode_seed(0, 2))
+    simenv.reset(ur5e, episode_seed(0, 2))
+    before = np.asarray(simenv.observe(ur5e)["robot0_eef_pos"])
+    # robosuite places the objects differently for a 6-joint arm from the same seed ...
+    assert np.linalg.norm(simenv.observe(ur5e)["object"][7:10] - simenv.observe(panda)["object"][7:10]) > 0.01
+    copy_objects(panda, ur5e)  # ... so they are copied from the Panda's reset
+    assert np.linalg.norm(before - target_pos) > 0.05
+    steps = drive_home(ur5e, target_pos, target_quat)
+    obs = simenv.observe(ur5e)
+    assert 0 < steps < 60
+    assert np.linalg.norm(obs["robot0_eef_pos"] - target_pos) <= HOME_POSITION_TOLERANCE
+    angle = (Rotation.from_quat(obs["robot0_eef_quat_site"]) * Rotation.from_quat(target_quat).inv()).magnitude()
+    assert angle <= HOME_ANGLE_TOLERANCE
+    # The object was not touched: it is where the Panda's reset put it.
+    np.testing.assert_allclose(obs["object"][7:10], simenv.observe(panda)["object"][7:10], atol=1e-3)
+    result = run_episode(ur5e, Planner("dp", can["policies"]["dp"]), task="can", robot="UR5e", seed=0, episode=2,
+                         max_steps=9, home_env=panda)
+    assert result.homing_steps == steps and result.steps == 9
+
+
 def test_planner_checks(can):
     with pytest.raises(KeyposeError, match="needs a KP policy"):
         Planner("kp", can["policies"]["dp"], can["predictor"])
@@ -125,6 +170,10 @@ def test_eval_command_logs_caches_and_resumes(can, tmp_path, capsys):
     other[other.index(str(can["policies"]["kp"].path))] = str(can["policies"]["dp"].path)
     assert cli.main(other) == 2
     assert "belongs to another evaluation" in capsys.readouterr().err
+    # Episodes record their sampler, and a log of one sampler is not continued with another.
+    assert all(r["sampler"] == "ddim" and r["denoise_steps"] == 10 for r in rows)
+    assert cli.main(base + ["--episodes", "3", "--sampler", "ddpm", "--denoise-steps", "100"]) == 2
+    assert "ddim 10 steps" in capsys.readouterr().err
 
 
 

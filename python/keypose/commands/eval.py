@@ -27,6 +27,10 @@ def register(subparsers) -> None:
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (initial states)")
     p.add_argument("--max-steps", type=int, default=MAX_STEPS, help=f"step limit per episode (default {MAX_STEPS})")
+    p.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim",
+                   help="the policy's sampler (default ddim; diffusion_policy evaluates with ddpm)")
+    p.add_argument("--denoise-steps", type=int, default=10,
+                   help="denoising steps per chunk (default 10; ddpm: use 100, the training schedule)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (or Ray CPUs)")
     p.add_argument("--backend", choices=BACKENDS, default="local",
                    help="local: worker processes on this machine; ray: Ray tasks (keypose[ray])")
@@ -46,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     from ..transfer.evaluate import EvalSpec, evaluate
 
     spec = EvalSpec(task=args.task, robot=args.robot, method=args.method, policy=args.policy,
-                    predictor=args.predictor, reach=args.reach, seed=args.seed, max_steps=args.max_steps)
+                    predictor=args.predictor, reach=args.reach, seed=args.seed, max_steps=args.max_steps,
+                    sampler=args.sampler, steps=args.denoise_steps)
     if args.filmstrip:
         from ..transfer.filmstrip import filmstrip
 

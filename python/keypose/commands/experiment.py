@@ -25,6 +25,8 @@ def register(subparsers) -> None:
     t.add_argument("--tasks", default=",".join(TASKS))
     t.add_argument("--robots", default=",".join(ROBOTS))
     t.add_argument("--methods", default=",".join(METHODS))
+    t.add_argument("--workers", type=int, default=None,
+                   help="processes for demos and evaluation (default: the preset's, 2)")
     t.add_argument("--max-minutes", type=float, default=0.0,
                    help="stop between stages (training: at an epoch end) after this many minutes; rerun to continue")
     t.set_defaults(func=run)
@@ -46,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
 
     exp = run_experiment(args.output, args.preset, tasks=_names(args.tasks, TASKS, "tasks"),
                          robots=_names(args.robots, ROBOTS, "robots"), methods=_names(args.methods, METHODS, "methods"),
-                         max_minutes=args.max_minutes)
+                         max_minutes=args.max_minutes, workers=args.workers)
     from ..outputs import write_text as atomic_write_text
     from ..transfer.report import markdown, plot
 

@@ -38,6 +38,10 @@ class EvalSpec:
     gripper: str = "PandaGripper"
 
     def check(self) -> None:
+        if self.sampler not in ("ddim", "ddpm"):
+            raise KeyposeError(f"--sampler must be ddim or ddpm, got {self.sampler!r}")
+        if self.steps < 1:
+            raise KeyposeError(f"--denoise-steps must be positive, got {self.steps}")
         if self.method not in METHODS:
             raise KeyposeError(f"--method must be one of {', '.join(METHODS)}, got {self.method!r}")
         for name, path in (("policy", self.policy), ("predictor", self.predictor), ("reach", self.reach)):
@@ -75,8 +79,11 @@ def _worker_state(spec: EvalSpec):
 
         planner = make_planner(spec)
         _WORKER.clear()
-        _WORKER.update(spec=spec, env=simenv.make_env(spec.task, spec.robot, spec.gripper), planner=planner)
-    return _WORKER["env"], _WORKER["planner"]
+        # Another arm starts each episode where the Panda would (rollout.run_episode, homing).
+        home = None if spec.robot == "Panda" else simenv.make_env(spec.task, "Panda", spec.gripper)
+        _WORKER.update(spec=spec, env=simenv.make_env(spec.task, spec.robot, spec.gripper), planner=planner,
+                       home_env=home)
+    return _WORKER["env"], _WORKER["planner"], _WORKER["home_env"]
 
 
 def run_one(spec: EvalSpec, episode: int) -> dict:
@@ -86,9 +93,9 @@ def run_one(spec: EvalSpec, episode: int) -> dict:
     from .rollout import run_episode
 
     torch.set_num_threads(1)
-    env, planner = _worker_state(spec)
+    env, planner, home_env = _worker_state(spec)
     return run_episode(env, planner, task=spec.task, robot=spec.robot, seed=spec.seed, episode=episode,
-                       max_steps=spec.max_steps).to_dict()
+                       max_steps=spec.max_steps, home_env=home_env).to_dict()
 
 
 def _done_episodes(output: Path, spec: EvalSpec) -> dict[int, dict]:
@@ -102,10 +109,13 @@ def _done_episodes(output: Path, spec: EvalSpec) -> dict[int, dict]:
             row = json.loads(line)
         except json.JSONDecodeError:
             raise KeyposeError(f"{output}: line {n} is not JSON; remove it or choose another output") from None
-        if (row.get("task"), row.get("robot"), row.get("method"), row.get("seed")) != (
-                spec.task, spec.robot, spec.method, spec.seed):
+        # Logs written before the sampler was recorded used DDIM with 10 steps.
+        if (row.get("task"), row.get("robot"), row.get("method"), row.get("seed"),
+                row.get("sampler", "ddim"), row.get("denoise_steps", 10)) != (
+                spec.task, spec.robot, spec.method, spec.seed, spec.sampler, spec.steps):
             raise KeyposeError(f"{output}: line {n} belongs to another evaluation ({row.get('task')}, "
-                               f"{row.get('robot')}, {row.get('method')}, seed {row.get('seed')})")
+                               f"{row.get('robot')}, {row.get('method')}, seed {row.get('seed')}, "
+                               f"{row.get('sampler', 'ddim')} {row.get('denoise_steps', 10)} steps)")
         done[int(row["episode"])] = row
     return done
 
@@ -144,6 +154,7 @@ def evaluate(spec: EvalSpec, episodes: int, output: str | Path, *, workers: int 
                desc=f"{spec.task} {spec.robot} {spec.method}", dynamic_ncols=True)
 
     def record(row: dict) -> None:
+        row = {**row, "sampler": spec.sampler, "denoise_steps": spec.steps}
         done[row["episode"]] = row
         with open(output, "a") as f:  # one line per finished episode: the cache
             f.write(json.dumps(row) + "\n")

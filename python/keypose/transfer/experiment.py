@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace, field
 from pathlib import Path
 
 import numpy as np
@@ -42,12 +42,15 @@ class ExperimentPreset:
     keep_epochs: list[int]
     episodes: int
     workers: int = 2
+    # The policies' sampler in the rollouts: diffusion_policy evaluates with DDPM, 100 steps.
+    sampler: str = "ddpm"
+    denoise_steps: int = 100
     map_samples: int | None = None  # FK samples of each map; None: keypose reach build's default
 
 
 PRESETS = {
-    "cpu": ExperimentPreset(demos=200, policy_preset="cpu", predictor_preset="small", seeds=[0], epochs=30,
-                            keep_epochs=[20, 25, 30], episodes=20),
+    "cpu": ExperimentPreset(demos=200, policy_preset="cpu", predictor_preset="default", seeds=[0], epochs=70,
+                            keep_epochs=[60, 65, 70], episodes=20),
     "paper": ExperimentPreset(demos=200, policy_preset="paper", predictor_preset="default", seeds=[0, 1, 2],
                               epochs=3000, keep_epochs=[2000, 2500, 3000], episodes=50, map_samples=20_000_000),
 }
@@ -170,7 +173,9 @@ class Experiment:
         kind = "dp" if method == "dp" else "kp"
         argv = ["eval", "--task", task, "--robot", robot, "--method", method,
                 "--policy", str(self.kept(task, kind, seed, epoch)), "--episodes", str(self.preset.episodes),
-                "--workers", str(self.preset.workers), "-o", str(self.episodes_log(task, robot, method, seed, epoch)),
+                "--workers", str(self.preset.workers), "--sampler", self.preset.sampler,
+                "--denoise-steps", str(self.preset.denoise_steps),
+                "-o", str(self.episodes_log(task, robot, method, seed, epoch)),
                 "--quiet"]
         if method != "dp":
             argv += ["--predictor", str(self.predictor(task).with_suffix(".kpw"))]
@@ -192,10 +197,11 @@ class Experiment:
 
 
 def run_experiment(root: str | Path, preset: str = "cpu", *, tasks=TASKS, robots=ROBOTS, methods=METHODS,
-                   max_minutes: float = 0.0) -> Experiment:
+                   max_minutes: float = 0.0, workers: int | None = None) -> Experiment:
     if preset not in PRESETS:
         raise KeyposeError(f"--preset must be one of {', '.join(PRESETS)}, got {preset!r}")
-    exp = Experiment(Path(root), PRESETS[preset], tuple(tasks), tuple(robots), tuple(methods),
+    chosen = PRESETS[preset] if workers is None else replace(PRESETS[preset], workers=int(workers))
+    exp = Experiment(Path(root), chosen, tuple(tasks), tuple(robots), tuple(methods),
                      deadline=time.time() + 60.0 * max_minutes if max_minutes > 0 else None)
     exp.root.mkdir(parents=True, exist_ok=True)
     exp.run()

@@ -40,6 +40,91 @@ def obs_vector(obs: dict) -> np.ndarray:
     return np.concatenate([np.asarray(obs[key], np.float64).reshape(-1)[:width] for key, width in OBS_KEYS])
 
 
+def _columns(name: str) -> slice:
+    start = 0
+    for key, width in OBS_KEYS:
+        if key == name:
+            return slice(start, start + width)
+        start += width
+    raise KeyError(name)
+
+
+#: Columns of the hand's quaternion (robot0_eef_quat, xyzw) in the 23-D observation.
+EEF_QUAT = _columns("robot0_eef_quat")
+
+
+def quaternion_reference(policy) -> np.ndarray:
+    """The middle of the training data's hand quaternions (the policy's observation
+    normaliser): the side of q ~ -q the networks were trained on."""
+    norm = policy.header["normaliser"]["observation"]
+    mid = (np.asarray(norm["low"], np.float64) + np.asarray(norm["high"], np.float64))[EEF_QUAT] / 2
+    return mid / max(np.linalg.norm(mid), 1e-12)
+
+
+def canonical_quaternion(obs: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """`obs` with its hand quaternion on the reference's side: q and -q are one rotation, but
+    another arm's hand body can report the other sign (UR5e and Kinova3 start at x = -1 where
+    the Panda's demos have x = +1), which the normalised input would put hundreds of ranges
+    outside the training data."""
+    if float(np.dot(obs[EEF_QUAT], reference)) >= 0.0:
+        return obs
+    out = obs.copy()
+    out[EEF_QUAT] = -out[EEF_QUAT]
+    return out
+
+
+#: Homing: the target arm's grip site is first driven to the pose the Panda starts the same
+#: episode in (all demonstrations start there), within these tolerances or steps.
+HOME_POSITION_TOLERANCE = 0.005  # m
+HOME_ANGLE_TOLERANCE = np.radians(3.0)
+HOME_MAX_STEPS = 60
+
+
+def home_pose(home_env, env_seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The grip site's pose (position, xyzw quaternion) after the reset of episode `env_seed`
+    in `home_env` (the Panda's environment of the task)."""
+    from ..sim import env as simenv
+
+    obs = simenv.reset(home_env, env_seed)
+    return np.asarray(obs["robot0_eef_pos"], np.float64), np.asarray(obs["robot0_eef_quat_site"], np.float64)
+
+
+def copy_objects(source_env, target_env) -> None:
+    """Puts every free body of `target_env` (the task's objects) where the body of the same
+    name is in `source_env`, at rest. robosuite draws an arm's initial joint noise and the
+    objects' placement from one generator, so a 6-joint arm (UR5e) gets other placements than
+    the 7-joint Panda from the same seed."""
+    source, target = source_env.sim, target_env.sim
+    for j in range(target.model.njnt):
+        if target.model.jnt_type[j] != 0:  # mjJNT_FREE
+            continue
+        s = source.model.joint_name2id(target.model.joint_id2name(j))
+        qt, qs = target.model.jnt_qposadr[j], source.model.jnt_qposadr[s]
+        target.data.qpos[qt:qt + 7] = source.data.qpos[qs:qs + 7]
+        dof = target.model.jnt_dofadr[j]
+        target.data.qvel[dof:dof + 6] = 0.0
+    target.forward()
+
+
+def drive_home(env, position: np.ndarray, quat_site: np.ndarray) -> int:
+    """Absolute OSC steps (gripper open) toward a grip-site pose until it is within the homing
+    tolerances; returns the steps taken (HOME_MAX_STEPS at most)."""
+    from scipy.spatial.transform import Rotation
+
+    from ..sim import env as simenv
+
+    target = Rotation.from_quat(quat_site)
+    action = np.concatenate([position, target.as_rotvec(), [-1.0]])
+    for step in range(HOME_MAX_STEPS):
+        obs = simenv.observe(env)
+        offset = np.linalg.norm(np.asarray(obs["robot0_eef_pos"]) - position)
+        angle = (Rotation.from_quat(obs["robot0_eef_quat_site"]) * target.inv()).magnitude()
+        if offset <= HOME_POSITION_TOLERANCE and angle <= HOME_ANGLE_TOLERANCE:
+            return step
+        env.step(action)
+    return HOME_MAX_STEPS
+
+
 def action_to_env(action10: np.ndarray) -> np.ndarray:
     """10-D absolute actions (..., 10) ``[pos, r6d, gripper]`` to robosuite's absolute OSC
     actions (..., 7) ``[pos, axis-angle, gripper]``; the 6-D rotation is orthonormalised first."""
@@ -78,6 +163,7 @@ class EpisodeResult:
     seconds: StageTimes = field(default_factory=StageTimes)
     object_lift: float = 0.0      # highest rise of the object above its start (m)
     outcome: str = ""             # success, "not lifted" or "lifted, not placed" (OUTCOMES)
+    homing_steps: int = 0         # steps that brought the grip site to the Panda's start pose
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -151,17 +237,29 @@ class Planner:
 
 
 def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, episode: int,
-                max_steps: int = 400, on_step=None) -> EpisodeResult:
+                max_steps: int = 400, on_step=None, home_env=None) -> EpisodeResult:
     """One evaluation episode: reset to the episode's seed, plan every Ta steps, stop at success
     or after `max_steps` control steps. `on_step(env, step)`, when given, is called after the
-    reset (step 0) and after every control step (e.g. to render frames)."""
+    reset (step 0) and after every control step (e.g. to render frames). With `home_env` (the
+    Panda's environment of the task, for another arm) the objects are put where the Panda's
+    reset puts them and the grip site is driven to the pose the Panda starts this episode in
+    (those steps are not counted in `max_steps`), so every arm starts from the Panda's state. Observations
+    reach the networks with the hand quaternion on the training data's side
+    (:func:`canonical_quaternion`)."""
     from ..sim import env as simenv
 
     env_seed = episode_seed(seed, episode)
     planner.times = StageTimes()
     planner.accepted = planner.proposed = planner.fallbacks = planner.plans = planner.projected = 0
     t0 = time.perf_counter()
-    obs = obs_vector(simenv.reset(env, env_seed))
+    reference = quaternion_reference(planner.policy)
+    simenv.reset(env, env_seed)
+    homing = 0
+    if home_env is not None:  # the Panda's initial state of this episode: its objects and grip pose
+        pose = home_pose(home_env, env_seed)
+        copy_objects(home_env, env)
+        homing = drive_home(env, *pose)
+    obs = canonical_quaternion(obs_vector(simenv.observe(env)), reference)
     to = planner.policy.n_obs_steps
     history = deque([obs] * to, maxlen=to)
     planner.times.simulation += time.perf_counter() - t0
@@ -175,7 +273,7 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
             queue = list(action_to_env(planner.plan(np.stack(history), int(rng.integers(1 << 62)))))
         t1 = time.perf_counter()
         env.step(queue.pop(0))
-        history.append(obs_vector(simenv.observe(env)))
+        history.append(canonical_quaternion(obs_vector(simenv.observe(env)), reference))
         top_z = max(top_z, history[-1][OBJECT_Z])
         success = simenv.check_success(env)
         planner.times.simulation += time.perf_counter() - t1
@@ -188,4 +286,4 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
                          planner.accepted / planner.proposed if reach and planner.proposed else None,
                          planner.fallbacks / planner.plans if reach and planner.plans else None,
                          planner.projected if planner.method == "kp+reach+project" else None, planner.times,
-                         float(top_z - start_z), outcome_of(bool(success), float(top_z - start_z)))
+                         float(top_z - start_z), outcome_of(bool(success), float(top_z - start_z)), homing)
