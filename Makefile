@@ -23,7 +23,7 @@ PACKAGE_SOURCES := pyproject.toml CMakeLists.txt $(shell find cpp bindings pytho
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup demo test test-cpp test-sanitize test-python bench fuzz clean
+.PHONY: setup demo test test-cpp test-sanitize test-python bench fuzz stubs clean
 
 setup: $(STAMPS)/installed
 
@@ -94,6 +94,13 @@ fuzz: $(STAMPS)/apt $(STAMPS)/deps
 	  (cd $(FUZZ_BUILD) && ./fuzz_$$h -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=4096 -print_final_stats=1 \
 	    corpus/$$h ../../tests/fuzz/corpus/$$h 2>&1 | tail -12) || exit 1; \
 	done
+
+# Type stubs of the compiled module for editors and type checkers (python/keypose/_core.pyi);
+# rerun after changing a binding (tests/python/test_install.py checks that they name every symbol).
+stubs: setup
+	$(PY) -m pip install -q "pybind11-stubgen>=2.5" $(QUIET_PIP)
+	$(VENV)/bin/pybind11-stubgen keypose._core -o build/stubs
+	cp build/stubs/keypose/_core.pyi python/keypose/_core.pyi
 
 test-python: setup
 	$(PY) -m pytest -q tests/python

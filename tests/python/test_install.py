@@ -75,3 +75,19 @@ def test_commands_that_need_an_extra_name_it(fresh_env, tmp_path):
     out = run([keypose, "demos", "--task", "can", "-n", "1", "-o", tmp_path / "d.hdf5"])
     assert out.returncode == 2
     assert "keypose[sim]" in out.stderr, out.stderr
+
+
+def test_the_type_stubs_name_every_symbol_of_the_compiled_module():
+    """python/keypose/_core.pyi (make stubs) is current: it lists exactly the module's public
+    names, so editors and type checkers see the API that is built."""
+    import ast
+
+    from keypose import _core
+
+    stub = ROOT / "python" / "keypose" / "_core.pyi"
+    tree = ast.parse(stub.read_text())
+    listed = next(node.value for node in tree.body if isinstance(node, ast.AnnAssign)
+                  and getattr(node.target, "id", "") == "__all__")
+    names = set(ast.literal_eval(listed))
+    built = {n for n in dir(_core) if not n.startswith("_")}
+    assert names == built, f"run make stubs: missing {sorted(built - names)}, stale {sorted(names - built)}"
