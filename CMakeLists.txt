@@ -92,69 +92,77 @@ if(KEYPOSE_BUILD_BENCHMARKS)
 endif()
 
 # --- reach ---
-# Reachability maps (docs/reach.md): MuJoCo C API (2.2+, Debian libmujoco-dev; the PyPI mujoco
-# wheel's headers and library as a fallback) and FCL 0.7 (Debian libfcl-dev).
-# Debian's mujocoConfig.cmake names /usr/include/libqhull_r, which only libqhull-dev provides, so
-# look for the header and library directly.
-find_path(KEYPOSE_MUJOCO_INCLUDE mujoco/mujoco.h)
-find_library(KEYPOSE_MUJOCO_LIBRARY NAMES mujoco)
-if(KEYPOSE_MUJOCO_INCLUDE AND KEYPOSE_MUJOCO_LIBRARY)
-  set(_keypose_mujoco_lib "${KEYPOSE_MUJOCO_LIBRARY}")
-  set(_keypose_mujoco_inc "${KEYPOSE_MUJOCO_INCLUDE}")
-else()
-  # Fallback: the mujoco wheel ships include/mujoco/*.h and libmujoco.so.<version>.
-  find_package(Python 3.10 QUIET COMPONENTS Interpreter)
-  if(Python_EXECUTABLE)
-    execute_process(
-      COMMAND ${Python_EXECUTABLE} -c "import mujoco, os; print(os.path.dirname(mujoco.__file__))"
-      OUTPUT_VARIABLE _keypose_wheel OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET)
+# Without it (KEYPOSE_WITH_REACH=OFF) the labeller, predictor and policies build and run
+# without MuJoCo and FCL; keypose.reach then says how it was built.
+option(KEYPOSE_WITH_REACH "Build the reachability maps (needs MuJoCo and FCL)" ON)
+if(KEYPOSE_WITH_REACH)
+  # Reachability maps (docs/reach.md): MuJoCo C API (2.2+, Debian libmujoco-dev; the PyPI mujoco
+  # wheel's headers and library as a fallback) and FCL 0.7 (Debian libfcl-dev).
+  # Debian's mujocoConfig.cmake names /usr/include/libqhull_r, which only libqhull-dev provides, so
+  # look for the header and library directly.
+  find_path(KEYPOSE_MUJOCO_INCLUDE mujoco/mujoco.h)
+  find_library(KEYPOSE_MUJOCO_LIBRARY NAMES mujoco)
+  if(KEYPOSE_MUJOCO_INCLUDE AND KEYPOSE_MUJOCO_LIBRARY)
+    set(_keypose_mujoco_lib "${KEYPOSE_MUJOCO_LIBRARY}")
+    set(_keypose_mujoco_inc "${KEYPOSE_MUJOCO_INCLUDE}")
+  else()
+    # Fallback: the mujoco wheel ships include/mujoco/*.h and libmujoco.so.<version>.
+    find_package(Python 3.10 QUIET COMPONENTS Interpreter)
+    if(Python_EXECUTABLE)
+      execute_process(
+        COMMAND ${Python_EXECUTABLE} -c "import mujoco, os; print(os.path.dirname(mujoco.__file__))"
+        OUTPUT_VARIABLE _keypose_wheel OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET)
+    endif()
+    if(_keypose_wheel AND EXISTS "${_keypose_wheel}/include/mujoco/mujoco.h")
+      file(GLOB _keypose_mujoco_lib "${_keypose_wheel}/libmujoco.so*")
+      set(_keypose_mujoco_inc "${_keypose_wheel}/include")
+    endif()
+    if(NOT _keypose_mujoco_lib)
+      message(FATAL_ERROR "MuJoCo (C API) not found: install the Debian package libmujoco-dev "
+                          "(apt-get install libmujoco-dev), or the mujoco Python wheel.")
+    endif()
+    list(GET _keypose_mujoco_lib 0 _keypose_mujoco_lib)
+    message(STATUS "keypose: MuJoCo from the Python wheel: ${_keypose_mujoco_lib}")
   endif()
-  if(_keypose_wheel AND EXISTS "${_keypose_wheel}/include/mujoco/mujoco.h")
-    file(GLOB _keypose_mujoco_lib "${_keypose_wheel}/libmujoco.so*")
-    set(_keypose_mujoco_inc "${_keypose_wheel}/include")
+  add_library(keypose_mujoco SHARED IMPORTED)
+  set_target_properties(keypose_mujoco PROPERTIES
+    IMPORTED_LOCATION "${_keypose_mujoco_lib}"
+    INTERFACE_INCLUDE_DIRECTORIES "${_keypose_mujoco_inc}")
+  find_package(fcl 0.7 QUIET CONFIG)
+  if(NOT TARGET fcl)
+    message(FATAL_ERROR "FCL 0.7 not found: install the Debian package libfcl-dev "
+                        "(apt-get install libfcl-dev).")
   endif()
-  if(NOT _keypose_mujoco_lib)
-    message(FATAL_ERROR "MuJoCo (C API) not found: install the Debian package libmujoco-dev "
-                        "(apt-get install libmujoco-dev), or the mujoco Python wheel.")
+  add_library(keypose_reach STATIC
+    cpp/src/reach/model.cpp
+    cpp/src/reach/ik.cpp
+    cpp/src/reach/grid.cpp
+    cpp/src/reach/map.cpp
+    cpp/src/reach/build.cpp
+  )
+  target_include_directories(keypose_reach PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp/include)
+  target_link_libraries(keypose_reach PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX ZLIB::ZLIB
+                        PRIVATE keypose_mujoco fcl)
+  target_compile_options(keypose_reach PRIVATE
+    $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic>)
+  if(KEYPOSE_BUILD_PYTHON)
+    target_sources(_core PRIVATE bindings/reach.cpp)
+    target_link_libraries(_core PRIVATE keypose_reach)
   endif()
-  list(GET _keypose_mujoco_lib 0 _keypose_mujoco_lib)
-  message(STATUS "keypose: MuJoCo from the Python wheel: ${_keypose_mujoco_lib}")
-endif()
-add_library(keypose_mujoco SHARED IMPORTED)
-set_target_properties(keypose_mujoco PROPERTIES
-  IMPORTED_LOCATION "${_keypose_mujoco_lib}"
-  INTERFACE_INCLUDE_DIRECTORIES "${_keypose_mujoco_inc}")
-find_package(fcl 0.7 QUIET CONFIG)
-if(NOT TARGET fcl)
-  message(FATAL_ERROR "FCL 0.7 not found: install the Debian package libfcl-dev "
-                      "(apt-get install libfcl-dev).")
-endif()
-add_library(keypose_reach STATIC
-  cpp/src/reach/model.cpp
-  cpp/src/reach/ik.cpp
-  cpp/src/reach/grid.cpp
-  cpp/src/reach/map.cpp
-  cpp/src/reach/build.cpp
-)
-target_include_directories(keypose_reach PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp/include)
-target_link_libraries(keypose_reach PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX ZLIB::ZLIB
-                      PRIVATE keypose_mujoco fcl)
-target_compile_options(keypose_reach PRIVATE
-  $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic>)
-if(KEYPOSE_BUILD_PYTHON)
-  target_sources(_core PRIVATE bindings/reach.cpp)
-  target_link_libraries(_core PRIVATE keypose_reach)
-endif()
-if(KEYPOSE_BUILD_TESTS)
-  target_sources(keypose_tests PRIVATE tests/cpp/test_reach.cpp)
-  target_link_libraries(keypose_tests PRIVATE keypose_reach)
-  target_compile_definitions(keypose_tests PRIVATE
-    KEYPOSE_REACH_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/tests/cpp/data")
-  add_test(NAME reach COMMAND keypose_tests --test-suite=reach)
-endif()
-if(KEYPOSE_BUILD_BENCHMARKS)
-  add_executable(bench_reach benchmarks/bench_reach.cpp)
-  target_link_libraries(bench_reach PRIVATE keypose_reach)
+  if(KEYPOSE_BUILD_TESTS)
+    target_sources(keypose_tests PRIVATE tests/cpp/test_reach.cpp)
+    target_link_libraries(keypose_tests PRIVATE keypose_reach)
+    target_compile_definitions(keypose_tests PRIVATE
+      KEYPOSE_REACH_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/tests/cpp/data")
+    add_test(NAME reach COMMAND keypose_tests --test-suite=reach)
+  endif()
+  if(KEYPOSE_BUILD_BENCHMARKS)
+    add_executable(bench_reach benchmarks/bench_reach.cpp)
+    target_link_libraries(bench_reach PRIVATE keypose_reach)
+  endif()
+  if(KEYPOSE_BUILD_PYTHON)
+    target_compile_definitions(_core PRIVATE KEYPOSE_WITH_REACH)
+  endif()
 endif()
 
 # --- nn ---
@@ -206,7 +214,10 @@ endif()
 # -fsanitize=fuzzer-no-link,address,undefined, as `make fuzz` does) each harness is a fuzzer;
 # with the tests, each is also linked to a plain driver that replays its seed corpus.
 option(KEYPOSE_BUILD_FUZZERS "Build libFuzzer harnesses (clang only)" OFF)
-set(KEYPOSE_FUZZ_HARNESSES weights:keypose_nn map:keypose_reach label:keypose_core)
+set(KEYPOSE_FUZZ_HARNESSES weights:keypose_nn label:keypose_core)
+if(KEYPOSE_WITH_REACH)
+  list(APPEND KEYPOSE_FUZZ_HARNESSES map:keypose_reach)
+endif()
 foreach(entry ${KEYPOSE_FUZZ_HARNESSES})
   string(REPLACE ":" ";" parts ${entry})
   list(GET parts 0 name)

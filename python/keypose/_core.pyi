@@ -6,7 +6,7 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['DiffusionPolicy', 'KeyposePredictor', 'LabelledDemo', 'NoiseSchedule', 'ReachError', 'ReachMapCore', 'ReachRobot', 'WeightFileError', 'combine_phases', 'filter_candidates', 'fit_normaliser', 'label_axes', 'label_demos', 'merge_boundaries', 'moving_average_same', 'nn_fma_peak_gflops', 'nn_linear_gflops', 'nn_read_weight_file', 'nn_simd_level', 'quats_to_r6d', 'r6d_to_quats', 'reach_build', 'reach_orientation_bins', 'reach_orientation_grid', 'savgol_filter', 'segment_signatures']
+__all__: list[str] = ['DiffusionPolicy', 'KeyposePredictor', 'LabelledDemo', 'NoiseSchedule', 'ReachError', 'ReachMapCore', 'ReachRobot', 'WeightFileError', 'combine_phases', 'filter_candidates', 'fit_normaliser', 'label_axes', 'label_demos', 'merge_boundaries', 'moving_average_same', 'nn_fma_peak_gflops', 'nn_linear_gflops', 'nn_read_weight_file', 'nn_simd_level', 'quats_to_r6d', 'r6d_to_quats', 'reach_build', 'reach_orientation_bins', 'reach_orientation_grid', 'savgol_filter', 'segment_signatures', 'with_reach']
 class LabelledDemo:
     """
     Labels of one demo held by the core; arrays are copied on request.
@@ -269,3 +269,4 @@ def segment_signatures(labels: typing.Annotated[numpy.typing.ArrayLike, numpy.in
     """
     Step 1.7: (bounds (S, 2), signatures (S, 3)) of the segments.
     """
+with_reach: bool = True

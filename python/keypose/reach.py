@@ -27,8 +27,13 @@ import numpy as np
 
 from . import _core
 from ._version import __version__
-from .reach_mjcf import (COMPOSER_VERSION, ROBOTS, TASK_ENVS, ReachError, ReachModelError,
+from .reach_mjcf import (COMPOSER_VERSION, ROBOTS, TASK_ENVS, ReachError, ReachModelError, ReachUnavailable,
                          canonical_gripper, canonical_robot, canonical_task, compose)
+
+if not getattr(_core, "with_reach", False):
+    raise ReachUnavailable("this keypose was built without reachability maps (CMake option "
+                           "KEYPOSE_WITH_REACH=OFF): rebuild it with the option on (needs libmujoco-dev "
+                           "and libfcl-dev)")
 
 __all__ = [
     "ROBOTS", "TASKS", "ReachError", "ReachModelError", "ReachMapError", "PoseError",

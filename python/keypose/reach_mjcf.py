@@ -33,6 +33,10 @@ class ReachError(KeyposeError):
     """Base class of the reachability errors (bad robot models, bad map files, bad poses)."""
 
 
+class ReachUnavailable(ReachError, ImportError):
+    """keypose was built without the reachability maps (CMake option KEYPOSE_WITH_REACH=OFF)."""
+
+
 class ReachModelError(ReachError):
     """A robot, gripper or task name is unknown, or a robot model cannot be composed or loaded."""
 
