@@ -23,7 +23,7 @@ PACKAGE_SOURCES := pyproject.toml CMakeLists.txt $(shell find cpp bindings pytho
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup demo test test-cpp test-sanitize test-python bench fuzz stubs clean
+.PHONY: setup demo test test-cpp test-noreach test-sanitize test-python bench fuzz stubs clean
 
 setup: $(STAMPS)/installed
 
@@ -105,7 +105,14 @@ stubs: setup
 test-python: setup
 	$(PY) -m pytest -q tests/python
 
-test: test-cpp test-sanitize test-python
+# The core without the reachability maps (KEYPOSE_WITH_REACH=OFF builds with no MuJoCo or FCL).
+test-noreach: $(STAMPS)/apt $(STAMPS)/deps
+	$(VENV)/bin/cmake -S . -B build/noreach -G Ninja -DCMAKE_BUILD_TYPE=Release -DKEYPOSE_BUILD_TESTS=ON \
+	  -DKEYPOSE_WITH_REACH=OFF >/dev/null
+	$(VENV)/bin/cmake --build build/noreach -j $(JOBS)
+	cd build/noreach && ../../$(VENV)/bin/ctest --output-on-failure
+
+test: test-cpp test-noreach test-sanitize test-python
 
 bench: setup
 	$(PY) benchmarks/bench_label.py
