@@ -34,7 +34,7 @@ import numpy as np
 
 import keypose
 from keypose.robomimic import RobomimicDataset
-from keypose.synthetic import write_synthetic_dataset
+from keypose.sim.synthetic import write_synthetic_dataset
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "python"))
 import oracle  # noqa: E402

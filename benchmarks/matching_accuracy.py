@@ -6,7 +6,7 @@
 A demo counts as labelled correctly when it is not flagged and its grasp and release are within
 ``--tolerance`` frames (default 3) of the ground truth: the first ``gt_grasp`` and the last
 ``gt_release`` attribute of the demo (scripted simulator demos, ``keypose demos``; synthetic
-demos, ``keypose.synthetic``): the frames in which the gripper command switched. The default
+demos, ``keypose.sim.synthetic``): the frames in which the gripper command switched. The default
 command snap labels those frames; the authors' labeller marks the last frame before the fingers
 move, the same frame when the fingers follow the command one frame late.
 

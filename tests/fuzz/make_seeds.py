@@ -26,7 +26,7 @@ def label_seed(demo: dict, authors: bool) -> bytes:
 def main() -> None:
     import keypose.reach as reach
     from keypose.predictor import write_weight_file
-    from keypose.synthetic import make_synthetic_demo
+    from keypose.sim.synthetic import make_synthetic_demo
 
     out = {name: HERE / "corpus" / name for name in ("weights", "map", "label")}
     for folder in out.values():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import keypose
-from keypose.synthetic import KINDS, make_synthetic_demo, synthetic_workflow
+from keypose.sim.synthetic import KINDS, make_synthetic_demo, synthetic_workflow
 from keypose.workflow import Workflow, shipped_workflow
 
 import oracle

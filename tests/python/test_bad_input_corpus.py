@@ -27,7 +27,7 @@ import keypose
 import keypose.reach as reach
 from keypose.cli import main as cli_main
 from keypose.predictor import WeightFileError, read_weight_file, write_weight_file
-from keypose.synthetic import write_synthetic_dataset
+from keypose.sim.synthetic import write_synthetic_dataset
 
 ROOT = Path(__file__).resolve().parents[2]
 ARM = ROOT / "tests" / "cpp" / "data" / "reach_arm.xml"

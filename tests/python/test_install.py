@@ -16,7 +16,7 @@ import h5py
 import numpy as np
 import pytest
 
-from keypose.synthetic import write_synthetic_dataset
+from keypose.sim.synthetic import write_synthetic_dataset
 
 ROOT = Path(__file__).resolve().parents[2]
 

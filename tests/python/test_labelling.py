@@ -15,7 +15,7 @@ import keypose
 from keypose import cli
 from keypose.config import AUTHORS_REFERENCE
 from keypose.robomimic import file_sha256
-from keypose.synthetic import make_synthetic_demo, write_synthetic_dataset
+from keypose.sim.synthetic import make_synthetic_demo, write_synthetic_dataset
 from keypose.workflow import shipped_workflow
 
 

@@ -2,7 +2,7 @@
 
 Each stage is checked on a small input whose answer was worked out by hand (the working is in
 the comments), then the whole oracle is run on scripted synthetic demos whose event frames are
-known by construction (keypose.synthetic).
+known by construction (keypose.sim.synthetic).
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ _SOURCE = Path(__file__).resolve().parents[2] / "python" / "keypose"
 def _package_module(name: str):
     """``keypose.<name>``, from the installed package or, when that cannot be imported (the
     compiled core not built yet), straight from the source tree under a private package name
-    (config.py and synthetic.py are pure Python)."""
+    (config.py and sim/synthetic.py are pure Python)."""
     try:
         return importlib.import_module(f"keypose.{name}")
     except ImportError:
@@ -36,7 +36,7 @@ def _package_module(name: str):
 
 
 config_module = _package_module("config")
-synthetic = _package_module("synthetic")
+synthetic = _package_module("sim.synthetic")
 
 
 def cfg(name: str = "square", **overrides) -> dict:

@@ -15,7 +15,7 @@ import pytest
 import keypose
 from keypose import cli
 from keypose.outputs import atomic_output, write_text
-from keypose.synthetic import write_synthetic_dataset
+from keypose.sim.synthetic import write_synthetic_dataset
 
 
 @pytest.fixture(scope="module")

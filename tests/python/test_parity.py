@@ -10,7 +10,7 @@ from scipy.signal import savgol_filter
 
 import keypose
 from keypose import _core
-from keypose.synthetic import KINDS, make_synthetic_demo
+from keypose.sim.synthetic import KINDS, make_synthetic_demo
 from keypose.workflow import shipped_workflow
 
 import oracle

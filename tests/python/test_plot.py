@@ -7,7 +7,7 @@ import pytest
 import keypose
 from keypose import cli
 from keypose.plotting import plot_demo, plot_path_3d, save_figure
-from keypose.synthetic import make_synthetic_demo, write_synthetic_dataset
+from keypose.sim.synthetic import make_synthetic_demo, write_synthetic_dataset
 
 
 @pytest.fixture(scope="module")

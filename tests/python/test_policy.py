@@ -23,7 +23,7 @@ from keypose.policy.export import export_checkpoint, export_policy
 from keypose.policy.training import PolicyTrainConfig, ema_decay, load_policy_checkpoint, train_policy
 from keypose.predictor.dataset import MinMax
 from keypose.predictor.export import WeightFileError, read_weight_file, write_weight_file
-from keypose.synthetic import write_synthetic_dataset
+from keypose.sim.synthetic import write_synthetic_dataset
 
 TINY = dict(n_layer=2, n_emb=32, n_head=4, p_drop_attn=0.1)
 

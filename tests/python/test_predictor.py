@@ -22,7 +22,7 @@ from keypose.predictor.model import KeyposeConsistencyModel, PredictorConfig
 from keypose.predictor.training import (TrainConfig, discretisation, karras_sigmas, load_checkpoint,
                                         lognormal_index_probs, model_from_checkpoint, pseudo_huber,
                                         target_decay, train_predictor)
-from keypose.synthetic import write_synthetic_dataset
+from keypose.sim.synthetic import write_synthetic_dataset
 
 TINY = dict(embed_dim=16, hidden_dim=32, num_blocks=1, fourier_dim=8)
 
@@ -294,9 +294,9 @@ def test_rotation_helpers_and_mode_classifier():
     down = np.array([1.0, 0.0, 0.0, 0.0])
     obs = np.zeros(23)
     obs[10:14] = zrot(0.2 + 0.3)
-    eef = keypose.synthetic._quat_mul(zrot(0.2), down)
+    eef = keypose.sim.synthetic._quat_mul(zrot(0.2), down)
     obs[17:21] = eef
-    cands = np.stack([quat_to_matrix(keypose.synthetic._quat_mul(zrot(SQUARE_MODE_HEADINGS[m] - 0.3), down))
+    cands = np.stack([quat_to_matrix(keypose.sim.synthetic._quat_mul(zrot(SQUARE_MODE_HEADINGS[m] - 0.3), down))
                       for m in (0, 1, 2, 1)])
     assert classify_modes(cands[None], obs[None]).tolist() == [[0, 1, 2, 1]]
 

@@ -17,7 +17,7 @@ import pytest
 
 import keypose
 from keypose import cli
-from keypose.synthetic import write_synthetic_dataset
+from keypose.sim.synthetic import write_synthetic_dataset
 from keypose.vlm import (ChatClient, ResponseCache, SampledFrames, TaskContext, VLMError,
                          analyze_demo, extract_json, parse_answer, prompt_text,
                          sample_frame_indices, shipped_context)

@@ -60,7 +60,7 @@ def _scripted(out: Path, n: int, seed: int, retry_prob: float, workers: int) -> 
 
 
 def _synthetic(out: Path, n: int, seed: int) -> Path:
-    from ..synthetic import write_synthetic_dataset
+    from ..sim.synthetic import write_synthetic_dataset
 
     dataset = out / f"synthetic_{n}_seed{seed}.hdf5"
     if dataset.exists():

@@ -6,5 +6,6 @@ Modules (imported on demand; robosuite is imported only when an environment is m
 - ``expert``: the scripted Can and Square experts; ``modes``: Square's insertion modes;
 - ``scene``: poses and contacts; ``groundtruth``: event frames from contacts and commands;
 - ``episode``: recording one attempt; ``generate``: N demos in parallel; ``writer``: the HDF5 file;
-- ``render``: frames re-rendered from saved states; ``accuracy``: labeller against ground truth.
+- ``render``: frames re-rendered from saved states; ``accuracy``: labeller against ground truth;
+- ``synthetic``: synthetic demos with known events, made without a simulator (numpy only).
 """

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .outputs import atomic_output
+from ..outputs import atomic_output
 
 #: Recording interval (20 Hz), seconds.
 DT = 0.05
