@@ -243,8 +243,8 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
     reset (step 0) and after every control step (e.g. to render frames). With `home_env` (the
     Panda's environment of the task, for another arm) the objects are put where the Panda's
     reset puts them and the grip site is driven to the pose the Panda starts this episode in
-    (those steps are not counted in `max_steps`), so every arm starts from the Panda's state. Observations
-    reach the networks with the hand quaternion on the training data's side
+    (those steps are not counted in `max_steps`), so every arm starts from the Panda's state.
+    Observations reach the networks with the hand quaternion on the training data's side
     (:func:`canonical_quaternion`)."""
     from ..sim import env as simenv
 
