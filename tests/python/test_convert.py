@@ -118,3 +118,41 @@ def test_cli_convert_and_segment_syntax(tmp_path, capsys):
     for bad in ("5", "7:3", "a:b", "-1:4"):
         with pytest.raises(DatasetError, match="START:END"):
             parse_segment(bad)
+
+
+def test_a_recorded_model_with_another_joint_layout_is_refused(tmp_path):
+    """A recording that carries its model_file: replayed when its joint types come in the
+    replay model's order (renamed joints are listed), refused naming the joint when not."""
+    import re
+
+    from keypose.sim import env as simenv
+    from keypose.sim.convert import recorded_joints
+
+    env = simenv._make("PickPlaceCan", {"robots": ["Panda"], "has_renderer": False,
+                                        "has_offscreen_renderer": False, "use_camera_obs": False,
+                                        "ignore_done": True, "hard_reset": False}, seed=0)
+    xml = env.sim.model.get_xml()
+    assert len(recorded_joints(xml, "x")) == env.sim.model.njnt
+
+    def with_model(model_xml: str, name: str) -> Path:
+        raw = tmp_path / name
+        raw.write_bytes(recording("can").read_bytes())
+        with h5py.File(raw, "r+") as f:
+            for demo in f["data"]:
+                f["data"][demo].attrs["model_file"] = model_xml
+        return raw
+
+    first_joint = re.search(r'<joint name="([^"]+)"', xml).group(1)
+    renamed = xml.replace(f'name="{first_joint}"', 'name="an_old_name"', 1)
+    out = convert_robosuite(with_model(renamed, "renamed.hdf5"), tmp_path / "ok.hdf5", env_name="PickPlaceCan",
+                            segment=(1100, 1110), progress=False)
+    with h5py.File(out, "r") as f:
+        notes = json.loads(f["data/demo_0"].attrs["renamed_joints"])
+    assert notes == [f"joint 0: recorded 'an_old_name', replayed '{first_joint}'"]
+
+    slid = xml.replace(f'name="{first_joint}"', f'name="{first_joint}" type="slide"', 1)
+    with pytest.raises(DatasetError, match=f"joint 0 is '{first_joint}' \\(slide\\) there and '{first_joint}' "
+                                           f"\\(hinge\\) here"):
+        convert_robosuite(with_model(slid, "slid.hdf5"), tmp_path / "bad.hdf5", env_name="PickPlaceCan",
+                          segment=(1100, 1110), progress=False)
+    assert not (tmp_path / "bad.hdf5").exists()

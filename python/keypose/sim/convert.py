@@ -56,6 +56,52 @@ def recording_info(path: Path) -> dict:
                                 else -1)}
 
 
+#: MuJoCo's joint types (mjtJoint) by their MJCF names; a joint without a type is a hinge.
+JOINT_TYPES = {"free": 0, "ball": 1, "slide": 2, "hinge": 3}
+
+
+def recorded_joints(model_xml: str, where: str) -> list[tuple[str, int]]:
+    """(name, MuJoCo joint type) of every joint of a recorded MJCF model, in file order (the
+    order of the state's qpos)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(model_xml)
+    except ET.ParseError as error:
+        raise DatasetError(f"{where}: model_file is not readable MJCF ({error})") from None
+    worldbody = root.find("worldbody")
+    joints = []
+    for element in (worldbody.iter() if worldbody is not None else ()):
+        if element.tag == "freejoint":
+            joints.append((element.get("name", ""), JOINT_TYPES["free"]))
+        elif element.tag == "joint":
+            kind = element.get("type", "hinge")
+            if kind not in JOINT_TYPES:
+                raise DatasetError(f"{where}: model_file joint {element.get('name')!r} has type {kind!r}")
+            joints.append((element.get("name", ""), JOINT_TYPES[kind]))
+    return joints
+
+
+def check_model_layout(model_xml: str, env, env_name: str, where: str) -> list[str]:
+    """Refuses a recording whose model orders its joints' types differently from the replay
+    model's (the state would be read into the wrong joints even when its size fits); returns
+    notes on joints whose names alone differ (robosuite renamed some between versions)."""
+    recorded = recorded_joints(model_xml, where)
+    model = env.sim.model
+    replay = [(model.joint_id2name(j) or "", int(model.jnt_type[j])) for j in range(model.njnt)]
+    names = {v: k for k, v in JOINT_TYPES.items()}
+    if [t for _, t in recorded] != [t for _, t in replay]:
+        k = next((i for i, (a, b) in enumerate(zip(recorded, replay)) if a[1] != b[1]),
+                 min(len(recorded), len(replay)))
+        got = f"{recorded[k][0]!r} ({names[recorded[k][1]]})" if k < len(recorded) else "nothing"
+        want = f"{replay[k][0]!r} ({names[replay[k][1]]})" if k < len(replay) else "nothing"
+        raise DatasetError(f"{where}: the recording's model has {len(recorded)} joints and {env_name}'s "
+                           f"{len(replay)}; joint {k} is {got} there and {want} here: pick an "
+                           f"environment with the recording's layout (--env)")
+    return [f"joint {k}: recorded {a!r}, replayed {b!r}" for k, ((a, _), (b, _)) in enumerate(zip(recorded, replay))
+            if a != b]
+
+
 def _replay_env(env_name: str, robots: list[str]):
     # Observations only: the controller is never stepped, so robosuite's default is fine.
     kwargs = {"robots": robots, "control_freq": simenv.CONTROL_FREQ, "has_renderer": False,
@@ -84,7 +130,10 @@ def convert_robosuite(raw: str | Path, output: str | Path, *, env_name: str | No
     ``env_name`` replays in another environment whose model has the recording's layout (e.g.
     ``PickPlaceCan`` for a four-object ``PickPlace`` recording); ``segment`` keeps frames
     ``[start, end)`` of each demo. The recorded model is used only for its layout: a state whose
-    size differs from the replay model's is an error naming both.
+    size differs from the replay model's is an error naming both, and so is a recorded
+    ``model_file`` (MJCF text; robosuite 1.0's file names are not read) whose joint types come
+    in another order (joints that were only renamed are listed in the demo's ``renamed_joints``
+    attribute).
     """
     from tqdm.auto import tqdm
 
@@ -125,6 +174,11 @@ def convert_robosuite(raw: str | Path, output: str | Path, *, env_name: str | No
                 raise DatasetError(f"{raw}: {demo}: segment [{first}, {last}) is empty "
                                    f"({len(states)} frames)")
             states, actions = states[first:last], actions[first:last]
+            renamed = []
+            model_file = str(group.attrs.get("model_file", ""))
+            # robosuite 1.0 stored the name of a model_N.xml file beside the recording, not the XML.
+            if model_file.lstrip().startswith("<"):
+                renamed = check_model_layout(model_file, env, name, f"{raw}: {demo}")
             rows = []
             for state in tqdm(states, desc=f"replaying {demo}", unit="frame", disable=not progress,
                               leave=False):
@@ -138,5 +192,6 @@ def convert_robosuite(raw: str | Path, output: str | Path, *, env_name: str | No
             out.add_demo(obs=obs, actions=actions, states=states,
                          actions_abs10=absolute_actions(obs, actions[:, -1]),
                          model_file=env.sim.model.get_xml(),
-                         attrs={"source_demo": demo, "source_start": first})
+                         attrs={"source_demo": demo, "source_start": first,
+                                "renamed_joints": json.dumps(renamed)})
         return out.close(valid_fraction=0.0)
