@@ -170,6 +170,21 @@ class RobomimicDataset:
         return {name: self._array(demo, key, columns) if required or key in group else None
                 for name, (key, columns, required) in DEMO_ARRAYS.items()}
 
+    def resolve(self, demo: str | int) -> str:
+        """``3``, ``"3"`` or ``"demo_3"`` to the name of one of the demos; an error names the
+        file and lists what it has."""
+        text = str(demo)
+        name = text if text.startswith("demo_") else f"demo_{text}"
+        if name not in self.demo_names:
+            names = self.demo_names
+            shown = ", ".join(names[:5]) + (", ..." if len(names) > 5 else "")
+            raise DatasetError(f"{self.path}: no demo {name!r} (it has {len(names)}: {shown or 'none'})")
+        return name
+
+    def group(self, demo: str):
+        """The h5py group of a demo (read-only; valid while the dataset is open)."""
+        return self._data[self.resolve(demo)]
+
     def attrs(self, demo: str) -> dict:
         """The attributes of a demo group (ground truth of scripted demos among them)."""
         return dict(self._data[demo].attrs)

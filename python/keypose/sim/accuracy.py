@@ -15,10 +15,10 @@ from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from ..errors import DatasetError, KeyposeError
+from ..robomimic import RobomimicDataset
 from .groundtruth import EVENT_TYPES
 
 
@@ -93,12 +93,11 @@ def compare(result, dataset: str | Path) -> AccuracyReport:
     events: dict[str, EventStats] = defaultdict(EventStats)
     reasons: Counter = Counter()
     flagged = 0
-    with h5py.File(path, "r") as handle:
-        data = handle["data"]
+    with RobomimicDataset(path) as ds:
         for demo in result.demos:
-            if demo.name not in data:
+            if demo.name not in ds.demo_names:
                 raise DatasetError(f"{path}: labels name {demo.name}, which the dataset lacks")
-            attrs = data[demo.name].attrs
+            attrs = ds.attrs(demo.name)
             if not any(f"gt_{e}" in attrs for e in EVENT_TYPES):
                 raise DatasetError(f"{path}: {demo.name}: no gt_* attributes; "
                                    "not a scripted dataset with ground truth")

@@ -12,10 +12,10 @@ import os
 import warnings
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from ..errors import DatasetError, KeyposeError
+from ..robomimic import RobomimicDataset
 from .env import CONTROL_FREQ, SimError
 
 FRAME_PATTERN = "frame_{:05d}.png"
@@ -76,17 +76,6 @@ def stamp(image: np.ndarray, text: str) -> "Image":
     return picture
 
 
-def resolve_demo(names: list[str], demo: str | int, where: str = "the dataset") -> str:
-    """``3``, ``"3"`` or ``"demo_3"`` to the demo name; an error names ``where`` and lists what
-    exists."""
-    text = str(demo)
-    name = text if text.startswith("demo_") else f"demo_{text}"
-    if name not in names:
-        shown = ", ".join(names[:5]) + (", ..." if len(names) > 5 else "")
-        raise DatasetError(f"{where}: no demo {name!r} (it has {len(names)}: {shown or 'none'})")
-    return name
-
-
 def render_demo(dataset: str | Path, demo: str | int, out_dir: str | Path, fps: float = 10.0,
                 camera: str = "agentview", size: int = 512, force: bool = False,
                 progress: bool = True) -> list[Path]:
@@ -99,29 +88,18 @@ def render_demo(dataset: str | Path, demo: str | int, out_dir: str | Path, fps: 
     configure_gl()
 
     dataset = Path(dataset)
-    if not dataset.exists():
-        raise DatasetError(f"{dataset}: no such file")
-    try:
-        handle = h5py.File(dataset, "r")
-    except OSError as error:
-        raise DatasetError(f"{dataset}: not a readable HDF5 file ({error})") from None
-    with handle:
-        if "data" not in handle:
-            raise DatasetError(f"{dataset}: no 'data' group; not a robomimic dataset")
-        data = handle["data"]
-        names = sorted((n for n in data if n.startswith("demo_")), key=_demo_number)
-        name = resolve_demo(names, demo, str(dataset))
-        group = data[name]
+    with RobomimicDataset(dataset) as ds:
+        name = ds.resolve(demo)
+        group = ds.group(name)
         if "states" not in group:
             raise DatasetError(f"{dataset}: {name}: missing 'states'; cannot re-render")
         states = np.asarray(group["states"][()], dtype=np.float64)
         if states.ndim != 2 or len(states) == 0:
             raise DatasetError(f"{dataset}: {name}: 'states' has shape {states.shape}")
         model_file = group.attrs.get("model_file")
-        try:
-            env_args = json.loads(data.attrs["env_args"])
-        except (KeyError, TypeError, json.JSONDecodeError):
-            raise DatasetError(f"{dataset}: data attribute 'env_args' is missing or not JSON") from None
+        env_args = ds.env_args
+    if not env_args:
+        raise DatasetError(f"{dataset}: data attribute 'env_args' is missing; cannot re-render")
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -179,13 +157,6 @@ def rendered_states(states: np.ndarray, frames: list[int], *, env_args: dict, mo
             yield t, env.sim.render(camera_name=camera, width=size, height=size)[::-1]
     finally:
         env.close()
-
-
-def _demo_number(name: str) -> int:
-    try:
-        return int(name.split("_", 1)[1])
-    except (IndexError, ValueError):
-        return -1
 
 
 def _bar(total: int, enabled: bool):

@@ -47,10 +47,9 @@ class Analysis:
 def resolve_demo_name(dataset: str | Path, demo: str | int) -> str:
     """``3``, ``"3"`` or ``"demo_3"`` to a demo name of the dataset (an error lists them)."""
     from ..robomimic import RobomimicDataset
-    from ..sim.render import resolve_demo
 
     with RobomimicDataset(dataset) as ds:
-        return resolve_demo(ds.demo_names, demo, str(dataset))
+        return ds.resolve(demo)
 
 
 def _context(task: str | None, context: TaskContext | str | Path | None) -> TaskContext:

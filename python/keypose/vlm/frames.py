@@ -190,22 +190,15 @@ def demo_images(dataset: str | Path, demo: str, *, fps: float | None = 5.0,
                 frames_dir: str | Path | None = None, camera: str = "agentview",
                 size: int = 384, progress: bool = True) -> DemoImages:
     """The sampled, numbered images of ``demo`` (a name such as ``demo_0``) of a robomimic file."""
-    import h5py
+    from ..robomimic import RobomimicDataset
 
     if source not in IMAGE_SOURCES:
         raise KeyposeError(f"unknown image source {source!r}; choose one of "
                            f"{', '.join(IMAGE_SOURCES)}")
     dataset = Path(dataset)
-    if not dataset.is_file():
-        raise DatasetError(f"{dataset}: no such file")
-    try:
-        handle = h5py.File(dataset, "r")
-    except (FileNotFoundError, OSError) as error:
-        raise DatasetError(f"{dataset}: not a readable HDF5 file ({error})") from None
-    with handle:
-        if "data" not in handle or demo not in handle["data"]:
-            raise DatasetError(f"{dataset}: no demo {demo!r}")
-        group = handle["data"][demo]
+    with RobomimicDataset(dataset) as ds:
+        demo = ds.resolve(demo)
+        group = ds.group(demo)
         if "obs/robot0_eef_pos" not in group:
             raise DatasetError(f"{dataset}: {demo}: missing 'obs/robot0_eef_pos'")
         eef_pos = np.asarray(group["obs/robot0_eef_pos"][()], dtype=float)
@@ -217,8 +210,8 @@ def demo_images(dataset: str | Path, demo: str, *, fps: float | None = 5.0,
             raise DatasetError(f"{dataset}: {demo}: no image key obs/{image_key} "
                                f"(image keys: {', '.join(keys) or 'none'})")
         try:
-            env_args = json.loads(handle["data"].attrs.get("env_args", "{}"))
-        except (TypeError, ValueError):
+            env_args = ds.env_args
+        except DatasetError:  # not JSON: no simulator to re-render with
             env_args = {}
         simulated = ("states" in group and isinstance(env_args, dict)
                      and env_args.get("env_name") not in (None, "Synthetic"))
