@@ -13,6 +13,28 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release)
 endif()
 
+# Wires a subsystem's library into the Python module, the doctest binary (one ctest entry per
+# suite) and the benchmarks, each when its option is on.
+function(keypose_attach library)
+  cmake_parse_arguments(ARG "" "BINDING;SUITE;TEST" "BENCHMARKS" ${ARGN})
+  if(KEYPOSE_BUILD_PYTHON AND ARG_BINDING)
+    target_sources(_core PRIVATE ${ARG_BINDING})
+    target_link_libraries(_core PRIVATE ${library})
+  endif()
+  if(KEYPOSE_BUILD_TESTS AND ARG_TEST)
+    target_sources(keypose_tests PRIVATE ${ARG_TEST})
+    target_link_libraries(keypose_tests PRIVATE ${library})
+    add_test(NAME ${ARG_SUITE} COMMAND keypose_tests --test-suite=${ARG_SUITE})
+  endif()
+  if(KEYPOSE_BUILD_BENCHMARKS)
+    foreach(bench ${ARG_BENCHMARKS})
+      get_filename_component(name ${bench} NAME_WE)
+      add_executable(${name} ${bench})
+      target_link_libraries(${name} PRIVATE ${library})
+    endforeach()
+  endif()
+endfunction()
+
 # A missing system library stops the build with the Debian package that provides it.
 find_package(Eigen3 3.4 QUIET NO_MODULE)
 if(NOT Eigen3_FOUND)
@@ -145,20 +167,11 @@ if(KEYPOSE_WITH_REACH)
                         PRIVATE keypose_mujoco fcl)
   target_compile_options(keypose_reach PRIVATE
     $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic>)
-  if(KEYPOSE_BUILD_PYTHON)
-    target_sources(_core PRIVATE bindings/reach.cpp)
-    target_link_libraries(_core PRIVATE keypose_reach)
-  endif()
+  keypose_attach(keypose_reach BINDING bindings/reach.cpp SUITE reach TEST tests/cpp/test_reach.cpp
+                 BENCHMARKS benchmarks/bench_reach.cpp)
   if(KEYPOSE_BUILD_TESTS)
-    target_sources(keypose_tests PRIVATE tests/cpp/test_reach.cpp)
-    target_link_libraries(keypose_tests PRIVATE keypose_reach)
     target_compile_definitions(keypose_tests PRIVATE
       KEYPOSE_REACH_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/tests/cpp/data")
-    add_test(NAME reach COMMAND keypose_tests --test-suite=reach)
-  endif()
-  if(KEYPOSE_BUILD_BENCHMARKS)
-    add_executable(bench_reach benchmarks/bench_reach.cpp)
-    target_link_libraries(bench_reach PRIVATE keypose_reach)
   endif()
   if(KEYPOSE_BUILD_PYTHON)
     target_compile_definitions(_core PRIVATE KEYPOSE_WITH_REACH)
@@ -192,21 +205,8 @@ target_link_libraries(keypose_nn PUBLIC OpenMP::OpenMP_CXX ZLIB::ZLIB PRIVATE nl
 target_compile_options(keypose_nn PRIVATE
   $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic -ffp-contract=fast>
   $<$<CXX_COMPILER_ID:GNU>:-Wno-psabi>)
-if(KEYPOSE_BUILD_PYTHON)
-  target_sources(_core PRIVATE bindings/nn.cpp)
-  target_link_libraries(_core PRIVATE keypose_nn)
-endif()
-if(KEYPOSE_BUILD_TESTS)
-  target_sources(keypose_tests PRIVATE tests/cpp/test_nn.cpp)
-  target_link_libraries(keypose_tests PRIVATE keypose_nn)
-  add_test(NAME nn COMMAND keypose_tests --test-suite=nn)
-endif()
-if(KEYPOSE_BUILD_BENCHMARKS)
-  add_executable(bench_predictor benchmarks/bench_predictor.cpp)
-  target_link_libraries(bench_predictor PRIVATE keypose_nn)
-  add_executable(bench_policy benchmarks/bench_policy.cpp)
-  target_link_libraries(bench_policy PRIVATE keypose_nn)
-endif()
+keypose_attach(keypose_nn BINDING bindings/nn.cpp SUITE nn TEST tests/cpp/test_nn.cpp
+               BENCHMARKS benchmarks/bench_predictor.cpp benchmarks/bench_policy.cpp)
 
 # --- fuzzing ---
 # libFuzzer harnesses of the C++ entry points that read untrusted bytes (tests/fuzz). With
