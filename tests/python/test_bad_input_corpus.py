@@ -40,15 +40,15 @@ ARM = ROOT / "tests" / "cpp" / "data" / "reach_arm.xml"
 @dataclass(frozen=True)
 class Damage:
     name: str
-    kind: str      # "truncate", "flip", "flip_at" or "zero"
-    where: float   # fraction of the file (a byte offset for "flip_at")
+    kind: str      # "truncate", "truncate_at", "flip", "flip_at" or "zero"
+    where: float   # fraction of the file (a byte offset for the "_at" kinds)
     seed: int = 0
 
 
 def damages(flips: int = 12) -> list[Damage]:
     """Truncations at 0, a few bytes, and fractions of the file; seeded byte flips spread over
     the whole file; a zeroed block in the middle."""
-    out = [Damage("empty", "truncate", 0.0), Damage("first 7 bytes", "truncate", 7e-9)]
+    out = [Damage("empty", "truncate_at", 0), Damage("first 7 bytes", "truncate_at", 7)]
     out += [Damage(f"truncated at {f:.0%}", "truncate", f) for f in (0.1, 0.5, 0.9, 0.999)]
     out += [Damage(f"flip {i}", "flip", (i + 0.5) / flips, seed=i) for i in range(flips)]
     # The first 2 KiB hold the formats' own bookkeeping (HDF5's superblock and root object
@@ -61,10 +61,10 @@ def damages(flips: int = 12) -> list[Damage]:
 def damaged_copy(good: Path, damage: Damage, folder: Path) -> Path:
     data = bytearray(good.read_bytes())
     n = len(data)
-    if damage.kind == "truncate":
-        data = data[:max(0, min(n - 1, int(round(damage.where * n)) if damage.where >= 1e-6 else 7))]
-        if damage.where == 0.0:
-            data = bytearray()
+    if damage.kind == "truncate_at":
+        data = data[:int(damage.where)]
+    elif damage.kind == "truncate":
+        data = data[:min(n - 1, int(round(damage.where * n)))]
     elif damage.kind in ("flip", "flip_at"):
         rng = np.random.default_rng(damage.seed)
         at = min(n - 1, int(damage.where if damage.kind == "flip_at" else damage.where * n))
@@ -179,26 +179,18 @@ def test_the_corpus_damages_every_region_of_each_file(good, tmp_path):
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
+@pytest.mark.parametrize("kind, read, error", [("map", reach.load, reach.ReachMapError),
+                                               ("weights", read_weight_file, WeightFileError)])
 @SETTINGS
 @given(at=st.integers(min_value=0), xor=st.integers(min_value=1, max_value=255))
-def test_any_single_byte_change_of_a_map_is_refused(good, tmp_path_factory, at, xor):
-    data = bytearray(good["map"].read_bytes())
+def test_any_single_byte_change_is_refused(good, tmp_path_factory, kind, read, error, at, xor):
+    """Maps and weight files carry checksums (and checked padding): no changed byte passes."""
+    data = bytearray(good[kind].read_bytes())
     data[at % len(data)] ^= xor
-    bad = tmp_path_factory.mktemp("map") / "bad.kpreach"
+    bad = tmp_path_factory.mktemp(kind) / f"bad{good[kind].suffix}"
     bad.write_bytes(bytes(data))
-    with pytest.raises(reach.ReachMapError):
-        reach.load(bad)
-
-
-@SETTINGS
-@given(at=st.integers(min_value=0), xor=st.integers(min_value=1, max_value=255))
-def test_any_single_byte_change_of_a_weight_file_is_refused(good, tmp_path_factory, at, xor):
-    data = bytearray(good["weights"].read_bytes())
-    data[at % len(data)] ^= xor
-    bad = tmp_path_factory.mktemp("kpw") / "bad.kpw"
-    bad.write_bytes(bytes(data))
-    with pytest.raises(WeightFileError):
-        read_weight_file(bad)
+    with pytest.raises(error):
+        read(bad)
 
 
 @SETTINGS

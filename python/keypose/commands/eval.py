@@ -9,6 +9,7 @@ from ..outputs import write_text
 
 
 def register(subparsers) -> None:
+    from ..policy.engine import SAMPLERS
     from ..transfer.evaluate import BACKENDS, MAX_STEPS
     from ..transfer.rollout import METHODS
 
@@ -27,7 +28,7 @@ def register(subparsers) -> None:
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (initial states)")
     p.add_argument("--max-steps", type=int, default=MAX_STEPS, help=f"step limit per episode (default {MAX_STEPS})")
-    p.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim",
+    p.add_argument("--sampler", choices=SAMPLERS, default="ddim",
                    help="the policy's sampler (default ddim; diffusion_policy evaluates with ddpm)")
     p.add_argument("--denoise-steps", type=int, default=10,
                    help="denoising steps per chunk (default 10; ddpm: use 100, the training schedule)")

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import KeyposeError
-from .rollout import METHODS
+from .rollout import METHODS, demo_robot_env
 
 BACKENDS = ("local", "ray")
 MAX_STEPS = 400
@@ -38,8 +38,10 @@ class EvalSpec:
     gripper: str = "PandaGripper"
 
     def check(self) -> None:
-        if self.sampler not in ("ddim", "ddpm"):
-            raise KeyposeError(f"--sampler must be ddim or ddpm, got {self.sampler!r}")
+        from ..policy.engine import SAMPLERS
+
+        if self.sampler not in SAMPLERS:
+            raise KeyposeError(f"--sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
         if self.steps < 1:
             raise KeyposeError(f"--denoise-steps must be positive, got {self.steps}")
         if self.method not in METHODS:
@@ -79,10 +81,8 @@ def _worker_state(spec: EvalSpec):
 
         planner = make_planner(spec)
         _WORKER.clear()
-        # Another arm starts each episode where the Panda would (rollout.run_episode, homing).
-        home = None if spec.robot == "Panda" else simenv.make_env(spec.task, "Panda", spec.gripper)
         _WORKER.update(spec=spec, env=simenv.make_env(spec.task, spec.robot, spec.gripper), planner=planner,
-                       home_env=home)
+                       home_env=demo_robot_env(spec.task, spec.robot, spec.gripper))
     return _WORKER["env"], _WORKER["planner"], _WORKER["home_env"]
 
 

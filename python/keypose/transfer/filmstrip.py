@@ -18,7 +18,7 @@ def filmstrip(spec: EvalSpec, output, *, episode: int = 0, frames: int = 6, came
     from ..plotting import _pyplot, save_figure
     from ..sim import env as simenv
     from ..sim.render import configure_gl
-    from .rollout import run_episode
+    from .rollout import demo_robot_env, run_episode
 
     if frames < 2:
         raise ValueError(f"frames must be at least 2, got {frames}")
@@ -34,10 +34,10 @@ def filmstrip(spec: EvalSpec, output, *, episode: int = 0, frames: int = 6, came
         if step % every == 0:
             shots[step] = render()
 
-    home_env = None if spec.robot == "Panda" else simenv.make_env(spec.task, "Panda", spec.gripper)
     try:
         result = run_episode(env, make_planner(spec), task=spec.task, robot=spec.robot, seed=spec.seed,
-                             episode=episode, max_steps=spec.max_steps, on_step=grab, home_env=home_env).to_dict()
+                             episode=episode, max_steps=spec.max_steps, on_step=grab,
+                             home_env=demo_robot_env(spec.task, spec.robot, spec.gripper)).to_dict()
         last = result["steps"]
         last_image = shots[last] if last in shots else render()  # the scene as the episode ended
     finally:

@@ -80,6 +80,18 @@ HOME_ANGLE_TOLERANCE = np.radians(3.0)
 HOME_MAX_STEPS = 60
 
 
+#: The arm the demonstrations were recorded with: every other arm starts from its state.
+DEMO_ROBOT = "Panda"
+
+
+def demo_robot_env(task: str, robot: str, gripper: str):
+    """The demonstration arm's environment that `robot`'s episodes start from
+    (:func:`run_episode`), or None for the demonstration arm itself."""
+    from ..sim import env as simenv
+
+    return None if robot == DEMO_ROBOT else simenv.make_env(task, DEMO_ROBOT, gripper)
+
+
 def home_pose(home_env, env_seed: int) -> tuple[np.ndarray, np.ndarray]:
     """The grip site's pose (position, xyzw quaternion) after the reset of episode `env_seed`
     in `home_env` (the Panda's environment of the task)."""
@@ -202,6 +214,7 @@ class Planner:
         self.method, self.policy, self.predictor, self.reach_map = method, policy, predictor, reach_map
         self.candidates, self.sampler, self.steps = candidates, sampler, steps
         self.gripper, self.filter_rule = gripper, filter_rule
+        self.quat_reference = quaternion_reference(policy)
         self.times = StageTimes()
         self.accepted, self.proposed, self.fallbacks, self.plans, self.projected = 0, 0, 0, 0, 0
 
@@ -252,7 +265,7 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
     planner.times = StageTimes()
     planner.accepted = planner.proposed = planner.fallbacks = planner.plans = planner.projected = 0
     t0 = time.perf_counter()
-    reference = quaternion_reference(planner.policy)
+    reference = planner.quat_reference
     simenv.reset(env, env_seed)
     homing = 0
     if home_env is not None:  # the Panda's initial state of this episode: its objects and grip pose
