@@ -187,6 +187,16 @@ class LabelConfig:
                               f"known: {', '.join(sorted(known))}")
         return dataclasses.replace(self, **overrides)
 
+    def at_frame_rate(self, fps: float) -> "LabelConfig":
+        """The configuration for data recorded at ``fps`` frames per second: the frame
+        interval becomes 1/fps and the velocity interval keeps its ratio to it (the presets'
+        0.04 s at 20 Hz becomes 0.8/fps s). Parameters counted in frames stay as they are."""
+        if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+            raise ConfigError(f"label config: the frame rate must be a positive number, got {fps!r}")
+        interval = 1.0 / fps
+        return self.replace(frame_interval=interval,
+                            velocity_interval=self.velocity_interval * interval / self.frame_interval)
+
     def to_dict(self) -> dict:
         # Every field is a number, a string or the theta tuple: no deep copy needed.
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}

@@ -55,6 +55,7 @@ def _write(f: h5py.File, result: LabelResult) -> None:
     f.attrs["created"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
     f.attrs["source_file"] = Path(result.source).name if result.source else ""
     f.attrs["source_sha256"] = result.source_sha256 or ""
+    f.attrs["column_map"] = json.dumps(result.column_map, sort_keys=True) if result.column_map else ""
     f.attrs["config"] = result.config.to_json()
     f.attrs["workflow"] = result.workflow.to_json() if result.workflow else "auto"
     ok = [d for d in result.demos if d.ok and len(d.arrays.get("keyposes", []))]

@@ -13,7 +13,7 @@ import numpy as np
 from . import _core
 from .config import LabelConfig, preset
 from .errors import DatasetError, KeyposeError
-from .robomimic import RobomimicDataset, file_sha256
+from .datasets import dataset_sha256, open_dataset
 from .workflow import PRIMITIVES, Workflow, shipped_workflow
 
 #: Demos handed to the C++ core per call; progress is reported between chunks.
@@ -70,6 +70,8 @@ class LabelResult:
     workflow: Workflow | None  # None: auto mode
     source: str | None = None
     source_sha256: str | None = None
+    #: The column map of a LeRobot source (None: robomimic), as a dict.
+    column_map: dict | None = None
 
     def __len__(self) -> int:
         return len(self.demos)
@@ -239,18 +241,26 @@ def _unreadable(name: str, num_frames: int, problem: str) -> DemoLabels:
 
 def label(dataset: str | Path, *, task: str = "square",
           workflow: Workflow | str | Path | None = None, config: LabelConfig | None = None,
-          demos: Iterable[str] | None = None, threads: int = 0,
-          progress: bool = True) -> LabelResult:
-    """Labels the demos of a robomimic HDF5 file; returns per-demo results as numpy arrays.
+          demos: Iterable[str] | None = None, threads: int = 0, progress: bool = True,
+          column_map=None) -> LabelResult:
+    """Labels the demos of a robomimic HDF5 file or the episodes of a LeRobot folder; returns
+    per-demo results as numpy arrays.
 
     A demo that cannot be read (a missing key, a wrong shape) is flagged with the reason and
-    the others are labelled. ``demos`` selects demos by name (default: all).
+    the others are labelled. ``demos`` selects demos by name (default: all). For a LeRobot
+    folder, ``column_map`` (a :class:`keypose.lerobot.ColumnMap`, a preset name, a dict or a
+    JSON file) says which columns hold the pose and the gripper, and the configuration follows
+    the dataset's frame rate (:meth:`LabelConfig.at_frame_rate`).
     """
     path = Path(dataset)
+    config = config or preset(task)
     with ThreadPoolExecutor(max_workers=1) as pool:
         # The source hash (recorded in the label file) reads the file beside h5py.
-        digest = pool.submit(file_sha256, path)
-        with RobomimicDataset(path) as ds:
+        digest = pool.submit(dataset_sha256, path)
+        with open_dataset(path, column_map) as ds:
+            fps = getattr(ds, "fps", None)
+            if fps is not None:
+                config = config.at_frame_rate(fps)
             names = list(demos) if demos is not None else ds.demo_names
             others = [] if demos is not None else ds.other_names
             if not names:
@@ -264,6 +274,7 @@ def label(dataset: str | Path, *, task: str = "square",
                     except DatasetError as error:
                         unreadable[name] = str(error).removeprefix(f"{path}: ")
                     bar.update(1)
+            used_map = ds.column_map.to_dict() if fps is not None else None
         result = label_arrays(arrays, names=readable, task=task, workflow=workflow,
                               config=config, threads=threads, progress=progress)
         result.source_sha256 = digest.result()
@@ -275,4 +286,5 @@ def label(dataset: str | Path, *, task: str = "square",
     result.demos += [_unreadable(n, 0, f"data/{n} is not named demo_N, so it is not read as a "
                                        "demo (rename it to label it)") for n in others]
     result.source = str(path)
+    result.column_map = used_map
     return result

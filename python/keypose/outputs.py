@@ -128,3 +128,38 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
 def write_text(path: str | Path, text: str) -> Path:
     """Writes UTF-8 ``text`` to ``path`` atomically."""
     return write_bytes(path, text.encode("utf-8"))
+
+
+@contextmanager
+def atomic_directory(path: str | Path, replaceable) -> Iterator[Path]:
+    """Yields an empty temporary directory beside ``path`` to fill; when the block ends normally
+    it takes the place of ``path`` (whose old content, if any, is removed afterwards). An
+    existing ``path`` is replaced only when ``replaceable(path)`` is true (a folder this tool
+    wrote before); an exception or interrupt removes the temporary directory."""
+    import shutil
+
+    path = Path(path)
+    if path.exists() and not (path.is_dir() and not path.is_symlink() and replaceable(path)):
+        raise KeyposeError(f"{path}: exists and is not a folder keypose wrote; refusing to replace it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent))
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(temporary, 0o777 & ~mask)
+    old = None
+    try:
+        with _Interrupts() as interrupts:
+            yield temporary
+            if interrupts.caught is not None:
+                raise KeyboardInterrupt(f"signal {interrupts.caught}")
+            if path.exists():
+                old = path.with_name(f".{path.name}.{os.getpid()}.old.tmp")
+                os.replace(path, old)
+            os.replace(temporary, path)
+    except BaseException:
+        shutil.rmtree(temporary, ignore_errors=True)
+        if old is not None and not path.exists():
+            os.replace(old, path)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)

@@ -703,8 +703,8 @@ def event_poses(demos) -> tuple[np.ndarray, np.ndarray]:
     pos, quat = [], []
     with RobomimicDataset(demos) as ds:
         for name in ds.demo_names:
-            p = ds._array(name, "obs/robot0_eef_pos", 3)
-            q = ds._array(name, "obs/robot0_eef_quat_site", 4)
+            p = ds.read_key(name, "obs/robot0_eef_pos", 3)
+            q = ds.read_key(name, "obs/robot0_eef_quat_site", 4)
             frames = sorted({int(t) for k, v in ds.attrs(name).items() if k.startswith("gt_")
                              for t in np.atleast_1d(v) if 0 <= int(t) < len(p)})
             pos.append(p[frames])

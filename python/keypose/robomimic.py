@@ -102,7 +102,13 @@ class RobomimicDataset:
             return []
         return [n.decode() if isinstance(n, bytes) else str(n) for n in self._file["mask"][name][()]]
 
-    def _array(self, demo: str, key: str, columns: int | None) -> np.ndarray:
+    def has_key(self, demo: str, key: str) -> bool:
+        """Whether a demo holds ``key`` (e.g. ``obs/object``, ``actions_abs10``)."""
+        return key in self._data[self.resolve(demo)]
+
+    def read_key(self, demo: str, key: str, columns: int | None) -> np.ndarray:
+        """(T, columns) float64 values of ``key`` of a demo (a 1-D array becomes one column when
+        ``columns`` is None); an error names the file, the demo and the key."""
         group = self._data[demo]
         try:
             dataset = group[key]
@@ -140,7 +146,7 @@ class RobomimicDataset:
             except Exception as error:  # a corrupt file: h5py's own errors, named for the demo
                 raise DatasetError(f"{self.path}: {demo}: unreadable ({type(error).__name__}: "
                                    f"{error})") from None
-        return _labeller_arrays(arrays, f"{self.path}: {demo}")
+        return labeller_arrays(arrays, f"{self.path}: {demo}")
 
     def _read_unchecked(self, demo: str) -> dict:
         """The fast path: h5py's low-level calls (a third of the high-level ones' cost), for
@@ -167,7 +173,7 @@ class RobomimicDataset:
         if not isinstance(group, h5py.Group):
             raise DatasetError(f"{self.path}: {demo} is a {type(group).__name__.lower()}, "
                                "not a group of arrays")
-        return {name: self._array(demo, key, columns) if required or key in group else None
+        return {name: self.read_key(demo, key, columns) if required or key in group else None
                 for name, (key, columns, required) in DEMO_ARRAYS.items()}
 
     def resolve(self, demo: str | int) -> str:
@@ -208,7 +214,7 @@ def object_pose(state: np.ndarray | None, eef_pos: np.ndarray) -> np.ndarray | N
     return state[:, fits[0]] if len(fits) == 1 else None
 
 
-def _labeller_arrays(arrays: dict, where: str) -> dict:
+def labeller_arrays(arrays: dict, where: str) -> dict:
     """The read arrays as the labeller takes them, after the check that their lengths agree."""
     actions = arrays.pop("actions")
     if actions is not None and actions.shape[1] == 0:

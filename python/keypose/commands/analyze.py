@@ -20,8 +20,8 @@ def register(subparsers) -> None:
                     "frames). Apply it to every demo with `keypose label --workflow FILE`. "
                     "Answers are cached on disk. See docs/vlm.md.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("dataset", help="robomimic HDF5 file")
-    p.add_argument("--demo", default="0", help="demo number or name to analyse")
+    p.add_argument("dataset", help="robomimic HDF5 file or LeRobot dataset folder")
+    p.add_argument("--demo", default="0", help="demo (or episode) number or name to analyse")
     p.add_argument("--task", default=None,
                    help="task whose shipped context to use (can, square); or give --context")
     p.add_argument("--context", default=None, metavar="FILE",
@@ -50,7 +50,7 @@ def register(subparsers) -> None:
     frames = p.add_argument_group("frames")
     rate = frames.add_mutually_exclusive_group()
     rate.add_argument("--fps", type=float, default=5.0,
-                      help="sampling rate in frames per second of the 20 Hz demo")
+                      help="sampling rate in frames per second (of a 20 Hz robomimic demo, or of the LeRobot dataset's rate)")
     rate.add_argument("--num-frames", type=int, default=None, help="sample this many frames instead")
     frames.add_argument("--images", default="auto", choices=IMAGE_SOURCES,
                         help="where the images come from (docs/vlm.md)")
@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
                             frames_dir=args.frames_dir, camera=args.camera, size=args.size,
                             progress=not args.quiet)
         _save(shown, args.save_frames)
-        print(prompt_text(context, shown.sampled))
+        print(prompt_text(context, shown.sampled, shown.source_fps))
         print(f"\n[{len(shown.sampled.frames)} images of {name} from {shown.source}, trajectory "
               f"frames {list(shown.sampled.frames)}]")
         return 0

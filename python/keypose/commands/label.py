@@ -5,22 +5,35 @@ import argparse
 import json
 import time
 
+from pathlib import Path
+
 from ..config import AUTHORS_REFERENCE, PRESETS, preset
 from ..errors import ConfigError
+from ..lerobot import COLUMN_MAP_PRESETS, ColumnMap, is_lerobot_dataset
+
+#: Output names that mean a label file; any other name for a LeRobot dataset is a labelled copy.
+LABEL_FILE_SUFFIXES = (".hdf5", ".h5")
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "label", help="label every demo of a robomimic dataset with keyposes",
-        description="Label every demo of a robomimic HDF5 dataset and write a label file. "
-                    "The input is never modified.")
-    p.add_argument("dataset", help="robomimic HDF5 file")
+        "label", help="label every demo of a robomimic or LeRobot dataset with keyposes",
+        description="Label every demo of a robomimic HDF5 file or every episode of a LeRobot "
+                    "dataset folder, and write a label file (OUT.hdf5) or, for a LeRobot "
+                    "dataset, a labelled copy of it (OUT a folder). The input is never modified.")
+    p.add_argument("dataset", help="robomimic HDF5 file or LeRobot dataset folder")
     p.add_argument("--task", default="square", choices=PRESETS,
                    help="parameter preset (and shipped workflow) of the task (default: square)")
     p.add_argument("--workflow", default=None,
                    help="workflow JSON file, or 'auto' for gripper events only "
                         "(default: the task's shipped workflow)")
-    p.add_argument("-o", "--output", required=True, help="label file to write (HDF5)")
+    p.add_argument("-o", "--output", required=True,
+                   help="label file to write (.hdf5 or .h5); for a LeRobot dataset, a folder "
+                        "name writes a copy of the dataset with per-frame label features")
+    p.add_argument("--map", dest="column_map", action="append", default=[], metavar="SPEC",
+                   help="LeRobot only: which columns hold what, as a preset "
+                        f"({', '.join(COLUMN_MAP_PRESETS)}), a JSON file, or NAME=COLUMN entries "
+                        "such as eef_pos=observation.state[0:3] (repeatable; docs/formats.md)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                    help="override a labelling parameter, e.g. --set window=51 "
                         "--set theta=[0.03,0.02,0.03] (repeatable)")
@@ -46,6 +59,25 @@ def parse_overrides(pairs: list[str]) -> dict:
     return overrides
 
 
+def parse_column_map(specs: list[str]) -> ColumnMap | None:
+    """``--map`` values to a column map: a preset or JSON file first (optional), then
+    NAME=VALUE entries that change it (numbers are read as JSON)."""
+    if not specs:
+        return None
+    base, entries = (specs[0], specs[1:]) if "=" not in specs[0] else (None, specs)
+    values = ColumnMap.load(base).to_dict() if base is not None else {}
+    for entry in entries:
+        name, sep, value = entry.partition("=")
+        if not sep or not name.strip():
+            raise ConfigError(f"--map expects a preset, a JSON file or NAME=COLUMN, got {entry!r}")
+        try:
+            parsed = json.loads(value)  # numbers and null; a column name is not JSON
+        except json.JSONDecodeError:
+            parsed = value.strip()
+        values[name.strip()] = parsed if parsed is None or isinstance(parsed, (int, float, str)) else value.strip()
+    return ColumnMap.from_dict(values, "--map")
+
+
 def run(args: argparse.Namespace) -> int:
     from ..labelfile import write_labels
     from ..labelling import label
@@ -54,10 +86,19 @@ def run(args: argparse.Namespace) -> int:
     if args.reference:
         overrides = {**AUTHORS_REFERENCE, **overrides}
     config = preset(args.task, **overrides)
+    lerobot = is_lerobot_dataset(args.dataset)
+    if args.column_map and not lerobot:
+        raise ConfigError(f"--map applies to LeRobot datasets; {args.dataset} is not one")
     start = time.perf_counter()
     result = label(args.dataset, task=args.task, workflow=args.workflow, config=config,
-                   threads=args.threads, progress=not args.quiet)
-    write_labels(result, args.output)
+                   threads=args.threads, progress=not args.quiet,
+                   column_map=parse_column_map(args.column_map))
+    if lerobot and Path(args.output).suffix.lower() not in LABEL_FILE_SUFFIXES:
+        from ..lerobot import write_labelled_copy
+
+        write_labelled_copy(result, args.output)
+    else:
+        write_labels(result, args.output)
     elapsed = time.perf_counter() - start
     print(result.summary())
     print(f"wrote {args.output} in {elapsed:.2f} s")

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..errors import DatasetError
 from ..predictor.dataset import MinMax, TrainingData, load_training_data
-from ..robomimic import RobomimicDataset
+from ..datasets import open_dataset
 from .config import ACTION_DIM, PolicyConfig
 
 #: Action channels left unnormalised: the 6-D rotation and the gripper command.
@@ -48,14 +48,14 @@ def axis_angle_to_r6d(axis_angle: np.ndarray) -> np.ndarray:
     return np.concatenate([col0, col1], axis=1)
 
 
-def read_actions(ds: RobomimicDataset, demo: str) -> np.ndarray:
-    """The (T, 10) absolute actions of one demo (see the module docstring)."""
-    group = ds._data[demo]
-    if "actions_abs10" in group:
-        return ds._array(demo, "actions_abs10", ACTION_DIM)
-    if "actions" not in group:
+def read_actions(ds, demo: str) -> np.ndarray:
+    """The (T, 10) absolute actions of one demo of a dataset of :func:`keypose.datasets.open_dataset`
+    (see the module docstring)."""
+    if ds.has_key(demo, "actions_abs10"):
+        return ds.read_key(demo, "actions_abs10", ACTION_DIM)
+    if not ds.has_key(demo, "actions"):
         raise DatasetError(f"{ds.path}: {demo}: no 'actions_abs10' and no 'actions'")
-    actions = ds._array(demo, "actions", None)
+    actions = ds.read_key(demo, "actions", None)
     if actions.shape[1] != 7:
         raise DatasetError(f"{ds.path}: {demo}: no 'actions_abs10', and 'actions' has shape "
                            f"{actions.shape}; expected absolute (T, 7) [pos, axis-angle, gripper]")
@@ -173,7 +173,7 @@ def load_policy_dataset(labels: str | Path, dataset: str | Path | None = None, *
     the 10-D actions and their normaliser fit on the training demos."""
     base = load_training_data(labels, dataset, check_hash=check_hash, seed=seed, valid_fraction=valid_fraction)
     actions = {}
-    with RobomimicDataset(base.dataset_path) as ds:
+    with open_dataset(base.dataset_path, base.column_map) as ds:
         for name, demo in base.demos.items():
             a = read_actions(ds, name)
             if len(a) != len(demo):

@@ -15,6 +15,7 @@ seeded draw of ``valid_fraction`` of the demos.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +23,9 @@ import numpy as np
 
 from ..errors import DatasetError
 from ..labelfile import read_labels
-from ..robomimic import RobomimicDataset, file_sha256
+from ..datasets import dataset_sha256, open_dataset
+from ..lerobot import is_lerobot_dataset, labelled_copy_label_file
+from ..robomimic import file_sha256
 
 #: Observation keys of the 23-D observation, in order, with their widths.
 OBS_KEYS = (("object", 14), ("robot0_eef_pos", 3), ("robot0_eef_quat", 4), ("robot0_gripper_qpos", 2))
@@ -98,6 +101,8 @@ class TrainingData:
     keypose_norm: MinMax
     num_stages: int
     skipped: dict[str, str]   # demo -> reason it was left out
+    #: The column map of a LeRobot source (None: robomimic).
+    column_map: dict | None = None
 
     def rows(self, split: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Normalised observations (n, 23) float32, normalised next keyposes (n, 11) float32
@@ -141,6 +146,12 @@ def find_dataset(labels_path: Path, labels: dict, dataset: str | Path | None) ->
     return path
 
 
+def _column_map(labels: dict) -> dict | None:
+    """The column map a label file of a LeRobot dataset records (None for robomimic)."""
+    text = str(labels["attrs"].get("column_map", "") or "")
+    return json.loads(text) if text else None
+
+
 def _normaliser_min_range(labels_path: Path) -> float:
     import h5py
 
@@ -148,10 +159,10 @@ def _normaliser_min_range(labels_path: Path) -> float:
         return float(f["normaliser"].attrs.get("min_range", 1e-6))
 
 
-def _read_obs(ds: RobomimicDataset, demo: str) -> np.ndarray:
+def _read_obs(ds, demo: str) -> np.ndarray:
     parts = []
     for key, width in OBS_KEYS:
-        parts.append(ds._array(demo, f"obs/{key}", width))  # checked read: names file, demo, key
+        parts.append(ds.read_key(demo, f"obs/{key}", width))  # checked read: names file, demo, key
     lengths = {len(p) for p in parts}
     if len(lengths) != 1:
         raise DatasetError(f"{ds.path}: {demo}: observation keys differ in length "
@@ -166,9 +177,12 @@ def load_training_data(labels: str | Path, dataset: str | Path | None = None, *,
     labels_path = Path(labels)
     if not labels_path.exists():
         raise DatasetError(f"{labels_path}: no such label file")
+    if is_lerobot_dataset(labels_path):  # a labelled copy: its label file and its frames
+        dataset = labels_path if dataset is None else dataset
+        labels_path = labelled_copy_label_file(labels_path)
     lab = read_labels(labels_path)
     dataset_path = find_dataset(labels_path, lab, dataset)
-    dataset_sha = file_sha256(dataset_path)
+    dataset_sha = dataset_sha256(dataset_path)
     expected = str(lab["attrs"].get("source_sha256", ""))
     if check_hash and expected and dataset_sha != expected:
         raise DatasetError(f"{dataset_path}: SHA-256 {dataset_sha[:12]}... differs from the one "
@@ -185,7 +199,8 @@ def load_training_data(labels: str | Path, dataset: str | Path | None = None, *,
 
     demos: dict[str, DemoSteps] = {}
     skipped: dict[str, str] = {}
-    with RobomimicDataset(dataset_path) as ds:
+    column_map = _column_map(lab)
+    with open_dataset(dataset_path, column_map) as ds:
         valid_mask = set(ds.mask("valid")) if use_mask else set()
         available = set(ds.demo_names)
         for name, demo in lab["demos"].items():
@@ -231,4 +246,4 @@ def load_training_data(labels: str | Path, dataset: str | Path | None = None, *,
     obs_norm = MinMax.fit(obs_train, OBS_MIN_RANGE)
     num_stages = int(max(int(d.stage.max()) for d in demos.values())) + 1
     return TrainingData(labels_path, dataset_path, file_sha256(labels_path), dataset_sha, demos, train,
-                        valid, obs_norm, keypose_norm, num_stages, skipped)
+                        valid, obs_norm, keypose_norm, num_stages, skipped, column_map)

@@ -45,10 +45,11 @@ class Analysis:
 
 
 def resolve_demo_name(dataset: str | Path, demo: str | int) -> str:
-    """``3``, ``"3"`` or ``"demo_3"`` to a demo name of the dataset (an error lists them)."""
-    from ..robomimic import RobomimicDataset
+    """``3``, ``"3"`` or ``"demo_3"`` (``episode_3`` in a LeRobot dataset) to a demo name of the
+    dataset (an error lists them)."""
+    from ..datasets import open_dataset
 
-    with RobomimicDataset(dataset) as ds:
+    with open_dataset(dataset) as ds:
         return ds.resolve(demo)
 
 
@@ -81,7 +82,8 @@ def analyze_demo(dataset: str | Path, demo: str | int = 0, *, task: str | None =
     context = _context(task, context)
     shown = demo_images(dataset, name, fps=fps, count=count, source=images, image_key=image_key,
                         frames_dir=frames_dir, camera=camera, size=size, progress=progress)
-    messages = build_messages(context, shown.sampled, [to_data_url(i) for i in shown.images])
+    messages = build_messages(context, shown.sampled, [to_data_url(i) for i in shown.images],
+                              source_fps=shown.source_fps)
     client = client or ChatClient()
     where = f"{dataset.name}: {name}"
 

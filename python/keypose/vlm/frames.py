@@ -67,6 +67,7 @@ class DemoImages:
     images: list  # PIL images, image k shows trajectory frame sampled.frames[k]
     sampled: SampledFrames
     source: str   # which source made them
+    source_fps: float = SOURCE_FPS  # the demo's recording rate
 
 
 def stamp(image, text: str):
@@ -189,13 +190,18 @@ def demo_images(dataset: str | Path, demo: str, *, fps: float | None = 5.0,
                 count: int | None = None, source: str = "auto", image_key: str | None = None,
                 frames_dir: str | Path | None = None, camera: str = "agentview",
                 size: int = 384, progress: bool = True) -> DemoImages:
-    """The sampled, numbered images of ``demo`` (a name such as ``demo_0``) of a robomimic file."""
+    """The sampled, numbered images of ``demo`` (a name such as ``demo_0``) of a robomimic file
+    or of an episode (``episode_0``) of a LeRobot dataset."""
+    from ..lerobot import is_lerobot_dataset
     from ..robomimic import RobomimicDataset
 
     if source not in IMAGE_SOURCES:
         raise KeyposeError(f"unknown image source {source!r}; choose one of "
                            f"{', '.join(IMAGE_SOURCES)}")
     dataset = Path(dataset)
+    if is_lerobot_dataset(dataset):
+        return _lerobot_images(dataset, demo, fps=fps, count=count, source=source,
+                               image_key=image_key, size=size, progress=progress)
     with RobomimicDataset(dataset) as ds:
         demo = ds.resolve(demo)
         group = ds.group(demo)
@@ -273,6 +279,49 @@ def demo_images(dataset: str | Path, demo: str, *, fps: float | None = 5.0,
             what = "schematic drawing"
     images = [stamp(image, str(k)) for k, image in enumerate(raw)]
     return DemoImages(images, sampled, what)
+
+
+def _lerobot_images(dataset: Path, demo: str, *, fps: float | None, count: int | None, source: str,
+                    image_key: str | None, size: int, progress: bool) -> DemoImages:
+    """:func:`demo_images` of a LeRobot episode: frames of a camera feature (decoded from its
+    video) or, without cameras, the schematic drawing."""
+    from PIL import Image
+
+    from ..lerobot import LeRobotFolder
+
+    with LeRobotFolder(dataset) as ds:
+        demo = ds.resolve(demo)
+        num_frames = ds.attrs(demo)["length"]
+        if num_frames == 0:
+            raise DatasetError(f"{dataset}: {demo}: the episode is empty")
+        keys = ds.camera_keys
+        if image_key is not None and image_key not in keys:
+            raise DatasetError(f"{dataset}: no camera feature {image_key!r} (cameras: {', '.join(keys) or 'none'})")
+        chosen = source
+        if source == "auto":
+            chosen = "obs" if keys else "schematic"
+            if not keys:
+                warnings.warn(f"{dataset} has no camera features: drawing schematic frames of the "
+                              "end-effector path (a VLM reads real camera frames far better)")
+        if chosen in ("render", "frames"):
+            raise KeyposeError(f"image source {chosen!r} is for robomimic files; a LeRobot dataset's "
+                               "frames come from its cameras (obs) or the schematic drawing")
+        frames = sample_frame_indices(num_frames, fps=fps if count is None else None, count=count,
+                                      source_fps=ds.fps)
+        sampled = SampledFrames(tuple(frames), num_frames, labels="sampled", fps=fps if count is None else None)
+        if chosen == "obs":
+            if not keys:
+                raise DatasetError(f"{dataset}: no camera features (video or image); choose --images schematic")
+            key = image_key or next((k for k in keys if "image" in k), keys[0])
+            raw = [Image.fromarray(pixels) for pixels in ds.camera_frames(demo, key, frames)]
+            raw = [image.resize((size, size)) if image.size != (size, size) else image for image in raw]
+            what = f"dataset camera {key}"
+        else:
+            arrays = ds.read_demo(demo)
+            raw = schematic_frames(arrays["eef_pos"], arrays["gripper_qpos"], frames, size=size,
+                                   object_pos=arrays["object_pos"], progress=progress)
+            what = "schematic drawing"
+    return DemoImages([stamp(image, str(k)) for k, image in enumerate(raw)], sampled, what, ds.fps)
 
 
 def _robosuite_available() -> bool:
