@@ -23,7 +23,7 @@ PACKAGE_SOURCES := pyproject.toml CMakeLists.txt $(shell find cpp bindings pytho
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup demo test test-cpp test-noreach test-sanitize test-python bench fuzz stubs clean
+.PHONY: setup demo test test-cpp test-noreach test-sanitize test-python bench fuzz stubs wheel clean
 
 setup: $(STAMPS)/installed
 
@@ -101,6 +101,22 @@ stubs: setup
 	$(PY) -m pip install -q "pybind11-stubgen>=2.5" $(QUIET_PIP)
 	$(VENV)/bin/pybind11-stubgen keypose._core -o build/stubs
 	cp build/stubs/keypose/_core.pyi python/keypose/_core.pyi
+
+# A manylinux wheel in $(WHEEL_DIR): the wheel pip builds from this checkout, repaired by
+# auditwheel, which copies the libraries the extension links (MuJoCo, FCL, libccd, octomap,
+# qhull, tinyxml2, lodepng, libgomp) into keypose.libs/ and points the extension's RPATH there,
+# and tags it with the oldest manylinux that its glibc and libstdc++ symbols allow.
+# tests/python/test_install.py builds its wheel with this target.
+WHEEL_DIR ?= dist
+$(STAMPS)/wheel-tools: $(PY)
+	@mkdir -p $(STAMPS)
+	$(PY) -m pip install -q -c constraints.txt "auditwheel>=6.1,<7" "patchelf>=0.17,<0.20" $(QUIET_PIP)
+	@touch $@
+
+wheel: $(STAMPS)/deps $(STAMPS)/wheel-tools
+	@raw=$$(mktemp -d) && trap 'rm -rf "$$raw"' EXIT && \
+	$(PY) -m pip wheel -q --no-deps --no-build-isolation -w "$$raw" . $(QUIET_PIP) && \
+	PATH="$(abspath $(VENV))/bin:$$PATH" $(VENV)/bin/auditwheel repair -w "$(WHEEL_DIR)" "$$raw"/keypose-*.whl
 
 test-python: setup
 	$(PY) -m pytest -q tests/python
