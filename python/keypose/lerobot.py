@@ -871,6 +871,7 @@ def write_labelled_copy(result, output: str | Path) -> Path:
             info["features"][name] = {"dtype": dtype, "shape": [width],
                                       "names": KEYPOSE_NAMES if width == 11 else None}
         (temporary / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+        _add_episode_stats(temporary / "meta" / "episodes_stats.jsonl", columns)
         stats_file = temporary / "meta" / "stats.json"
         if stats_file.is_file():
             stats = json.loads(stats_file.read_text())
@@ -880,6 +881,24 @@ def write_labelled_copy(result, output: str | Path) -> Path:
         copy = dataclasses.replace(result, source=str(output), source_sha256=folder_sha256(temporary))
         write_labels(copy, temporary / LABEL_FILE)
     return output
+
+
+def _add_episode_stats(path: Path, columns: dict[int, dict[str, np.ndarray]]) -> None:
+    """v2.x keeps statistics per episode (``meta/episodes_stats.jsonl``; LeRobot's loader
+    aggregates them): the label features' are added to each labelled episode's entry."""
+    if not path.is_file():
+        return
+    lines = []
+    for line in path.read_text().splitlines():
+        if not line.strip():
+            continue
+        entry = json.loads(line)
+        labels = columns.get(int(entry.get("episode_index", -1)))
+        if labels is not None and isinstance(entry.get("stats"), dict):
+            for name, values in labels.items():
+                entry["stats"][name] = _stats(values)
+        lines.append(json.dumps(entry))
+    path.write_text("\n".join(lines) + "\n")
 
 
 def _ignore_data_files(source: Path):

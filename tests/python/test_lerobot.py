@@ -152,7 +152,7 @@ def test_cli_map_entries_wxyz_and_a_one_column_gripper(robomimic, tmp_path):
     assert json.loads(labels["attrs"]["column_map"])["rotation"] == "quat_wxyz"
 
 
-def test_labelled_copy_holds_per_frame_labels_and_trains(robomimic, twin, tmp_path, capsys):
+def test_labelled_copy_holds_per_frame_labels_and_trains(robomimic, twin, tmp_path, capsys, monkeypatch):
     from keypose.policy.dataset import load_policy_dataset
 
     root = write_lerobot(robomimic, tmp_path / "ds", version="v2.1")
@@ -183,6 +183,14 @@ def test_labelled_copy_holds_per_frame_labels_and_trains(robomimic, twin, tmp_pa
     assert [n.replace("episode_", "demo_") for n in ours.train] == theirs.train
     for name in ours.train:
         np.testing.assert_allclose(ours.actions[name], theirs.actions[name.replace("episode_", "demo_")], atol=1e-6)
+    # and `keypose train policy` trains on it
+    from keypose.policy import config
+
+    monkeypatch.setitem(config.PRESETS, "cpu", {"model": {"n_layer": 1, "n_head": 2, "n_emb": 16, "p_drop_attn": 0.0},
+                                                "train": {"epochs": 1, "lr": 1e-3, "warmup_steps": 2, "checkpoint_every": 1}})
+    assert main(["train", "policy", str(copy), "--kind", "kp", "-o", str(tmp_path / "kp.ckpt"), "--quiet",
+                 "--device", "cpu", "--batch-size", "64"]) == 0
+    assert "trained kp policy: epoch 1/1" in capsys.readouterr().out
     # labelling again replaces the copy; a folder that is not one is never replaced
     assert main(["label", str(root), "-o", str(copy), "--quiet"]) == 0
     other = tmp_path / "other"

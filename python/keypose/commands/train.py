@@ -24,7 +24,7 @@ def register(subparsers) -> None:
                     "predictor with its auxiliary stage head, on the unflagged demos of a label file. "
                     "Writes checkpoints to OUTPUT and the C++ weight file to --weights "
                     "(docs/predictor.md).")
-    t.add_argument("labels", help="label file written by `keypose label`")
+    t.add_argument("labels", help="label file written by `keypose label`, or a labelled LeRobot copy")
     t.add_argument("-o", "--output", required=True, help="checkpoint to write (PyTorch), e.g. square.ckpt")
     t.add_argument("--dataset", default=None,
                    help="robomimic dataset the labels come from (default: the label file's source_file "
@@ -247,14 +247,14 @@ def _register_train_policy(sub) -> None:
                     "keypose, DP on the observation only. Checkpoints go to OUTPUT every --checkpoint-every "
                     "epochs; --resume continues a run exactly; the C++ weight file goes to --weights "
                     "(docs/policy.md).")
-    t.add_argument("labels", help="label file written by `keypose label`")
+    t.add_argument("labels", help="label file written by `keypose label`, or a labelled LeRobot copy")
     t.add_argument("-o", "--output", required=True, help="checkpoint to write (PyTorch), e.g. square_kp.ckpt")
     t.add_argument("--kind", choices=("dp", "kp"), required=True,
                    help="dp: the plain Diffusion Policy; kp: conditioned on the next keypose")
     t.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
                    help="cpu: 4 layers x 96 (0.68 M parameters, about an hour for Can on 2 cores); "
                         "paper: diffusion_policy's 8 layers x 256 (9 M parameters; a GPU)")
-    t.add_argument("--dataset", default=None, help="robomimic dataset (default: the label file's source_file)")
+    t.add_argument("--dataset", default=None, help="robomimic file or LeRobot folder the labels come from (default: the label file's source_file)")
     t.add_argument("--weights", default=None, help="weight file for the C++ engine (default: OUTPUT with suffix .kpw)")
     t.add_argument("--epochs", type=int, default=None, help="training epochs (default: the preset's)")
     t.add_argument("--batch-size", type=int, default=None, help="windows per step (default 256)")
