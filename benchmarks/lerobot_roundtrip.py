@@ -116,6 +116,22 @@ def check(copy: Path, expected: Path) -> None:
                       "stats": sorted(k for k in stats if k.startswith("keypose."))}))
 
 
+def backends(root: Path, task: str) -> None:
+    """keypose installed beside lerobot (numpy 2): the frames as LeRobotDataset loads them equal
+    those pyarrow reads, and ``keypose.label`` (which takes LeRobotDataset here) labels them."""
+    import keypose
+    from keypose.lerobot import LeRobotFolder
+
+    with LeRobotFolder(root, backend="lerobot") as a, LeRobotFolder(root, backend="pyarrow") as b:
+        same = sum(all(np.array_equal(x, y) if x is not None else y is None
+                       for x, y in zip(a.read_demo(n).values(), b.read_demo(n).values()))
+                   for n in a.demo_names)
+        total = len(a.demo_names)
+    result = keypose.label(root, task=task, progress=False)
+    print(json.dumps({"numpy": np.__version__, "episodes": total, "same_arrays": same,
+                      "labelled_ok": len(result) - len(result.flagged)}))
+
+
 # --------------------------------------------------------------------------- keypose's side
 
 def _run_lerobot(python: str, *args) -> dict:
@@ -191,6 +207,8 @@ def drive(args) -> None:
         expected = work / f"{task}_expected.npz"
         np.savez(expected, **_expected(copy))
         row["loader"] = _run_lerobot(args.lerobot_python, "check", copy, expected)
+        if args.keypose_beside_lerobot:
+            row["beside_lerobot"] = _run_lerobot(args.lerobot_python, "backends", root, task, expected)
         # step 5: the VLM's frames from lerobot's video
         video_root = work / f"{task}_lerobot_video"
         with LeRobotFolder(video_root) as ds:
@@ -211,6 +229,8 @@ def main() -> None:
         return write(Path(robomimic), Path(root), task, bool(int(video)), vcodec)
     if len(sys.argv) > 1 and sys.argv[1] == "check":
         return check(Path(sys.argv[2]), Path(sys.argv[3]))
+    if len(sys.argv) > 1 and sys.argv[1] == "backends":
+        return backends(Path(sys.argv[2]), sys.argv[3])
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--lerobot-python", required=True, help="python of an environment with lerobot")
     p.add_argument("--tasks", nargs="+", default=["can", "square"], choices=["can", "square"])
@@ -218,6 +238,9 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=2026)
     p.add_argument("--vcodec", default="h264", help="lerobot's video codec (v3.0 writer)")
     p.add_argument("--work", default="runs/lerobot_roundtrip")
+    p.add_argument("--keypose-beside-lerobot", action="store_true",
+                   help="keypose is installed in lerobot's environment too (make wheel; pip install "
+                        "--no-deps dist/keypose-*.whl): compare its two readers there")
     drive(p.parse_args())
 
 

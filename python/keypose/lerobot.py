@@ -25,6 +25,8 @@ from .errors import DatasetError
 
 #: The codebase versions whose layout this reader knows.
 CODEBASE_VERSIONS = ("v2.0", "v2.1", "v3.0")
+#: Readers of the frames: lerobot's ``LeRobotDataset`` where installed ("auto"), or pyarrow.
+BACKENDS = ("auto", "pyarrow", "lerobot")
 #: Rotation conventions of the end-effector orientation column.
 ROTATIONS = ("quat_xyzw", "quat_wxyz", "axis_angle")
 _EPISODE_NAME = re.compile(r"^episode_(\d+)$")
@@ -241,14 +243,30 @@ def _to_xyzw(values: np.ndarray, rotation: str, where: str) -> np.ndarray:
 
 class LeRobotFolder:
     """A LeRobot dataset opened read-only; the counterpart of
-    :class:`keypose.robomimic.RobomimicDataset` (episodes are named ``episode_N``).
+    :class:`keypose.robomimic.RobomimicDataset` (episodes are named ``episode_N``). The frames
+    are read by lerobot's ``LeRobotDataset`` where the ``lerobot`` package is installed
+    (``backend="auto"``), else by pyarrow from the data files.
 
     >>> with LeRobotFolder("my_dataset", "libero") as ds:
     ...     demo = ds.read_demo(ds.demo_names[0])
     """
 
-    def __init__(self, root: str | Path, column_map: ColumnMap | dict | str | Path | None = None):
+    def __init__(self, root: str | Path, column_map: ColumnMap | dict | str | Path | None = None,
+                 backend: str = "auto"):
         self.path = Path(root)
+        if backend not in BACKENDS:
+            raise DatasetError(f"LeRobot reader backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        import importlib.util
+
+        installed = importlib.util.find_spec("lerobot") is not None
+        if backend == "auto":
+            backend = "lerobot" if installed else "pyarrow"
+        elif backend == "lerobot" and not installed:
+            raise DatasetError(f"{self.path}: the 'lerobot' reader needs the lerobot package (pip install lerobot); "
+                               "the 'pyarrow' reader needs only pyarrow")
+        #: Who reads the frames: ``pyarrow`` (the data files directly) or ``lerobot`` (its
+        #: ``LeRobotDataset``); the metadata is read by keypose either way.
+        self.backend = backend
         if not self.path.exists():
             raise DatasetError(f"{self.path}: no such folder")
         if not is_lerobot_dataset(self.path):
@@ -397,21 +415,40 @@ class LeRobotFolder:
 
     # ---- frames
 
+    def _tables(self, columns: list[str]):
+        """(where, table or DatasetError) pairs holding ``columns`` of every frame: one per data
+        file (pyarrow), or one of all frames as lerobot's ``LeRobotDataset`` loads them."""
+        if self.backend == "lerobot":
+            from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+            try:
+                loaded = LeRobotDataset(f"local/{self.path.name}", root=self.path)
+                yield "LeRobotDataset", loaded.hf_dataset.with_format("arrow")[:].select(columns)
+            except Exception as error:  # lerobot's own errors of a dataset it cannot load
+                yield "LeRobotDataset", DatasetError(f"LeRobotDataset cannot load it ({type(error).__name__}: {error})")
+            return
+        pq = _require_pyarrow()
+        for file in self._data_files():
+            where = str(file.relative_to(self.path))
+            try:
+                yield where, _read_table(pq, file, columns, self.path)
+            except DatasetError as error:
+                yield where, error
+
     def _load_frames(self) -> dict[int, dict[str, np.ndarray]]:
         """Every mapped feature of every episode, read once (only the mapped columns)."""
         if self._frames is not None:
             return self._frames
-        pq = _require_pyarrow()
         features = self.column_map.features()
         parts: dict[int, list] = {}
         self._damaged: list[str] = []  # a damaged file costs only the episodes it holds
-        for file in self._data_files():
+        for where, table in self._tables(["episode_index", "frame_index"] + features):
             try:
-                table = _read_table(pq, file, ["episode_index", "frame_index"] + features, self.path)
+                if isinstance(table, DatasetError):
+                    raise table
                 episodes = table.column("episode_index").to_numpy()
                 frames = table.column("frame_index").to_numpy()
-                values = {name: _matrix(table.column(name), f"{file.relative_to(self.path)}: {name}")
-                          for name in features}
+                values = {name: _matrix(table.column(name), f"{where}: {name}") for name in features}
             except DatasetError as error:
                 self._damaged.append(str(error).removeprefix(f"{self.path}: "))
                 continue

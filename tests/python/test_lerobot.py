@@ -271,6 +271,18 @@ def test_bad_column_maps_are_refused_clearly(robomimic, tmp_path, spec, message)
         LeRobotFolder(root, spec)
 
 
+def test_the_reader_backend_is_checked(robomimic, tmp_path):
+    import importlib.util
+
+    root = write_lerobot(robomimic, tmp_path / "ds")
+    with pytest.raises(DatasetError, match="backend must be one of auto, pyarrow, lerobot"):
+        LeRobotFolder(root, backend="pandas")
+    if importlib.util.find_spec("lerobot") is None:
+        assert LeRobotFolder(root).backend == "pyarrow"
+        with pytest.raises(DatasetError, match="needs the lerobot package"):
+            LeRobotFolder(root, backend="lerobot")
+
+
 def test_null_values_and_ragged_lists_are_named(robomimic, tmp_path):
     root = write_lerobot(robomimic, tmp_path / "ds", version="v2.1", fixed_size_lists=False)
     file = sorted((root / "data").glob("**/*.parquet"))[1]
