@@ -117,9 +117,10 @@ class Experiment:
                            "--workers", str(p.workers), "--quiet"])
             if not self.labels(task).exists():
                 self._cli(["label", str(self.data(task)), "--task", task, "-o", str(self.labels(task))])
-            if not self.predictor(task).with_suffix(".kpw").exists():
+            if not self.predictor(task).with_suffix(".kpw").exists():  # written when training ends
+                resume = ["--resume", str(self.predictor(task))] if self.predictor(task).exists() else []
                 self._cli(["train", "predictor", str(self.labels(task)), "--preset", p.predictor_preset,
-                           "-o", str(self.predictor(task)), "--quiet"])
+                           "-o", str(self.predictor(task)), "--quiet", *resume])
         for task in self.tasks:
             for kind in ("dp", "kp"):
                 for seed in p.seeds:
