@@ -159,12 +159,8 @@ class ColumnMap:
         return dataclasses.asdict(self)
 
     def replace(self, **changes) -> "ColumnMap":
-        known = {f.name for f in dataclasses.fields(self)}
-        unknown = sorted(set(changes) - known)
-        if unknown:
-            raise DatasetError(f"column map: unknown entr{'y' if len(unknown) == 1 else 'ies'} "
-                               f"{', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        return dataclasses.replace(self, **changes)
+        """A copy with some entries changed (checked as :meth:`from_dict` checks)."""
+        return ColumnMap.from_dict({**self.to_dict(), **changes})
 
     @classmethod
     def from_dict(cls, values: dict, where: str = "column map") -> "ColumnMap":
