@@ -1,5 +1,7 @@
 #include "keypose/nn/predictor.hpp"
 
+#include "../rng.hpp"
+
 #include <cmath>
 #include <limits>
 #include <stdexcept>
@@ -43,18 +45,8 @@ double ConsistencyParams::c_out(double sigma) const {
 double ConsistencyParams::c_in(double sigma) const { return 1.0 / std::sqrt(sigma * sigma + sigma_data * sigma_data); }
 double ConsistencyParams::c_noise(double sigma) const { return noise_embed_scale * std::log(sigma); }
 
-namespace {
-
-std::uint64_t splitmix64(std::uint64_t& state) {
-  std::uint64_t z = (state += 0x9E3779B97F4A7C15ull);
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
-
-}  // namespace
-
 void gaussian_noise(std::uint64_t seed, std::uint64_t stream, float* out, std::size_t n) {
+  using detail::splitmix64;
   std::uint64_t mix = seed;
   std::uint64_t state = splitmix64(mix) ^ (stream * 0xD1B54A32D192ED03ull + 0x8CB92BA72F3D8DD7ull);
   constexpr double kTwoPi = 6.283185307179586476925286766559;

@@ -1,7 +1,7 @@
 // Map building (FK sampling, IK frontier filling, scoring) and the ground-truth evaluator.
 #include "keypose/reach.hpp"
 #include "cells.hpp"
-#include "rng.hpp"
+#include "../rng.hpp"
 
 #include <omp.h>
 
@@ -125,7 +125,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
 #pragma omp parallel for schedule(dynamic, 1) num_threads(threads)
     for (std::int64_t c = static_cast<std::int64_t>(first); c < static_cast<std::int64_t>(last);
          ++c) {
-      detail::Rng rng(o.seed, static_cast<std::uint64_t>(c));
+      keypose::detail::Rng rng(o.seed, static_cast<std::uint64_t>(c));
       const std::uint64_t begin = static_cast<std::uint64_t>(c) * kChunk;
       const std::uint64_t end = std::min(o.fk_samples, begin + kChunk);
       std::vector<double> q(dof);

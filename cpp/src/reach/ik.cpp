@@ -1,6 +1,6 @@
 // Damped-least-squares inverse kinematics to the site pose, single and multi-start.
 #include "keypose/reach.hpp"
-#include "rng.hpp"
+#include "../rng.hpp"
 
 #include <Eigen/Cholesky>
 
@@ -182,7 +182,7 @@ IkResult solve_ik_multistart(const RobotModel& robot, const Frame& target,
     consider(solve_ik(robot, target, s.data(), options));
     if (best.success) return best;
   }
-  detail::Rng rng(rng_seed, 0x1c);
+  keypose::detail::Rng rng(rng_seed, 0x1c);
   std::vector<double> q(robot.dof());
   for (int k = 0; k < restarts; ++k) {
     for (int i = 0; i < robot.dof(); ++i) q[i] = rng.uniform(robot.lower()[i], robot.upper()[i]);

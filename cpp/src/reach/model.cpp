@@ -1,6 +1,6 @@
 // Robot models for reachability: MJCF loading (MuJoCo C API), kinematics, FCL collision.
 #include "keypose/reach.hpp"
-#include "rng.hpp"
+#include "../rng.hpp"
 
 #include <mujoco/mujoco.h>
 
@@ -506,7 +506,7 @@ int test_pair(const ModelData& d, GeomPoses& pose, int a, int b) {
 void prune_pairs(ModelData& d, int samples) {
   const std::size_t n = d.all_pairs.size();
   std::vector<int> tested(n, 0), hits(n, 0);
-  detail::Rng rng(0x5eed, 0x9a);
+  keypose::detail::Rng rng(0x5eed, 0x9a);
   std::vector<double> q(d.dof);
   for (int s = 0; s < samples; ++s) {
     for (int i = 0; i < d.dof; ++i) q[i] = rng.uniform(d.lower[i], d.upper[i]);
