@@ -35,22 +35,19 @@ function(keypose_attach library)
   endif()
 endfunction()
 
-# A missing system library stops the build with the Debian package that provides it.
-find_package(Eigen3 3.4 QUIET NO_MODULE)
-if(NOT Eigen3_FOUND)
-  message(FATAL_ERROR "Eigen 3.4 not found: install the Debian package libeigen3-dev "
-                      "(apt-get install libeigen3-dev).")
-endif()
-find_package(ZLIB QUIET)
-if(NOT ZLIB_FOUND)
-  message(FATAL_ERROR "zlib not found: install the Debian package zlib1g-dev "
-                      "(apt-get install zlib1g-dev).")
-endif()
-find_package(OpenMP QUIET COMPONENTS CXX)
-if(NOT OpenMP_CXX_FOUND)
-  message(FATAL_ERROR "OpenMP not found: install a compiler with OpenMP support "
-                      "(Debian: apt-get install g++ libgomp1).")
-endif()
+# A missing system library stops the build with the Debian package that provides it:
+# keypose_require(<package> <what> <Debian packages> [find_package arguments...]).
+macro(keypose_require package what debian)
+  find_package(${package} ${ARGN} QUIET)
+  if(NOT ${package}_FOUND)
+    message(FATAL_ERROR "${what} not found: install the Debian package ${debian} "
+                        "(apt-get install ${debian}).")
+  endif()
+endmacro()
+
+keypose_require(Eigen3 "Eigen 3.4" libeigen3-dev 3.4 NO_MODULE)
+keypose_require(ZLIB "zlib" zlib1g-dev)
+keypose_require(OpenMP "OpenMP for C++" "g++ libgomp1" COMPONENTS CXX)
 
 # The core: plain C++17, no Python. One source file per subsystem.
 add_library(keypose_core STATIC
@@ -84,11 +81,7 @@ if(KEYPOSE_BUILD_PYTHON)
 endif()
 
 if(KEYPOSE_BUILD_TESTS)
-  find_package(doctest QUIET)
-  if(NOT doctest_FOUND)
-    message(FATAL_ERROR "doctest not found: install the Debian package doctest-dev "
-                        "(apt-get install doctest-dev).")
-  endif()
+  keypose_require(doctest "doctest" doctest-dev)
   enable_testing()
   add_executable(keypose_tests
     tests/cpp/main.cpp
@@ -150,11 +143,7 @@ if(KEYPOSE_WITH_REACH)
   set_target_properties(keypose_mujoco PROPERTIES
     IMPORTED_LOCATION "${_keypose_mujoco_lib}"
     INTERFACE_INCLUDE_DIRECTORIES "${_keypose_mujoco_inc}")
-  find_package(fcl 0.7 QUIET CONFIG)
-  if(NOT TARGET fcl)
-    message(FATAL_ERROR "FCL 0.7 not found: install the Debian package libfcl-dev "
-                        "(apt-get install libfcl-dev).")
-  endif()
+  keypose_require(fcl "FCL 0.7" libfcl-dev 0.7 CONFIG)
   add_library(keypose_reach STATIC
     cpp/src/reach/model.cpp
     cpp/src/reach/ik.cpp
@@ -196,11 +185,7 @@ add_library(keypose_nn STATIC
 set_source_files_properties(cpp/src/nn/scheduler.cpp PROPERTIES COMPILE_OPTIONS
   "$<$<CXX_COMPILER_ID:GNU,Clang>:-ffp-contract=off>")
 target_include_directories(keypose_nn PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp/include)
-find_package(nlohmann_json 3.9 QUIET)
-if(NOT nlohmann_json_FOUND)
-  message(FATAL_ERROR "nlohmann-json not found: install the Debian package nlohmann-json3-dev "
-                      "(apt-get install nlohmann-json3-dev).")
-endif()
+keypose_require(nlohmann_json "nlohmann-json 3.9" nlohmann-json3-dev 3.9)
 target_link_libraries(keypose_nn PUBLIC OpenMP::OpenMP_CXX ZLIB::ZLIB PRIVATE nlohmann_json::nlohmann_json)
 target_compile_options(keypose_nn PRIVATE
   $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic -ffp-contract=fast>
