@@ -47,9 +47,32 @@ void register_keypose(py::module_& m) {
         if (keyposes.shape(0) < 1) throw py::value_error("keyposes is empty: nothing to fit");
         const keypose::KeyposeMatrix k =
             Eigen::Map<const keypose::KeyposeMatrix>(keyposes.data(), keyposes.shape(0), keypose::kKeyposeDim);
-        const keypose::Normaliser n = keypose::fit_normaliser(k, min_range);
-        return py::make_tuple(to_numpy(n.low), to_numpy(n.high));
+        const keypose::MinMax n = keypose::fit_normaliser(k, min_range);
+        py::array_t<double> low({1, keypose::kKeyposeDim}), high({1, keypose::kKeyposeDim});
+        std::copy(n.low.begin(), n.low.end(), low.mutable_data());
+        std::copy(n.high.begin(), n.high.end(), high.mutable_data());
+        return py::make_tuple(low, high);
       },
       py::arg("keyposes"), py::arg("min_range") = 1e-6,
       "Per-dimension (low, high), each (1, 11), over stacked keyposes.");
+
+  m.def(
+      "minmax_scale",
+      [](const std::vector<double>& low, const std::vector<double>& high, double min_range) {
+        if (low.size() != high.size()) {
+          throw py::value_error("low and high differ in length (" + std::to_string(low.size()) + " and " +
+                                std::to_string(high.size()) + ")");
+        }
+        const keypose::MinMax n{low, high, min_range};
+        std::vector<double> centre(low.size()), half(low.size());
+        for (int d = 0; d < n.dim(); ++d) {
+          centre[d] = n.centre(d);
+          half[d] = n.half_range(d);
+        }
+        return py::make_tuple(py::array_t<double>(centre.size(), centre.data()),
+                              py::array_t<double>(half.size(), half.data()));
+      },
+      py::arg("low"), py::arg("high"), py::arg("min_range") = 1e-6,
+      "(centre, half range) per channel of a min-max normaliser to [-1, 1]; a channel whose "
+      "range is below min_range keeps half range 1.");
 }

@@ -105,34 +105,25 @@ KeyposeMatrix neighbour_keyposes(const Keyposes& keyposes, bool previous) {
   return out;
 }
 
-std::pair<double, double> Normaliser::centre_and_half_range(int d) const {
-  const double range = high[d] - low[d];
-  return {0.5 * (high[d] + low[d]), range < min_range ? 1.0 : 0.5 * range};
-}
-
-KeyposeMatrix Normaliser::normalise(const KeyposeMatrix& x) const {
+KeyposeMatrix normalise(const MinMax& normaliser, const KeyposeMatrix& x) {
   KeyposeMatrix out(x.rows(), kKeyposeDim);
-  for (int d = 0; d < kKeyposeDim; ++d) {
-    const auto [centre, half] = centre_and_half_range(d);
-    out.col(d) = (x.col(d).array() - centre) / half;
-  }
+  for (int d = 0; d < kKeyposeDim; ++d) out.col(d) = (x.col(d).array() - normaliser.centre(d)) / normaliser.half_range(d);
   return out;
 }
 
-KeyposeMatrix Normaliser::denormalise(const KeyposeMatrix& x) const {
+KeyposeMatrix denormalise(const MinMax& normaliser, const KeyposeMatrix& x) {
   KeyposeMatrix out(x.rows(), kKeyposeDim);
-  for (int d = 0; d < kKeyposeDim; ++d) {
-    const auto [centre, half] = centre_and_half_range(d);
-    out.col(d) = x.col(d).array() * half + centre;
-  }
+  for (int d = 0; d < kKeyposeDim; ++d) out.col(d) = x.col(d).array() * normaliser.half_range(d) + normaliser.centre(d);
   return out;
 }
 
-Normaliser fit_normaliser(const KeyposeMatrix& keyposes, double min_range) {
+MinMax fit_normaliser(const KeyposeMatrix& keyposes, double min_range) {
   if (keyposes.rows() < 1) throw std::invalid_argument("fit_normaliser: no keyposes");
-  Normaliser n;
-  n.low = keyposes.colwise().minCoeff();
-  n.high = keyposes.colwise().maxCoeff();
+  MinMax n;
+  for (int d = 0; d < kKeyposeDim; ++d) {
+    n.low.push_back(keyposes.col(d).minCoeff());
+    n.high.push_back(keyposes.col(d).maxCoeff());
+  }
   n.min_range = min_range;
   return n;
 }

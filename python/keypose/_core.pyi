@@ -6,7 +6,7 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['DiffusionPolicy', 'KeyposePredictor', 'LabelledDemo', 'NoiseSchedule', 'ReachError', 'ReachMapCore', 'ReachRobot', 'WeightFileError', 'combine_phases', 'filter_candidates', 'fit_normaliser', 'label_axes', 'label_demos', 'merge_boundaries', 'moving_average_same', 'nn_fma_peak_gflops', 'nn_linear_gflops', 'nn_read_weight_file', 'nn_simd_level', 'quats_to_r6d', 'r6d_to_quats', 'reach_build', 'reach_orientation_bins', 'reach_orientation_grid', 'savgol_filter', 'segment_signatures', 'with_reach']
+__all__: list[str] = ['DiffusionPolicy', 'KeyposePredictor', 'LabelledDemo', 'NoiseSchedule', 'ReachError', 'ReachMapCore', 'ReachRobot', 'WeightFileError', 'combine_phases', 'filter_candidates', 'fit_normaliser', 'label_axes', 'label_demos', 'merge_boundaries', 'minmax_scale', 'moving_average_same', 'nn_fma_peak_gflops', 'nn_linear_gflops', 'nn_read_weight_file', 'nn_simd_level', 'quats_to_r6d', 'r6d_to_quats', 'reach_build', 'reach_orientation_bins', 'reach_orientation_grid', 'savgol_filter', 'segment_signatures', 'with_reach']
 class LabelledDemo:
     """
     Labels of one demo held by the core; arrays are copied on request.
@@ -222,6 +222,10 @@ def label_demos(demos: list, workflow: collections.abc.Sequence[tuple[typing.Sup
 def merge_boundaries(labels: typing.Annotated[numpy.typing.ArrayLike, numpy.int8], min_segment: typing.SupportsInt | typing.SupportsIndex, min_gap: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.int64]:
     """
     Steps 1.5-1.6: merged boundaries 0 ... T of (T, 3) axis labels.
+    """
+def minmax_scale(low: collections.abc.Sequence[typing.SupportsFloat | typing.SupportsIndex], high: collections.abc.Sequence[typing.SupportsFloat | typing.SupportsIndex], min_range: typing.SupportsFloat | typing.SupportsIndex = 1e-06) -> tuple[numpy.typing.NDArray[numpy.float64], numpy.typing.NDArray[numpy.float64]]:
+    """
+    (centre, half range) per channel of a min-max normaliser to [-1, 1]; a channel whose range is below min_range keeps half range 1.
     """
 def moving_average_same(v: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], width: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.float64]:
     """

@@ -71,12 +71,12 @@ TEST_SUITE("keypose") {
     k.setZero();
     k.col(0) << 0.0, 0.5, 1.0;
     k.col(1) << 2.0, 2.0, 2.0;  // constant
-    const Normaliser norm = fit_normaliser(k);
-    const KeyposeMatrix x = norm.normalise(k);
+    const MinMax norm = fit_normaliser(k);
+    const KeyposeMatrix x = normalise(norm, k);
     CHECK(x(0, 0) == doctest::Approx(-1.0));
     CHECK(x(1, 0) == doctest::Approx(0.0));
     CHECK(x(2, 0) == doctest::Approx(1.0));
     CHECK(x(0, 1) == doctest::Approx(0.0));
-    CHECK((norm.denormalise(x) - k).norm() < 1e-12);
+    CHECK((denormalise(norm, x) - k).norm() < 1e-12);
   }
 }

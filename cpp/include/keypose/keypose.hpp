@@ -3,6 +3,7 @@
 //! the 6-D rotation of Zhou et al. 2019, per-step stage and neighbouring keyposes, and
 //! min-max normalisation (docs/labelling.md, section 4). Quaternions are xyzw.
 
+#include "keypose/minmax.hpp"
 #include "keypose/gripper.hpp"
 #include "keypose/segment.hpp"
 
@@ -64,19 +65,10 @@ Keyposes extract_keyposes(const std::vector<int>& frames, const Trajectory3View&
                           const QuatView& eef_quat, const GripperQposView& gripper_qpos,
                           const RowMatrixView& joint_pos);
 
-//! Per-dimension min-max normalisation to [-1, 1] with a small-range guard.
-struct Normaliser {
-  Eigen::Matrix<double, 1, kKeyposeDim> low;
-  Eigen::Matrix<double, 1, kKeyposeDim> high;
-  double min_range = 1e-6;  //!< a channel with a smaller range keeps scale 1 about its centre
-
-  KeyposeMatrix normalise(const KeyposeMatrix& x) const;
-  KeyposeMatrix denormalise(const KeyposeMatrix& x) const;
-  //! Centre and half range of channel d (the half range is 1 for a guarded channel).
-  std::pair<double, double> centre_and_half_range(int d) const;
-};
-
 //! Statistics over the stacked keyposes of all demos; at least one row.
-Normaliser fit_normaliser(const KeyposeMatrix& keyposes, double min_range = 1e-6);
+MinMax fit_normaliser(const KeyposeMatrix& keyposes, double min_range = 1e-6);
+//! Keyposes normalised, and back, with a normaliser of kKeyposeDim channels.
+KeyposeMatrix normalise(const MinMax& normaliser, const KeyposeMatrix& x);
+KeyposeMatrix denormalise(const MinMax& normaliser, const KeyposeMatrix& x);
 
 }  // namespace keypose

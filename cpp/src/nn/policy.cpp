@@ -123,10 +123,10 @@ DiffusionPolicy::DiffusionPolicy(const WeightFile& file) : header_text_(file.hea
       }
     }
     const Json& n = h.at("normaliser");
-    obs_stats_ = MinMaxStats::from_json(n.at("observation"), static_cast<std::size_t>(arch_.obs_dim));
-    action_stats_ = MinMaxStats::from_json(n.at("action"), static_cast<std::size_t>(arch_.action_dim));
+    obs_stats_ = minmax_from_json(n.at("observation"), static_cast<std::size_t>(arch_.obs_dim));
+    action_stats_ = minmax_from_json(n.at("action"), static_cast<std::size_t>(arch_.action_dim));
     if (arch_.keypose_conditioned) {
-      kp_stats_ = MinMaxStats::from_json(n.at("keypose"), static_cast<std::size_t>(arch_.keypose_dim));
+      kp_stats_ = minmax_from_json(n.at("keypose"), static_cast<std::size_t>(arch_.keypose_dim));
     }
   } catch (const WeightFileError&) {
     throw;

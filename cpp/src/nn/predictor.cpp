@@ -16,8 +16,8 @@ namespace keypose::nn {
 // Statistics, parameterisation, noise
 // ------------------------------------------------------------------------------------------
 
-MinMaxStats MinMaxStats::from_json(const Json& j, std::size_t dim) {
-  MinMaxStats s;
+MinMax minmax_from_json(const Json& j, std::size_t dim) {
+  MinMax s;
   s.low = j.at("low").as_numbers();
   s.high = j.at("high").as_numbers();
   s.min_range = j.number_or("min_range", 1e-6);
@@ -128,8 +128,8 @@ KeyposePredictor::KeyposePredictor(const WeightFile& file) : header_text_(file.h
       throw std::runtime_error(c.path() + ": need 0 < sigma_min < confidence_sigma <= sigma_max and sigma_data > 0");
     }
     const Json& n = h.at("normaliser");
-    obs_stats_ = MinMaxStats::from_json(n.at("observation"), static_cast<std::size_t>(arch_.obs_dim));
-    kp_stats_ = MinMaxStats::from_json(n.at("keypose"), static_cast<std::size_t>(arch_.keypose_dim));
+    obs_stats_ = minmax_from_json(n.at("observation"), static_cast<std::size_t>(arch_.obs_dim));
+    kp_stats_ = minmax_from_json(n.at("keypose"), static_cast<std::size_t>(arch_.keypose_dim));
   } catch (const WeightFileError&) {
     throw;
   } catch (const std::exception& e) {

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _core
 from ..errors import DatasetError
 from ..labelfile import read_labels
 from ..datasets import dataset_sha256, open_dataset
@@ -38,7 +39,8 @@ OBS_MIN_RANGE = 1e-4
 @dataclass
 class MinMax:
     """Per-dimension min-max normaliser to [-1, 1]; channels with a range below min_range keep
-    scale 1 about their centre (the label file's convention)."""
+    scale 1 about their centre (the label file's convention). The scale is the C++ core's
+    (``keypose::MinMax``, which the engine applies to the same statistics)."""
 
     low: np.ndarray
     high: np.ndarray
@@ -46,12 +48,11 @@ class MinMax:
 
     @property
     def centre(self) -> np.ndarray:
-        return 0.5 * (self.high + self.low)
+        return _core.minmax_scale(self.low, self.high, self.min_range)[0]
 
     @property
     def half_range(self) -> np.ndarray:
-        r = self.high - self.low
-        return np.where(r < self.min_range, 1.0, 0.5 * r)
+        return _core.minmax_scale(self.low, self.high, self.min_range)[1]
 
     def normalise(self, x: np.ndarray) -> np.ndarray:
         return (np.asarray(x, np.float64) - self.centre) / self.half_range

@@ -107,7 +107,7 @@ class DiffusionPolicy {
 
   PolicyArchitecture arch_;
   NoiseSchedule schedule_;
-  MinMaxStats obs_stats_, action_stats_, kp_stats_;
+  MinMax obs_stats_, action_stats_, kp_stats_;
   std::string header_text_, source_;
   std::int64_t parameters_ = 0;
   int threads_ = 0;

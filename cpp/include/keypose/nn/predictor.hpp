@@ -15,6 +15,7 @@
 //! Sampling: x_hat = f(sigma_max z), z ~ N(0, I). Confidence: with eps ~ N(0, I),
 //!   confidence = -|| f(x_hat + sigma_c eps, sigma_c) - x_hat ||_2   (normalised keypose space).
 
+#include "keypose/minmax.hpp"
 #include "keypose/nn/kernels.hpp"
 #include "keypose/nn/layers.hpp"
 #include "keypose/nn/tensor.hpp"
@@ -26,18 +27,9 @@
 
 namespace keypose::nn {
 
-//! Per-dimension min-max normalisation to [-1, 1]; a channel whose range is below min_range
-//! keeps scale 1 about its centre (the label file's convention).
-struct MinMaxStats {
-  std::vector<double> low;
-  std::vector<double> high;
-  double min_range = 1e-6;
-
-  static MinMaxStats from_json(const Json& j, std::size_t dim);
-  int dim() const { return static_cast<int>(low.size()); }
-  double centre(int d) const { return 0.5 * (high[d] + low[d]); }
-  double half_range(int d) const { return high[d] - low[d] < min_range ? 1.0 : 0.5 * (high[d] - low[d]); }
-};
+//! Min-max statistics of a weight file's header (``low``, ``high``, ``min_range``), checked:
+//! ``dim`` channels, finite, low <= high; errors name the key path.
+MinMax minmax_from_json(const Json& j, std::size_t dim);
 
 struct PredictorArchitecture {
   int obs_dim = 23;
@@ -104,8 +96,8 @@ class KeyposePredictor {
 
   const PredictorArchitecture& architecture() const { return arch_; }
   const ConsistencyParams& consistency() const { return cm_; }
-  const MinMaxStats& observation_stats() const { return obs_stats_; }
-  const MinMaxStats& keypose_stats() const { return kp_stats_; }
+  const MinMax& observation_stats() const { return obs_stats_; }
+  const MinMax& keypose_stats() const { return kp_stats_; }
   const std::string& header_json() const { return header_text_; }
   const std::string& source() const { return source_; }
   std::int64_t parameters() const { return parameters_; }
@@ -131,8 +123,8 @@ class KeyposePredictor {
 
   PredictorArchitecture arch_;
   ConsistencyParams cm_;
-  MinMaxStats obs_stats_;
-  MinMaxStats kp_stats_;
+  MinMax obs_stats_;
+  MinMax kp_stats_;
   std::string header_text_;
   std::string source_;
   std::int64_t parameters_ = 0;
