@@ -29,13 +29,11 @@ Ground truth (each an int64 array of frames, in time order):
 """
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-from ..outputs import atomic_output
 
 #: Recording interval (20 Hz), seconds.
 DT = 0.05
@@ -540,11 +538,10 @@ def write_synthetic_dataset(path, n_demos: int = 10, seed: int = 0,
     truth (``gt_grasp``, ``gt_detach``, ``gt_release``, ``gt_land``, ``gt_missed_grasp``,
     ``gt_corrections``, ``gt_phases``, ``kind``), ``mask/train`` and ``mask/valid`` (byte
     strings such as ``b"demo_0"``; every 10th demo, at least one when there are two or more, is
-    a validation demo). The file is written to a temporary file in the same directory and moved
-    into place, so a failure leaves any existing file untouched.
+    a validation demo). Written by the scripted demos' :class:`keypose.sim.writer.DatasetWriter`
+    (which adds ``next_obs`` and the generator record), so a failure leaves any existing file
+    untouched.
     """
-    import h5py  # the package depends on h5py; imported here to keep this module light
-
     if n_demos < 1:
         raise ValueError(f"n_demos must be >= 1, got {n_demos}")
     kinds = tuple(kinds)
@@ -558,39 +555,18 @@ def write_synthetic_dataset(path, n_demos: int = 10, seed: int = 0,
     valid = [name for i, name in enumerate(names) if i % 10 == 9]
     if not valid and n_demos >= 2:
         valid = [names[-1]]
-    train = [name for name in names if name not in valid]
 
-    with atomic_output(path) as tmp:
-        with h5py.File(tmp, "w", track_order=True) as f:
-            data = f.create_group("data")
-            total = 0
+    from .writer import DatasetWriter
 
-            def put(group, name, array):
-                group.create_dataset(name, data=array, track_times=False)
-
-            for i, name in enumerate(names):
-                demo = make_synthetic_demo(np.random.default_rng(children[i]), n_frames=n_frames,
-                                           kind=kinds[i % len(kinds)], **demo_options)
-                g = data.create_group(name)
-                obs = g.create_group("obs")
-                for key, source in OBS_KEYS.items():
-                    put(obs, key, np.asarray(demo[source], dtype=np.float64))
-                put(g, "actions", demo["actions"].astype(np.float64))
-                put(g, "states", demo["states"].astype(np.float64))
-                put(g, "rewards", demo["rewards"].astype(np.float64))
-                put(g, "dones", demo["dones"].astype(np.int64))
-                n = demo["actions"].shape[0]
-                g.attrs["num_samples"] = n
-                g.attrs["model_file"] = MODEL_FILE_PLACEHOLDER
-                g.attrs["kind"] = demo["kind"]
-                for key in GT_ATTRS:
-                    g.attrs[key] = np.asarray(demo[key], dtype=np.int64)
-                total += n
-            data.attrs["total"] = total
-            data.attrs["env_args"] = json.dumps(ENV_ARGS)
-            mask = f.create_group("mask")
-            mask.create_dataset("train", data=np.array([s.encode() for s in train], dtype="S"),
-                                track_times=False)
-            mask.create_dataset("valid", data=np.array([s.encode() for s in valid], dtype="S"),
-                                track_times=False)
+    info = {"generator": "keypose.sim.synthetic", "seed": int(seed), "kinds": list(kinds)}
+    with DatasetWriter(path, ENV_ARGS, info) as writer:
+        for i in range(n_demos):
+            demo = make_synthetic_demo(np.random.default_rng(children[i]), n_frames=n_frames,
+                                       kind=kinds[i % len(kinds)], **demo_options)
+            attrs = {"kind": demo["kind"], **{key: np.asarray(demo[key], dtype=np.int64) for key in GT_ATTRS}}
+            writer.add_demo(obs={key: np.asarray(demo[source], dtype=np.float64) for key, source in OBS_KEYS.items()},
+                            actions=demo["actions"].astype(np.float64), states=demo["states"].astype(np.float64),
+                            rewards=demo["rewards"].astype(np.float64), dones=demo["dones"].astype(np.int64),
+                            model_file=MODEL_FILE_PLACEHOLDER, attrs=attrs)
+        writer.close(valid=valid)
     return path

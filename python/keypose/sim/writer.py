@@ -8,14 +8,17 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import h5py
 import numpy as np
 
 from ..errors import KeyposeError
 from ..outputs import check_output_path, new_temporary, publish
-from .episode import Episode, phases_json
 from .groundtruth import EVENT_TYPES
+
+if TYPE_CHECKING:  # the episode module needs the simulator; synthetic demos write without it
+    from .episode import Episode
 
 
 class DatasetWriter:
@@ -48,8 +51,10 @@ class DatasetWriter:
         elif not self.closed:
             self.close()
 
-    def add(self, episode: Episode) -> str:
+    def add(self, episode: "Episode") -> str:
         """Write one successful episode as the next demo; returns its name."""
+        from .episode import phases_json
+
         if not episode.success or episode.actions is None:
             raise KeyposeError(f"attempt {episode.attempt}: only successful episodes are written")
         attrs = {f"gt_{event}": np.asarray(episode.events.get(event, []), dtype=np.int64)
@@ -64,12 +69,13 @@ class DatasetWriter:
                              rewards=episode.rewards, dones=episode.dones,
                              model_file=episode.model_file, attrs=attrs)
 
-    def add_demo(self, *, obs: dict, actions: np.ndarray, states: np.ndarray,
-                 actions_abs10: np.ndarray, model_file: str, next_obs: dict | None = None,
+    def add_demo(self, *, obs: dict, actions: np.ndarray, states: np.ndarray, model_file: str,
+                 actions_abs10: np.ndarray | None = None, next_obs: dict | None = None,
                  rewards: np.ndarray | None = None, dones: np.ndarray | None = None,
                  attrs: dict | None = None) -> str:
         """Write the next demo from its arrays (robomimic layout); ``next_obs`` defaults to the
-        observations shifted by one (the last repeated), rewards to 0, dones to the last step."""
+        observations shifted by one (the last repeated), rewards to 0, dones to the last step;
+        ``actions_abs10`` is written when given."""
         n = len(actions)
         if next_obs is None:
             next_obs = {k: np.concatenate([v[1:], v[-1:]]) for k, v in obs.items()}
@@ -78,14 +84,18 @@ class DatasetWriter:
             dones[-1] = 1
         name = f"demo_{len(self.names)}"
         group = self._data.create_group(name)
+        def put(key, value):  # no timestamps: the same demos give the same bytes
+            group.create_dataset(key, data=value, track_times=False)
+
         for key, value in obs.items():
-            group.create_dataset(f"obs/{key}", data=value)
-            group.create_dataset(f"next_obs/{key}", data=next_obs[key])
-        group.create_dataset("actions", data=actions)
-        group.create_dataset("actions_abs10", data=actions_abs10)
-        group.create_dataset("states", data=states)
-        group.create_dataset("rewards", data=np.zeros(n) if rewards is None else rewards)
-        group.create_dataset("dones", data=dones)
+            put(f"obs/{key}", value)
+            put(f"next_obs/{key}", next_obs[key])
+        put("actions", actions)
+        if actions_abs10 is not None:
+            put("actions_abs10", actions_abs10)
+        put("states", states)
+        put("rewards", np.zeros(n) if rewards is None else rewards)
+        put("dones", dones)
         group.attrs["num_samples"] = n
         group.attrs["model_file"] = model_file
         for key, value in (attrs or {}).items():
@@ -94,18 +104,23 @@ class DatasetWriter:
         self.total += n
         return name
 
-    def close(self, valid_fraction: float = 0.1, split_seed: int = 0, info: dict | None = None) -> Path:
-        """Write ``total``, the train/valid masks and the generator record, then publish."""
+    def close(self, valid_fraction: float = 0.1, split_seed: int = 0, info: dict | None = None,
+              valid: list[str] | None = None) -> Path:
+        """Write ``total``, the train/valid masks (``valid`` names the validation demos, else a
+        seeded draw of ``valid_fraction``) and the generator record, then publish."""
         if not self.names:
             self.abort()
             raise KeyposeError(f"{self.path}: no demos to write")
         self._data.attrs["total"] = int(self.total)
         self._info.update(info or {})
         self._data.attrs["keypose_generator"] = json.dumps(self._info, sort_keys=True)
-        train, valid = split_names(self.names, valid_fraction, split_seed)
+        if valid is None:
+            train, valid = split_names(self.names, valid_fraction, split_seed)
+        else:
+            train = [n for n in self.names if n not in set(valid)]
         mask = self._file.create_group("mask")
-        mask.create_dataset("train", data=np.array([n.encode() for n in train], dtype="S"))
-        mask.create_dataset("valid", data=np.array([n.encode() for n in valid], dtype="S"))
+        for key, names in (("train", train), ("valid", valid)):
+            mask.create_dataset(key, data=np.array([n.encode() for n in names], dtype="S"), track_times=False)
         self._file.close()
         publish(self._temp, self.path)
         self.closed = True
