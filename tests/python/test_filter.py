@@ -149,11 +149,11 @@ def test_hand_to_site_conversion_matches_the_simulator(square_demo):
         for demo in labels:
             name = demo.name
             frames = [e.frame for e in demo.events]
-            site_quat = ds._array(name, "obs/robot0_eef_quat_site", 4)[frames]
+            site_quat = ds.read_key(name, "obs/robot0_eef_quat_site", 4)[frames]
             pos, quat = keyposes_to_site_poses(demo.keyposes)
             dot = np.abs((quat * site_quat).sum(axis=1)) / np.linalg.norm(site_quat, axis=1)
             assert np.all(dot > 1 - 1e-9), name  # the same rotation (q ~ -q)
-            np.testing.assert_allclose(pos, ds._array(name, "obs/robot0_eef_pos", 3)[frames], atol=1e-12)
+            np.testing.assert_allclose(pos, ds.read_key(name, "obs/robot0_eef_pos", 3)[frames], atol=1e-12)
 
 
 def test_labelled_panda_keyposes_are_reachable_in_the_panda_map(square_demo, tmp_path_factory):

@@ -56,8 +56,8 @@ def can(tmp_path_factory):
 
 def test_action_conversion_reproduces_the_demos_actions(can):
     with RobomimicDataset(can["data"]) as ds:
-        a10 = ds._array("demo_0", "actions_abs10", 10)
-        a7 = ds._array("demo_0", "actions", 7)
+        a10 = ds.read_key("demo_0", "actions_abs10", 10)
+        a7 = ds.read_key("demo_0", "actions", 7)
     got = action_to_env(a10)
     np.testing.assert_allclose(got[:, :3], a7[:, :3])
     np.testing.assert_allclose(got[:, 6], a7[:, 6])
@@ -100,7 +100,7 @@ def test_hand_quaternions_reach_the_networks_on_the_training_side(can):
     policy = can["policies"]["dp"]
     reference = quaternion_reference(policy)
     with RobomimicDataset(can["data"]) as ds:
-        train = ds._array("demo_0", "obs/robot0_eef_quat", 4)
+        train = ds.read_key("demo_0", "obs/robot0_eef_quat", 4)
     assert EEF_QUAT == slice(17, 21)
     assert np.all(train @ reference > 0.9)  # the demos' own quaternions are on its side
     obs = np.arange(23, dtype=float)

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import KeyposeError
-from .outputs import write_text
+from ..errors import KeyposeError
+from ..outputs import write_text
 
 
 class ReachError(KeyposeError):
@@ -170,7 +170,7 @@ def _hull(vertices: np.ndarray, tolerance: float = HULL_TOLERANCE) -> tuple[np.n
 
 def _make_env(robot: str, task: str, gripper: str):
     os.environ.setdefault("MUJOCO_GL", "osmesa")
-    from .sim.env import SimError, import_robosuite
+    from ..sim.env import SimError, import_robosuite
 
     try:
         suite = import_robosuite()
@@ -425,7 +425,7 @@ def _write_xml(m, d, *, robot, task, gripper, joint_names, site_name, base_name,
         f'    <numeric name="keypose_home" data="{_fmt(home)}"/>',
     ]
     xml = "\n".join([
-        "<!-- Written by keypose.reach_mjcf from a robosuite environment; see docs/reach.md. -->",
+        "<!-- Written by keypose.reach.mjcf from a robosuite environment; see docs/reach.md. -->",
         f'<mujoco model="keypose_reach_{robot}_{task}">',
         '  <compiler angle="radian" inertiafromgeom="false"/>',
         "  <custom>", *custom, "  </custom>",
