@@ -24,115 +24,142 @@ void require_vector(const Array& a, const std::string& what) {
 
 namespace {
 
-// Reads every field once, then checks that nothing was left over or missing.
-class ConfigReader {
- public:
-  explicit ConfigReader(const py::dict& d) : dict_(d) {}
+//! Names of the enum values of the configuration, in enum order (the Python strings).
+const std::vector<std::string> kRuleNames{"keypose", "authors"};
+const std::vector<std::string> kMatchingNames{"ordinal", "aligned"};
 
-  template <typename T>
-  void read(const char* key, T& field) {
-    seen_.insert(key);
-    if (!dict_.contains(key)) throw py::key_error(std::string("label config: missing '") + key + "'");
-    field = dict_[key].cast<T>();
+//! Every field of the C++ labelling configuration under its Python name (keypose.LabelConfig):
+//! the one list both directions use, so a field is added in one place.
+template <typename Visit>
+void visit_label_config(keypose::LabelConfig& c, Visit&& v) {
+  v("rules", c.rules, kRuleNames);
+  keypose::SegmentConfig& s = c.segment;
+  v("window", s.window);
+  v("polyorder", s.polyorder);
+  v("theta", s.theta);
+  v("velocity_interval", s.velocity_interval);
+  v("min_segment", s.min_segment);
+  v("min_boundary_gap", s.min_boundary_gap);
+  v("stable_fraction", s.stable_fraction);
+  v("subtle_half_window", s.subtle_half_window);
+  v("subtle_range_fraction", s.subtle_range_fraction);
+  v("onset_window", s.onset_window);
+  v("frame_interval", s.frame_interval);
+  keypose::GripperConfig& g = c.gripper;
+  v("change_threshold", g.change_threshold);
+  v("fill_gap", g.fill_gap);
+  v("min_closing", g.min_closing);
+  v("min_travel", g.min_travel);
+  v("correction_window", g.correction_window);
+  v("correction_min_moving", g.correction_min_moving);
+  v("moving_speed", g.moving_speed);
+  v("closed_width", g.closed_width);
+  v("merge_hiccups", g.merge_hiccups);
+  v("hiccup_max_open", g.hiccup_max_open);
+  v("merge_idle_gaps", g.merge_idle_gaps);
+  v("idle_gap_max", g.idle_gap_max);
+  v("idle_reversal_max", g.idle_reversal_max);
+  v("keep_large_short", g.keep_large_short);
+  v("large_short_min_travel", g.large_short_min_travel);
+  v("mask_setpoint_frames", g.mask_setpoint_frames);
+  v("snap_to_command", g.snap_to_command);
+  v("matching", c.matching, kMatchingNames);
+  keypose::AlignConfig& a = c.align;
+  v("align_time_constant", a.time_constant);
+  v("align_anchor_weight", a.anchor_weight);
+  v("align_state_cost", a.state_cost);
+  v("align_miss_cost", a.miss_cost);
+  v("align_skip_cost", a.skip_cost);
+  v("align_empty_width", a.empty_width);
+  v("align_empty_cost", a.empty_cost);
+  v("align_max_stretch", a.max_stretch);
+  keypose::EventConfig& e = c.events;
+  v("detach_at_onset", e.detach_at_onset);
+  v("onset_speed", e.onset_speed);
+  v("object_events", e.object_events);
+  v("object_lift", e.object_lift);
+  v("object_rise_frames", e.object_rise_frames);
+  v("object_rise", e.object_rise);
+  v("object_rest_tolerance", e.object_rest_tolerance);
+  v("goal_height", e.goal_height);
+  v("goal_radius", e.goal_radius);
+  v("goal_object_radius", e.goal_object_radius);
+}
+
+// Reads every field from a dict (the checked values of keypose.LabelConfig.to_dict()); a
+// missing or unknown key is an error.
+struct DictReader {
+  const py::dict& dict;
+  std::set<std::string> seen;
+
+  py::handle at(const char* key) {
+    seen.insert(key);
+    if (!dict.contains(key)) throw py::key_error(std::string("label config: missing '") + key + "'");
+    return dict[key];
   }
-
-  void finish() const {
-    for (const auto& item : dict_) {
-      const std::string key = py::str(item.first);
-      if (!seen_.count(key) && key != "preset") {
-        throw py::key_error("label config: unknown parameter '" + key + "'");
+  template <typename T>
+  void operator()(const char* key, T& field) { field = at(key).cast<T>(); }
+  void operator()(const char* key, std::array<double, 3>& field) {
+    const auto values = at(key).cast<std::vector<double>>();
+    if (values.size() != 3) throw py::value_error(std::string("label config: ") + key + " must have 3 values");
+    field = {values[0], values[1], values[2]};
+  }
+  template <typename Enum>
+  void operator()(const char* key, Enum& field, const std::vector<std::string>& names) {
+    const auto name = at(key).cast<std::string>();
+    for (std::size_t i = 0; i < names.size(); ++i) {
+      if (names[i] == name) {
+        field = static_cast<Enum>(i);
+        return;
       }
     }
+    throw py::value_error(std::string("label config: ") + key + " must be one of the names " +
+                          py::str(py::cast(names)).cast<std::string>() + ", got '" + name + "'");
   }
+  void finish() const {
+    for (const auto& item : dict) {
+      const std::string key = py::str(item.first);
+      if (!seen.count(key) && key != "preset") throw py::key_error("label config: unknown parameter '" + key + "'");
+    }
+  }
+};
 
- private:
-  const py::dict& dict_;
-  std::set<std::string> seen_;
+// Writes every field, with its enum values' names, to a dict.
+struct DictWriter {
+  py::dict& dict;
+  template <typename T>
+  void operator()(const char* key, const T& field) { dict[key] = field; }
+  void operator()(const char* key, const std::array<double, 3>& field) {
+    dict[key] = py::make_tuple(field[0], field[1], field[2]);
+  }
+  template <typename Enum>
+  void operator()(const char* key, const Enum& field, const std::vector<std::string>& names) {
+    dict[key] = names.at(static_cast<std::size_t>(field));
+  }
 };
 
 }  // namespace
 
 keypose::LabelConfig label_config_from_dict(const py::dict& config) {
   keypose::LabelConfig c;
-  ConfigReader r(config);
-  std::string rules;
-  r.read("rules", rules);
-  if (rules == "keypose") {
-    c.rules = keypose::Rules::Keypose;
-  } else if (rules == "authors") {
-    c.rules = keypose::Rules::Authors;
-  } else {
-    throw py::value_error("label config: rules must be 'keypose' or 'authors', got '" + rules + "'");
-  }
-  keypose::SegmentConfig& s = c.segment;
-  r.read("window", s.window);
-  r.read("polyorder", s.polyorder);
-  std::vector<double> theta;
-  r.read("theta", theta);
-  if (theta.size() != 3) throw py::value_error("label config: theta must have 3 values");
-  s.theta = {theta[0], theta[1], theta[2]};
-  r.read("velocity_interval", s.velocity_interval);
-  r.read("min_segment", s.min_segment);
-  r.read("min_boundary_gap", s.min_boundary_gap);
-  r.read("stable_fraction", s.stable_fraction);
-  r.read("subtle_half_window", s.subtle_half_window);
-  r.read("subtle_range_fraction", s.subtle_range_fraction);
-  r.read("onset_window", s.onset_window);
-  r.read("frame_interval", s.frame_interval);
-  keypose::GripperConfig& g = c.gripper;
-  r.read("change_threshold", g.change_threshold);
-  r.read("fill_gap", g.fill_gap);
-  r.read("min_closing", g.min_closing);
-  r.read("min_travel", g.min_travel);
-  r.read("correction_window", g.correction_window);
-  r.read("correction_min_moving", g.correction_min_moving);
-  r.read("moving_speed", g.moving_speed);
-  r.read("closed_width", g.closed_width);
-  r.read("merge_hiccups", g.merge_hiccups);
-  r.read("hiccup_max_open", g.hiccup_max_open);
-  r.read("merge_idle_gaps", g.merge_idle_gaps);
-  r.read("idle_gap_max", g.idle_gap_max);
-  r.read("idle_reversal_max", g.idle_reversal_max);
-  r.read("keep_large_short", g.keep_large_short);
-  r.read("large_short_min_travel", g.large_short_min_travel);
-  r.read("mask_setpoint_frames", g.mask_setpoint_frames);
-  r.read("snap_to_command", g.snap_to_command);
-  std::string matching;
-  r.read("matching", matching);
-  if (matching == "ordinal") {
-    c.matching = keypose::Matching::Ordinal;
-  } else if (matching == "aligned") {
-    c.matching = keypose::Matching::Aligned;
-  } else {
-    throw py::value_error("label config: matching must be 'ordinal' or 'aligned', got '" +
-                          matching + "'");
-  }
-  keypose::AlignConfig& a = c.align;
-  r.read("align_time_constant", a.time_constant);
-  r.read("align_anchor_weight", a.anchor_weight);
-  r.read("align_state_cost", a.state_cost);
-  r.read("align_miss_cost", a.miss_cost);
-  r.read("align_skip_cost", a.skip_cost);
-  r.read("align_empty_width", a.empty_width);
-  r.read("align_empty_cost", a.empty_cost);
-  r.read("align_max_stretch", a.max_stretch);
-  keypose::EventConfig& e = c.events;
-  r.read("detach_at_onset", e.detach_at_onset);
-  r.read("onset_speed", e.onset_speed);
-  r.read("object_events", e.object_events);
-  r.read("object_lift", e.object_lift);
-  r.read("object_rise_frames", e.object_rise_frames);
-  r.read("object_rise", e.object_rise);
-  r.read("object_rest_tolerance", e.object_rest_tolerance);
-  r.read("goal_height", e.goal_height);
-  r.read("goal_radius", e.goal_radius);
-  r.read("goal_object_radius", e.goal_object_radius);
-  r.finish();
-  if (a.time_constant <= 0) throw py::value_error("label config: align_time_constant must be > 0");
-  if (a.max_stretch < 1) throw py::value_error("label config: align_max_stretch must be >= 1");
-  if (s.velocity_interval <= 0) throw py::value_error("label config: velocity_interval must be > 0");
-  if (s.frame_interval <= 0) throw py::value_error("label config: frame_interval must be > 0");
+  DictReader reader{config, {}};
+  visit_label_config(c, reader);
+  reader.finish();
   return c;
+}
+
+py::dict label_config_defaults() {
+  keypose::LabelConfig c;
+  py::dict out;
+  visit_label_config(c, DictWriter{out});
+  return out;
+}
+
+py::dict label_config_choices() {
+  py::dict out;
+  out["rules"] = py::tuple(py::cast(kRuleNames));
+  out["matching"] = py::tuple(py::cast(kMatchingNames));
+  return out;
 }
 
 py::tuple intervals_to_numpy(const std::vector<keypose::MotionInterval>& intervals) {

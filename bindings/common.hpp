@@ -26,6 +26,10 @@ void require_vector(const Array& a, const std::string& what);
 //! The configuration from a dict holding the fields of keypose.LabelConfig; unknown or missing
 //! keys are an error naming them.
 keypose::LabelConfig label_config_from_dict(const py::dict& config);
+//! The C++ configuration's defaults by Python field name (enums as their names).
+py::dict label_config_defaults();
+//! The names of the enum fields' values (rules, matching), in enum order.
+py::dict label_config_choices();
 
 //! A row-major Eigen matrix copied into a new numpy array (one memcpy).
 template <typename Matrix>

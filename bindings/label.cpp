@@ -143,6 +143,14 @@ void register_label(py::module_& m) {
            })
       .def("array", &demo_array, py::arg("name"));
 
+  py::list primitives;
+  for (int p = 0; p < keypose::kPrimitiveCount; ++p) primitives.append(keypose::primitive_name(static_cast<keypose::Primitive>(p)));
+  m.attr("PRIMITIVES") = py::tuple(primitives);
+  m.def("label_config_defaults", &label_config_defaults,
+        "Defaults of every labelling parameter, by keypose.LabelConfig's field names (the C++ structs').");
+  m.def("label_config_choices", &label_config_choices,
+        "The names of the values of the enum parameters (rules, matching), in the core's order.");
+
   m.def(
       "label_demos",
       [](const py::list& demos,
@@ -164,8 +172,9 @@ void register_label(py::module_& m) {
           workflow.emplace();
           workflow->reference_length = reference_length;
           for (const auto& [type, subtask, frame, authors_keypose] : *workflow_events) {
-            if (type < 0 || type > 4) {
-              throw py::value_error("workflow: primitive code " + std::to_string(type) + " is not 0..4");
+            if (type < 0 || type >= keypose::kPrimitiveCount) {
+              throw py::value_error("workflow: primitive code " + std::to_string(type) + " is not 0.." +
+                                    std::to_string(keypose::kPrimitiveCount - 1));
             }
             workflow->events.push_back(
                 {static_cast<keypose::Primitive>(type), subtask, frame, authors_keypose});

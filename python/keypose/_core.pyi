@@ -6,7 +6,7 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['DiffusionPolicy', 'KeyposePredictor', 'LabelledDemo', 'NoiseSchedule', 'ReachError', 'ReachMapCore', 'ReachRobot', 'WeightFileError', 'combine_phases', 'filter_candidates', 'fit_normaliser', 'label_axes', 'label_demos', 'merge_boundaries', 'minmax_scale', 'moving_average_same', 'nn_fma_peak_gflops', 'nn_linear_gflops', 'nn_read_weight_file', 'nn_simd_level', 'quats_to_r6d', 'r6d_to_quats', 'reach_build', 'reach_orientation_bins', 'reach_orientation_grid', 'savgol_filter', 'segment_signatures', 'with_reach']
+__all__: list[str] = ['DiffusionPolicy', 'KeyposePredictor', 'LabelledDemo', 'NoiseSchedule', 'PRIMITIVES', 'ReachError', 'ReachMapCore', 'ReachRobot', 'WeightFileError', 'combine_phases', 'filter_candidates', 'fit_normaliser', 'label_axes', 'label_config_choices', 'label_config_defaults', 'label_demos', 'merge_boundaries', 'minmax_scale', 'moving_average_same', 'nn_fma_peak_gflops', 'nn_linear_gflops', 'nn_read_weight_file', 'nn_simd_level', 'quats_to_r6d', 'r6d_to_quats', 'reach_build', 'reach_orientation_bins', 'reach_orientation_grid', 'savgol_filter', 'segment_signatures', 'with_reach']
 class LabelledDemo:
     """
     Labels of one demo held by the core; arrays are copied on request.
@@ -215,6 +215,14 @@ def label_axes(averaged: typing.Annotated[numpy.typing.ArrayLike, numpy.float64]
     """
     Step 1.4: per-axis labels in {-1, 0, 1}.
     """
+def label_config_choices() -> dict:
+    """
+    The names of the values of the enum parameters (rules, matching), in the core's order.
+    """
+def label_config_defaults() -> dict:
+    """
+    Defaults of every labelling parameter, by keypose.LabelConfig's field names (the C++ structs').
+    """
 def label_demos(demos: list, workflow: collections.abc.Sequence[tuple[typing.SupportsInt | typing.SupportsIndex, typing.SupportsInt | typing.SupportsIndex, typing.SupportsInt | typing.SupportsIndex, bool]] | None, reference_length: typing.SupportsInt | typing.SupportsIndex, config: dict, threads: typing.SupportsInt | typing.SupportsIndex = 0) -> list[LabelledDemo]:
     """
     Labels every demo (a list of dicts of arrays), in parallel over demos; returns one LabelledDemo per demo. workflow: a list of (primitive code, subtask, frame, authors keypose) or None for auto mode.
@@ -273,4 +281,5 @@ def segment_signatures(labels: typing.Annotated[numpy.typing.ArrayLike, numpy.in
     """
     Step 1.7: (bounds (S, 2), signatures (S, 3)) of the segments.
     """
+PRIMITIVES: tuple = ('grasp', 'release', 'detach', 'interact', 'land')
 with_reach: bool = True

@@ -6,15 +6,19 @@ import json
 import math
 from dataclasses import dataclass, field
 
+from . import _core
 from .errors import ConfigError
 
 #: Recording interval of robomimic demonstrations (20 Hz), seconds.
 DEMO_DT = 0.05
+#: The default of every parameter: the C++ core's configuration structs' (read from the
+#: binding, so the two sides cannot drift).
+_DEFAULTS = _core.label_config_defaults()
 #: Values of ``LabelConfig.matching``: the authors' ordinal matching and the time-aware alignment.
-MATCHING_MODES = ("ordinal", "aligned")
+MATCHING_MODES = _core.label_config_choices()["matching"]
 #: Values of ``LabelConfig.rules``: the project's labelling rules, or the authors' labeller
 #: reproduced exactly (docs/labelling.md, "Reference mode").
-RULES = ("keypose", "authors")
+RULES = _core.label_config_choices()["rules"]
 #: Whole-number parameters are C++ ints.
 _INT_LIMIT = 2**31
 #: The interval the authors' labeller divides position differences by, seconds. The published
@@ -32,74 +36,74 @@ class LabelConfig:
 
     # "authors" reproduces the authors' labeller exactly; matching, the align_* fields,
     # snap_to_command, detach_at_onset, onset_speed and onset_window then do not apply.
-    rules: str = "keypose"
+    rules: str = _DEFAULTS["rules"]
     # Motion segmentation.
-    window: int = 41
-    polyorder: int = 2
-    theta: tuple[float, float, float] = (0.035, 0.015, 0.030)
-    velocity_interval: float = DEMO_DT
-    min_segment: int = 20
-    min_boundary_gap: int = 10
-    stable_fraction: float = 0.6
-    subtle_half_window: int = 50
-    subtle_range_fraction: float = 0.1
+    window: int = _DEFAULTS["window"]
+    polyorder: int = _DEFAULTS["polyorder"]
+    theta: tuple[float, float, float] = _DEFAULTS["theta"]
+    velocity_interval: float = _DEFAULTS["velocity_interval"]
+    min_segment: int = _DEFAULTS["min_segment"]
+    min_boundary_gap: int = _DEFAULTS["min_boundary_gap"]
+    stable_fraction: float = _DEFAULTS["stable_fraction"]
+    subtle_half_window: int = _DEFAULTS["subtle_half_window"]
+    subtle_range_fraction: float = _DEFAULTS["subtle_range_fraction"]
     # The onset speed (the path smoothed with a short window, over the true frame interval).
-    onset_window: int = 9
-    frame_interval: float = DEMO_DT
+    onset_window: int = _DEFAULTS["onset_window"]
+    frame_interval: float = _DEFAULTS["frame_interval"]
     # Gripper timeline.
-    change_threshold: float = 1e-4
-    fill_gap: int = 5
-    min_closing: int = 4
+    change_threshold: float = _DEFAULTS["change_threshold"]
+    fill_gap: int = _DEFAULTS["fill_gap"]
+    min_closing: int = _DEFAULTS["min_closing"]
     # An interval that changes the finger width by less than this (m) is jitter.
-    min_travel: float = 0.001
-    correction_window: int = 30
-    correction_min_moving: int = 10
-    moving_speed: float = 0.05
-    closed_width: float = 0.02
+    min_travel: float = _DEFAULTS["min_travel"]
+    correction_window: int = _DEFAULTS["correction_window"]
+    correction_min_moving: int = _DEFAULTS["correction_min_moving"]
+    moving_speed: float = _DEFAULTS["moving_speed"]
+    closed_width: float = _DEFAULTS["closed_width"]
     # Real-robot gripper options (off for robomimic data).
-    merge_hiccups: bool = False
-    hiccup_max_open: int = 5
-    merge_idle_gaps: bool = False
-    idle_gap_max: int = 60
-    idle_reversal_max: float = 0.001
-    keep_large_short: bool = False
-    large_short_min_travel: float = 0.005
-    mask_setpoint_frames: bool = False
+    merge_hiccups: bool = _DEFAULTS["merge_hiccups"]
+    hiccup_max_open: int = _DEFAULTS["hiccup_max_open"]
+    merge_idle_gaps: bool = _DEFAULTS["merge_idle_gaps"]
+    idle_gap_max: int = _DEFAULTS["idle_gap_max"]
+    idle_reversal_max: float = _DEFAULTS["idle_reversal_max"]
+    keep_large_short: bool = _DEFAULTS["keep_large_short"]
+    large_short_min_travel: float = _DEFAULTS["large_short_min_travel"]
+    mask_setpoint_frames: bool = _DEFAULTS["mask_setpoint_frames"]
     # Start grasps and releases on the frame the binary gripper command switched, instead of
     # the first frame the fingers move (one or more frames later) as the authors do.
-    snap_to_command: bool = True
+    snap_to_command: bool = _DEFAULTS["snap_to_command"]
     # Detach where the arm starts moving after the closing (onset speed above onset_speed,
     # m/s), instead of the authors' rule on the widely smoothed motion phases.
-    detach_at_onset: bool = True
-    onset_speed: float = 0.015
+    detach_at_onset: bool = _DEFAULTS["detach_at_onset"]
+    onset_speed: float = _DEFAULTS["onset_speed"]
     # With the object's position (obs/object): detach where the object rises (more than
     # object_lift above its height at the grasp, and object_rise more within the next
     # object_rise_frames frames) and land where it is back within object_rest_tolerance of
     # its final height (docs/labelling.md, section 3).
-    object_events: bool = True
-    object_lift: float = 0.0005
-    object_rise_frames: int = 5
-    object_rise: float = 0.001
-    object_rest_tolerance: float = 0.003
+    object_events: bool = _DEFAULTS["object_events"]
+    object_lift: float = _DEFAULTS["object_lift"]
+    object_rise_frames: int = _DEFAULTS["object_rise_frames"]
+    object_rise: float = _DEFAULTS["object_rise"]
+    object_rest_tolerance: float = _DEFAULTS["object_rest_tolerance"]
     # With the object's position and goal_height > 0: interact at the first frame the held
     # object is within goal_radius of its final place horizontally and less than goal_height
     # above it (the task's goal geometry; the square preset sets the peg's 0.13 m).
-    goal_height: float = 0.0
-    goal_radius: float = 0.04
+    goal_height: float = _DEFAULTS["goal_height"]
+    goal_radius: float = _DEFAULTS["goal_radius"]
     # The object's half-extent in its own plane (m): a tilted object's lowest point, not its
     # centre, meets the goal (the square preset: 0.044 m, the nut's ring).
-    goal_object_radius: float = 0.0
+    goal_object_radius: float = _DEFAULTS["goal_object_radius"]
     # How grasps and releases find their gripper intervals (docs/labelling.md, sections 3, 3a):
     # "ordinal" is the authors' k-th grasp to k-th closing; "aligned" the time-aware alignment.
-    matching: str = "aligned"
-    align_time_constant: float = 20.0
-    align_anchor_weight: float = 0.25
-    align_state_cost: float = 5.0
-    align_miss_cost: float = 3.0
-    align_skip_cost: float = 0.25
-    align_empty_width: float = 0.01
-    align_empty_cost: float = 1.0
-    align_max_stretch: float = 3.0
+    matching: str = _DEFAULTS["matching"]
+    align_time_constant: float = _DEFAULTS["align_time_constant"]
+    align_anchor_weight: float = _DEFAULTS["align_anchor_weight"]
+    align_state_cost: float = _DEFAULTS["align_state_cost"]
+    align_miss_cost: float = _DEFAULTS["align_miss_cost"]
+    align_skip_cost: float = _DEFAULTS["align_skip_cost"]
+    align_empty_width: float = _DEFAULTS["align_empty_width"]
+    align_empty_cost: float = _DEFAULTS["align_empty_cost"]
+    align_max_stretch: float = _DEFAULTS["align_max_stretch"]
     # Which preset the values came from ("custom" when built by hand).
     preset: str = field(default="custom", compare=False)
 

@@ -21,10 +21,11 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from . import _core
 from .errors import WorkflowError
 
 #: Primitive names in the order of their codes in the C++ core.
-PRIMITIVES = ("grasp", "release", "detach", "interact", "land")
+PRIMITIVES = tuple(_core.PRIMITIVES)  # the core's primitive codes, in order
 #: Names the authors' prompts and labeller also use, mapped to the primitive they mean.
 ALIASES = {"attach_hang": "interact", "attach_approach": "interact", "attach": "interact",
            "attach_drop": "land"}

@@ -487,3 +487,28 @@ def test_damaged_label_files_are_clear_errors(dataset, tmp_path):
             del f[part]
         with pytest.raises(keypose.DatasetError, match="an incomplete or damaged label file"):
             keypose.read_labels(damaged)
+
+
+def test_the_python_configuration_is_the_cores():
+    """Every field of LabelConfig is a field of the C++ configuration, with its default, and
+    the enum choices and primitive names come from the core."""
+    import dataclasses
+
+    from keypose import _core
+    from keypose.config import MATCHING_MODES, RULES, LabelConfig
+    from keypose.workflow import PRIMITIVES
+
+    defaults = _core.label_config_defaults()
+    fields = {f.name for f in dataclasses.fields(LabelConfig)} - {"preset"}
+    assert fields == set(defaults)
+    config = LabelConfig().to_dict()
+    for name, value in defaults.items():
+        assert config[name] == (list(value) if isinstance(value, tuple) else value), name
+    assert RULES == ("keypose", "authors") and MATCHING_MODES == ("ordinal", "aligned")
+    assert PRIMITIVES == ("grasp", "release", "detach", "interact", "land")
+    # the binding refuses a dict with a field too many or too few
+    with pytest.raises(KeyError, match="unknown parameter 'colour'"):
+        _core.label_demos([], None, 0, {**config, "colour": 1}, 1)
+    del config["window"]
+    with pytest.raises(KeyError, match="missing 'window'"):
+        _core.label_demos([], None, 0, config, 1)

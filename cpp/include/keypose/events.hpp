@@ -13,6 +13,8 @@
 namespace keypose {
 
 enum class Primitive : std::int8_t { Grasp = 0, Release = 1, Detach = 2, Interact = 3, Land = 4 };
+//! Number of primitives (the codes 0 .. kPrimitiveCount - 1).
+constexpr int kPrimitiveCount = 5;
 
 //! Lower-case name of a primitive ("grasp", ...).
 const char* primitive_name(Primitive p);
