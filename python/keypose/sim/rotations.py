@@ -1,16 +1,12 @@
 """Small rotation helpers of the scripted experts (numpy/scipy). Quaternions are ``xyzw``.
 
-The 6-D rotation has one implementation, in the C++ core (``keypose.quat_to_r6d``).
+The 6-D rotation has one implementation, in the C++ core (``keypose.quat_to_r6d``); quaternion
+to matrix is ``keypose.geometry.quat_to_matrix``.
 """
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
-
-
-def quat_to_mat(quat_xyzw) -> np.ndarray:
-    """3x3 rotation matrix of an ``xyzw`` quaternion (or an ``(N, 4)`` batch)."""
-    return Rotation.from_quat(np.asarray(quat_xyzw, dtype=np.float64)).as_matrix()
 
 
 def mat_to_quat(mat) -> np.ndarray:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .env import SimError, task_spec
-from .rotations import quat_to_mat
+from ..geometry import quat_to_matrix
 
 #: A contact counts when the surfaces are closer than this (metres; negative = penetrating).
 CONTACT_DISTANCE = 1e-3
@@ -75,7 +75,7 @@ class Scene:
     def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
         data = self.env.sim.data
         quat_wxyz = data.body_xquat[self.object_body]
-        return data.body_xpos[self.object_body].copy(), quat_to_mat(np.roll(quat_wxyz, -1))
+        return data.body_xpos[self.object_body].copy(), quat_to_matrix(np.roll(quat_wxyz, -1))
 
     def body_pos(self, body: str) -> np.ndarray:
         model, data = self.env.sim.model, self.env.sim.data

@@ -34,9 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import DEMO_DT as DT  # the recording interval (20 Hz), seconds
 
-#: Recording interval (20 Hz), seconds.
-DT = 0.05
 #: Left finger joint of the Panda gripper when open (m); the right finger is its negative.
 FINGER_OPEN = 0.04
 #: Left finger joint when holding a can-sized object (m).
