@@ -360,3 +360,35 @@ def test_vlm_frames_are_decoded_from_the_episode_video(robomimic, tmp_path, vers
     assert shown.source_fps == 20.0
     assert shown.sampled.frames[:3] == (0, 10, 20)
     assert [_read_tag(image) for image in shown.images] == [1000 + t for t in shown.sampled.frames]
+
+
+@pytest.mark.parametrize("version", ["v2.1", "v3.0"])
+def test_every_damaged_file_is_an_error_naming_it_or_a_flagged_episode(robomimic, tmp_path, version):
+    """Each file of a LeRobot folder emptied, truncated to half, or with bytes flipped in its
+    middle: labelling ends in a DatasetError naming the folder, or labels with the damaged
+    episodes flagged; nothing else escapes and the folder is not written to."""
+    pristine = write_lerobot(robomimic, tmp_path / "pristine", version=version, episodes_per_file=2)
+    files = sorted(p.relative_to(pristine) for p in pristine.rglob("*") if p.is_file())
+    assert len(files) >= 4
+    for relative in files:
+        for damage in ("empty", "half", "flip"):
+            root = tmp_path / f"{relative.name}_{damage}"
+            shutil.copytree(pristine, root)
+            data = (root / relative).read_bytes()
+            if damage == "empty":
+                data = b""
+            elif damage == "half":
+                data = data[: len(data) // 2]
+            else:
+                middle = len(data) // 2
+                data = data[:middle] + bytes(b ^ 0xFF for b in data[middle:middle + 64]) + data[middle + 64:]
+            (root / relative).write_bytes(data)
+            before = folder_sha256(root)
+            try:
+                result = label(root, task="square", progress=False)
+            except DatasetError as error:
+                assert str(root) in str(error), (relative, damage, str(error))
+            else:
+                assert all(d.ok or d.problems for d in result.demos)
+            assert folder_sha256(root) == before, (relative, damage)
+            shutil.rmtree(root)
