@@ -12,7 +12,8 @@ void register_keypose(py::module_& m) {
         require_matrix(quats, 4, "quats");
         const keypose::QuatMatrix q = Eigen::Map<const keypose::QuatMatrix>(quats.data(), quats.shape(0), 4);
         for (Eigen::Index i = 0; i < q.rows(); ++i) {
-          if (!q.row(i).allFinite() || q.row(i).norm() < 1e-12) {
+          const Eigen::Vector4d row = q.row(i).transpose();
+          if (!row.allFinite() || keypose::is_zero_quaternion(row.data())) {
             throw py::value_error("quats row " + std::to_string(i) + " is zero or not finite");
           }
         }

@@ -3,12 +3,13 @@
 //! the 6-D rotation of Zhou et al. 2019, per-step stage and neighbouring keyposes, and
 //! min-max normalisation (docs/labelling.md, section 4). Quaternions are xyzw.
 
-#include "keypose/minmax.hpp"
 #include "keypose/gripper.hpp"
+#include "keypose/minmax.hpp"
 #include "keypose/segment.hpp"
 
 #include <Eigen/Core>
 
+#include <cmath>
 #include <utility>
 #include <vector>
 
@@ -64,6 +65,15 @@ Eigen::Matrix<double, 1, kKeyposeDim> pose_vector(const Trajectory3View& eef_pos
 Keyposes extract_keyposes(const std::vector<int>& frames, const Trajectory3View& eef_pos,
                           const QuatView& eef_quat, const GripperQposView& gripper_qpos,
                           const RowMatrixView& joint_pos);
+
+//! True when every component of the xyzw quaternion is below 1e-12 in magnitude: no usable
+//! rotation (the orientation bins divide by the largest component). Every quaternion check of
+//! the core and the bindings uses it; inline because batched queries call it once per pose.
+inline bool is_zero_quaternion(const double* q_xyzw) {
+  constexpr double kMin = 1e-12;
+  return std::fabs(q_xyzw[0]) < kMin && std::fabs(q_xyzw[1]) < kMin &&
+         std::fabs(q_xyzw[2]) < kMin && std::fabs(q_xyzw[3]) < kMin;
+}
 
 //! Statistics over the stacked keyposes of all demos; at least one row.
 MinMax fit_normaliser(const KeyposeMatrix& keyposes, double min_range = 1e-6);

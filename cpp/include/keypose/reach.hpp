@@ -5,7 +5,9 @@
 //! queries. Plain C++17; no Python.
 //!
 //! Conventions: metres and radians; quaternions are xyzw; poses are in the world frame of the
-//! MJCF file (the arena's frame for the models that keypose.reach_mjcf writes).
+//! MJCF file (the arena's frame for the models that keypose.reach.mjcf writes).
+
+#include "keypose/keypose.hpp"  // is_zero_quaternion
 
 #include <Eigen/Core>
 #include <Eigen/Geometry>
@@ -39,7 +41,7 @@ struct Frame {
 };
 
 //! Which parts of an MJCF file make the robot. Empty fields are read from the file's
-//! `<custom>` texts `keypose_site` and `keypose_joints` (written by keypose.reach_mjcf); with no
+//! `<custom>` texts `keypose_site` and `keypose_joints` (written by keypose.reach.mjcf); with no
 //! such text, the joints are every hinge joint of the model.
 struct ModelSpec {
   std::string site;                 //!< the site whose pose the map is about
@@ -396,15 +398,6 @@ void ground_truth(const RobotModel& robot, const double* pos, const double* quat
                   int restarts, std::uint64_t seed, const IkOptions& options,
                   std::uint8_t* reachable, const Progress& progress = {});
 
-
-//! True when every component of the xyzw quaternion is below 1e-12 in magnitude: no usable
-//! direction (the orientation bins divide by the largest component). Every pose check uses it;
-//! inline because the batched queries call it once per pose.
-inline bool is_zero_quaternion(const double* q_xyzw) {
-  constexpr double kMin = 1e-12;
-  return std::fabs(q_xyzw[0]) < kMin && std::fabs(q_xyzw[1]) < kMin &&
-         std::fabs(q_xyzw[2]) < kMin && std::fabs(q_xyzw[3]) < kMin;
-}
 
 //! Every batched function's pose check: throws ReachError naming pose i when a position or
 //! quaternion component is NaN or infinite, or the quaternion is zero (is_zero_quaternion).

@@ -26,12 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import DEMO_DT
 from ..errors import DatasetError, KeyposeError
 from .parse import SampledFrames
 
 IMAGE_SOURCES = ("auto", "obs", "render", "frames", "schematic")
-#: Recording rate of the demonstrations (DESIGN section 3).
-SOURCE_FPS = 20.0
+#: Recording rate of robomimic demonstrations (DESIGN section 3).
+SOURCE_FPS = 1.0 / DEMO_DT
 
 
 def sample_frame_indices(num_frames: int, fps: float | None = None, count: int | None = None,

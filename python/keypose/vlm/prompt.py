@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 
+from ..config import DEMO_DT
 from .context import TaskContext
 from .parse import SampledFrames
 
@@ -71,7 +72,7 @@ def example_answer(context: TaskContext, sampled: SampledFrames | None = None) -
     }
 
 
-def prompt_text(context: TaskContext, sampled: SampledFrames, source_fps: float = 20.0) -> str:
+def prompt_text(context: TaskContext, sampled: SampledFrames, source_fps: float = 1.0 / DEMO_DT) -> str:
     """The instructions of the user message (the images follow it)."""
     count = len(sampled.frames)
     seconds = sampled.num_frames / source_fps
@@ -120,7 +121,7 @@ def prompt_text(context: TaskContext, sampled: SampledFrames, source_fps: float 
 
 
 def build_messages(context: TaskContext, sampled: SampledFrames, image_urls: list[str],
-                   source_fps: float = 20.0) -> list[dict]:
+                   source_fps: float = 1.0 / DEMO_DT) -> list[dict]:
     """Chat messages: the system prompt, then one user message with the instructions and every
     image after its label. ``image_urls[k]`` is image k, usually a ``data:`` URL."""
     if len(image_urls) != len(sampled.frames):
