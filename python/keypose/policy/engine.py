@@ -9,12 +9,11 @@ chunk. Given the same noise (``sample_with_noise``) the two agree to float32 rou
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from ..predictor.export import WeightFileError, read_weight_file
+from ..predictor.export import WeightFileError, load_engine, read_weight_file
 from .export import POLICY_MODEL
 
 SAMPLERS = ("ddim", "ddpm")
@@ -81,15 +80,8 @@ class Policy:
     """
 
     def __init__(self, path: str | Path, threads: int = 0):
-        from .. import _core
-
         self.path = Path(path)
-        try:
-            self._engine = _core.DiffusionPolicy(str(self.path))
-        except _core.WeightFileError as error:
-            raise WeightFileError(str(error)) from None
-        self._engine.threads = int(threads)
-        self.header = json.loads(self._engine.header)
+        self._engine, self.header = load_engine("DiffusionPolicy", self.path, threads)
 
     kind = property(lambda self: self._engine.kind)
     horizon = property(lambda self: self._engine.horizon)

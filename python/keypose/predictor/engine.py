@@ -8,13 +8,12 @@ with each one's own generator, so the candidates differ.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .export import PREDICTOR_MODEL, WeightFileError, read_weight_file
+from .export import PREDICTOR_MODEL, WeightFileError, load_engine, read_weight_file
 
 
 @dataclass
@@ -67,15 +66,8 @@ class Predictor:
     """
 
     def __init__(self, path: str | Path, threads: int = 0):
-        from .. import _core
-
         self.path = Path(path)
-        try:
-            self._engine = _core.KeyposePredictor(str(self.path))
-        except _core.WeightFileError as error:
-            raise WeightFileError(str(error)) from None
-        self._engine.threads = int(threads)
-        self.header = json.loads(self._engine.header)
+        self._engine, self.header = load_engine("KeyposePredictor", self.path, threads)
 
     @property
     def num_stages(self) -> int:

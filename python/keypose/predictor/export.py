@@ -41,6 +41,20 @@ class WeightFileError(KeyposeError):
     architecture in its header."""
 
 
+def load_engine(engine_class_name: str, path: str | Path, threads: int):
+    """A C++ engine (``_core.<engine_class_name>``) loaded from a weight file, its errors as
+    :class:`WeightFileError`, with its OpenMP thread count set; returns (engine, header dict)."""
+    from .. import _core
+
+    try:
+        engine = getattr(_core, engine_class_name)(str(path))
+    except _core.WeightFileError as error:
+        raise WeightFileError(str(error)) from None
+    engine.threads = int(threads)
+    return engine, json.loads(engine.header)
+
+
+
 def _pad(n: int) -> int:
     return (-n) % ALIGNMENT
 
