@@ -28,12 +28,7 @@ from keypose.sim.synthetic import write_synthetic_dataset
 TINY = dict(n_layer=2, n_emb=32, n_head=4, p_drop_attn=0.1)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -27,13 +27,7 @@ from keypose.sim.synthetic import write_synthetic_dataset
 TINY = dict(embed_dim=16, hidden_dim=32, num_blocks=1, fourier_dim=8)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    # The tiny models train faster on one thread than on several that wait on each other.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
