@@ -134,4 +134,4 @@ bench: setup
 	$(PY) benchmarks/bench_label.py
 
 clean:
-	rm -rf build $(STAMPS)
+	rm -rf build dist $(STAMPS)
