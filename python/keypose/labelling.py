@@ -258,9 +258,8 @@ def label(dataset: str | Path, *, task: str = "square",
         # The source hash (recorded in the label file) reads the file beside h5py.
         digest = pool.submit(dataset_sha256, path)
         with open_dataset(path, column_map) as ds:
-            fps = getattr(ds, "fps", None)
-            if fps is not None:
-                config = config.at_frame_rate(fps)
+            if ds.fps is not None:  # a LeRobot folder declares its rate
+                config = config.at_frame_rate(ds.fps)
             names = list(demos) if demos is not None else ds.demo_names
             others = [] if demos is not None else ds.other_names
             if not names:
@@ -274,7 +273,7 @@ def label(dataset: str | Path, *, task: str = "square",
                     except DatasetError as error:
                         unreadable[name] = str(error).removeprefix(f"{path}: ")
                     bar.update(1)
-            used_map = ds.column_map.to_dict() if fps is not None else None
+            used_map = ds.column_map.to_dict() if ds.column_map is not None else None
         result = label_arrays(arrays, names=readable, task=task, workflow=workflow,
                               config=config, threads=threads, progress=progress)
         result.source_sha256 = digest.result()

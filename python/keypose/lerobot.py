@@ -11,6 +11,7 @@ column.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DatasetError
+from .robomimic import labeller_arrays, update_digest
 
 #: The codebase versions whose layout this reader knows.
 CODEBASE_VERSIONS = ("v2.0", "v2.1", "v3.0")
@@ -502,13 +504,11 @@ class LeRobotFolder:
         """The labeller's arrays of one episode, as :meth:`RobomimicDataset.read_demo` gives them:
         ``eef_pos``, ``eef_quat`` (xyzw), ``gripper_qpos`` (2 fingers), ``gripper_command`` (+1
         closed, -1 open, or None), ``joint_pos``, ``object_pos``, ``object_quat`` (or None)."""
-        from .robomimic import labeller_arrays
-
         demo = self.resolve(demo)
         where = f"{self.path}: {demo}"
         m = self.column_map
         arrays = {"eef_pos": self.read_column(demo, "eef_pos"),
-                  "eef_quat": _to_xyzw(self.read_column(demo, "eef_rot"), m.rotation, f"{where}: eef_rot"),
+                  "eef_quat": self._eef_quat(demo),
                   "gripper_qpos": self._gripper(demo),
                   "joint_pos": self.read_column(demo, "joint_pos"),
                   "object": self.read_column(demo, "object")}
@@ -520,6 +520,10 @@ class LeRobotFolder:
         else:
             arrays["actions"] = None
         return labeller_arrays(arrays, where)
+
+    def _eef_quat(self, demo: str) -> np.ndarray:
+        return _to_xyzw(self.read_column(demo, "eef_rot"), self.column_map.rotation,
+                        f"{self.path}: {demo}: eef_rot")
 
     def _gripper(self, demo: str) -> np.ndarray:
         values = self.read_column(demo, "gripper")
@@ -533,7 +537,7 @@ class LeRobotFolder:
         column map, for the trainers; an error names the map entry it needs."""
         demo = self.resolve(demo)
         if key == "obs/robot0_eef_quat":
-            values = _to_xyzw(self.read_column(demo, "eef_rot"), self.column_map.rotation, demo)
+            values = self._eef_quat(demo)
         elif key == "obs/robot0_gripper_qpos":
             values = self._gripper(demo)
         else:
@@ -561,8 +565,8 @@ class LeRobotFolder:
         return [n for n in self.demo_names if start <= self.episode_index(n) < stop]
 
     def attrs(self, demo: str) -> dict:
-        return {"episode_index": self.episode_index(demo), "length": self._episodes[self.episode_index(demo)]}
-
+        index = self.episode_index(demo)
+        return {"episode_index": index, "length": self._episodes[index]}
 
     # ---- camera frames
 
@@ -739,9 +743,7 @@ def folder_sha256(root: str | Path) -> str:
     digest = hashlib.sha256()
     for file in files:
         digest.update(file.relative_to(root).as_posix().encode() + b"\0")
-        with open(file, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                digest.update(block)
+        update_digest(digest, file)
     return digest.hexdigest()
 
 
@@ -833,25 +835,30 @@ def _write_data_file(pq, source: Path, target: Path, columns: dict, where: str) 
     import pyarrow as pa
 
     table = pq.read_table(source)
+    schema = table.schema  # the file's own, before the label columns
     episodes = table.column("episode_index").to_numpy()
     frames = table.column("frame_index").to_numpy()
-    fixed = any(pa.types.is_fixed_size_list(f.type) for f in table.schema)
+    groups = []  # (rows, frames, labels) of each labelled episode in the file
+    for episode in np.unique(episodes):
+        labels = columns.get(int(episode))
+        if labels is None:
+            continue
+        rows = np.flatnonzero(episodes == episode)
+        if frames[rows].max(initial=-1) >= len(labels["keypose.stage"]):
+            raise DatasetError(f"{where}: episode {episode} has frame_index beyond its labels")
+        groups.append((rows, frames[rows], labels))
+    fixed = any(pa.types.is_fixed_size_list(f.type) for f in schema)
     added = {}
     for name, (dtype, width, _) in LABEL_FEATURES.items():
         shape = (len(table),) if width == 1 else (len(table), width)
         values = np.full(shape, -1 if dtype == "int64" else np.nan, dtype=np.dtype(dtype))
-        for episode in np.unique(episodes):
-            rows = np.flatnonzero(episodes == episode)
-            labels = columns.get(int(episode))
-            if labels is not None:
-                if frames[rows].max(initial=-1) >= len(labels[name]):
-                    raise DatasetError(f"{where}: episode {episode} has frame_index beyond its labels")
-                values[rows] = labels[name][frames[rows]]
+        for rows, episode_frames, labels in groups:
+            values[rows] = labels[name][episode_frames]
         added[name] = values
         if name in table.schema.names:
             table = table.drop_columns([name])
         table = table.append_column(name, _arrow_column(values, fixed))
-    meta = _huggingface_metadata(pq.read_schema(source), {n: (d, w) for n, (d, w, _) in LABEL_FEATURES.items()})
+    meta = _huggingface_metadata(schema, {n: (d, w) for n, (d, w, _) in LABEL_FEATURES.items()})
     if meta is not None:
         table = table.replace_schema_metadata({**(table.schema.metadata or {}),
                                                b"huggingface": json.dumps(meta).encode()})
@@ -887,9 +894,8 @@ def write_labelled_copy(result, output: str | Path) -> Path:
     if target == source or source in target.parents or target in source.parents:
         raise DatasetError(f"{output}: the labelled copy must lie outside the dataset {result.source} "
                            "and must not contain it")
-    info = json.loads((source / "meta" / "info.json").read_text())
     with LeRobotFolder(source, result.column_map) as ds:
-        lengths = ds._episodes
+        info, lengths = copy.deepcopy(ds.info), ds._episodes
     columns = _label_columns(result, lambda index: lengths[index])
     with atomic_directory(output, lambda p: (p / LABEL_FILE).is_file()) as temporary:
         shutil.copytree(source, temporary, dirs_exist_ok=True, ignore=_ignore_data_files(source))
@@ -911,8 +917,8 @@ def write_labelled_copy(result, output: str | Path) -> Path:
             for name, parts in gathered.items():
                 stats[name] = _stats(np.concatenate(parts))
             stats_file.write_text(json.dumps(stats, indent=4))
-        copy = dataclasses.replace(result, source=str(output), source_sha256=folder_sha256(temporary))
-        write_labels(copy, temporary / LABEL_FILE)
+        labelled = dataclasses.replace(result, source=str(output), source_sha256=folder_sha256(temporary))
+        write_labels(labelled, temporary / LABEL_FILE)
     return output
 
 

@@ -31,11 +31,16 @@ def check_output_path(path: str | Path) -> Path:
     return path
 
 
-def ordinary_permissions(path: str | Path) -> None:
-    """Gives a file 0666 less the umask (mkstemp makes its files 0600)."""
+def _umask() -> int:
+    """The process's umask (reading it means setting it, so it is set back at once)."""
     mask = os.umask(0)
     os.umask(mask)
-    os.chmod(path, 0o666 & ~mask)
+    return mask
+
+
+def ordinary_permissions(path: str | Path) -> None:
+    """Gives a file 0666 less the umask (mkstemp makes its files 0600)."""
+    os.chmod(path, 0o666 & ~_umask())
 
 
 def _temporary_pattern(path: Path) -> re.Pattern:
@@ -143,9 +148,7 @@ def atomic_directory(path: str | Path, replaceable) -> Iterator[Path]:
         raise KeyposeError(f"{path}: exists and is not a folder keypose wrote; refusing to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent))
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(temporary, 0o777 & ~mask)
+    os.chmod(temporary, 0o777 & ~_umask())  # mkdtemp makes its folders 0700
     old = None
     try:
         with _Interrupts() as interrupts:

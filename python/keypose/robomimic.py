@@ -36,12 +36,17 @@ _LAYOUT_TOLERANCE = 1e-3
 _DEMO_NAME = re.compile(r"^demo_(\d+)$")
 
 
-def file_sha256(path: str | Path) -> str:
-    """SHA-256 of a file's bytes, hex."""
-    digest = hashlib.sha256()
+def update_digest(digest, path: str | Path) -> None:
+    """Feeds a file's bytes to a hashlib digest, a megabyte at a time."""
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 of a file's bytes, hex."""
+    digest = hashlib.sha256()
+    update_digest(digest, path)
     return digest.hexdigest()
 
 
@@ -51,6 +56,11 @@ class RobomimicDataset:
     >>> with RobomimicDataset("low_dim.hdf5") as ds:
     ...     demo = ds.read_demo(ds.demo_names[0])
     """
+
+    #: The file declares no frame rate (robomimic's are 20 Hz, the presets' rate) and its keys
+    #: are robomimic's own, so no column map (the LeRobot reader's attributes of the same name).
+    fps = None
+    column_map = None
 
     def __init__(self, path: str | Path):
         self.path = Path(path)

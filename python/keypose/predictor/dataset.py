@@ -47,18 +47,25 @@ class MinMax:
     min_range: float = 1e-6
 
     @property
+    def scale(self) -> tuple[np.ndarray, np.ndarray]:
+        """(centre, half range) per channel."""
+        return _core.minmax_scale(self.low, self.high, self.min_range)
+
+    @property
     def centre(self) -> np.ndarray:
-        return _core.minmax_scale(self.low, self.high, self.min_range)[0]
+        return self.scale[0]
 
     @property
     def half_range(self) -> np.ndarray:
-        return _core.minmax_scale(self.low, self.high, self.min_range)[1]
+        return self.scale[1]
 
     def normalise(self, x: np.ndarray) -> np.ndarray:
-        return (np.asarray(x, np.float64) - self.centre) / self.half_range
+        centre, half = self.scale
+        return (np.asarray(x, np.float64) - centre) / half
 
     def denormalise(self, x: np.ndarray) -> np.ndarray:
-        return np.asarray(x, np.float64) * self.half_range + self.centre
+        centre, half = self.scale
+        return np.asarray(x, np.float64) * half + centre
 
     def to_dict(self) -> dict:
         return {"low": [float(v) for v in self.low], "high": [float(v) for v in self.high],
