@@ -169,8 +169,8 @@ endif()
 
 # --- nn ---
 # Inference engine for the trained networks (docs/predictor.md): plain C++17 and OpenMP. The
-# kernels are compiled as x86-64-v4 / v3 / baseline clones picked at load time, so a build runs
-# on any x86-64 CPU at the speed of the one it has.
+# kernels are compiled once per x86-64 level (v4 / v3 / baseline, each with its own vector width)
+# and picked at run time, so a build runs on any x86-64 CPU at the speed of the one it has.
 add_library(keypose_nn STATIC
   cpp/src/nn/tensor.cpp
   cpp/src/nn/json.cpp
@@ -187,9 +187,10 @@ set_source_files_properties(cpp/src/nn/scheduler.cpp PROPERTIES COMPILE_OPTIONS
 target_include_directories(keypose_nn PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp/include)
 keypose_require(nlohmann_json "nlohmann-json 3.9" nlohmann-json3-dev 3.9)
 target_link_libraries(keypose_nn PUBLIC OpenMP::OpenMP_CXX ZLIB::ZLIB PRIVATE nlohmann_json::nlohmann_json)
+# -Wno-psabi: the kernels' vector helpers are always inlined into functions of their own
+# instruction set, so no vector crosses a call boundary with another calling convention.
 target_compile_options(keypose_nn PRIVATE
-  $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic -ffp-contract=fast>
-  $<$<CXX_COMPILER_ID:GNU>:-Wno-psabi>)
+  $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic -ffp-contract=fast -Wno-psabi>)
 keypose_attach(keypose_nn BINDING bindings/nn.cpp SUITE nn TEST tests/cpp/test_nn.cpp
                BENCHMARKS benchmarks/bench_predictor.cpp benchmarks/bench_policy.cpp)
 

@@ -296,18 +296,16 @@ TEST_SUITE("nn") {
           std::vector<float> y_ref(static_cast<std::size_t>(M) * N), y(y_ref.size(), 2.0f);
           kernels::linear_ref(x.data(), K, w.data(), b.data(), y_ref.data(), N, M, K, N);
           const auto p = kernels::pack_linear(w.data(), b.data(), N, K);
-          kernels::linear_at_level(level, x.data(), K, p, y.data(), N, M, true);
+          kernels::kernels_at_level(level).linear(x.data(), K, p.wt.data(), p.bias.data(), y.data(), N, M, K, N, true);
           for (float& v : y) v -= 2.0f;
           CHECK(max_abs_diff(y.data(), y_ref.data(), y.size()) < 1e-5 * std::sqrt(static_cast<double>(K)));
         }
       }
     }
-    std::vector<float> y(4);
-    const auto p = kernels::pack_linear(y.data(), nullptr, 1, 1);
-    CHECK_THROWS_AS(kernels::linear_at_level("sve", y.data(), 1, p, y.data(), 1, 1, false), std::invalid_argument);
+    CHECK_THROWS_AS(kernels::kernels_at_level("sve"), std::invalid_argument);
   }
 
-  TEST_CASE("layer norm and attention: fast kernels against the references") {
+  TEST_CASE("layer norm and attention: fast kernels of every level against the references") {
     for (int N : {4, 16, 37, 128}) {
       const int M = 7;
       const auto x = random_floats(static_cast<std::size_t>(M) * N, 70 + N, 3.0f);
@@ -317,6 +315,16 @@ TEST_SUITE("nn") {
       kernels::layer_norm_ref(x.data(), N, g.data(), b.data(), ref.data(), N, M, N, 1e-5f);
       kernels::layer_norm(x.data(), N, g.data(), b.data(), fast.data(), N, M, N, 1e-5f);
       CHECK(max_abs_diff(ref.data(), fast.data(), ref.size()) < 1e-5);
+      for (const std::string& level : kernels::supported_simd_levels()) {
+        INFO(level, " N ", N);
+        std::fill(fast.begin(), fast.end(), 0.0f);
+        kernels::kernels_at_level(level).layer_norm(x.data(), N, g.data(), b.data(), fast.data(), N, M, N, 1e-5f);
+        CHECK(max_abs_diff(ref.data(), fast.data(), ref.size()) < 1e-5);
+        kernels::kernels_at_level(level).layer_norm(x.data(), N, nullptr, nullptr, fast.data(), N, M, N, 1e-5f);
+        kernels::layer_norm_ref(x.data(), N, nullptr, nullptr, ref.data(), N, M, N, 1e-5f);
+        CHECK(max_abs_diff(ref.data(), fast.data(), ref.size()) < 1e-5);
+        kernels::layer_norm_ref(x.data(), N, g.data(), b.data(), ref.data(), N, M, N, 1e-5f);
+      }
     }
     // Independent check of the reference: one head, two keys, the causal mask by hand.
     {
@@ -329,7 +337,7 @@ TEST_SUITE("nn") {
       CHECK(out[1] == doctest::Approx((3.0 * w0 + 7.0 * w1) / (w0 + w1)));
     }
     for (int heads : {1, 4}) {
-      for (int dh : {8, 32}) {
+      for (int dh : {3, 8, 24, 32}) {
         const int Tq = 10, Tk = 3, E = heads * dh;
         const auto q = random_floats(static_cast<std::size_t>(Tq) * (E + 5), 80, 2.0f);
         const auto kv = random_floats(static_cast<std::size_t>(Tk) * 2 * E, 81, 2.0f);
@@ -342,6 +350,13 @@ TEST_SUITE("nn") {
           kernels::attention(q.data(), E + 5, kv.data(), 2 * E, kv.data() + E, 2 * E, fast.data(), E, Tq, Tk, heads, dh,
                              lim);
           CHECK(max_abs_diff(ref.data(), fast.data(), ref.size()) < 2e-6);
+          for (const std::string& level : kernels::supported_simd_levels()) {
+            INFO(level, " heads ", heads, " head_dim ", dh);
+            std::fill(fast.begin(), fast.end(), 0.0f);
+            kernels::kernels_at_level(level).attention(q.data(), E + 5, kv.data(), 2 * E, kv.data() + E, 2 * E,
+                                                       fast.data(), E, Tq, Tk, heads, dh, lim);
+            CHECK(max_abs_diff(ref.data(), fast.data(), ref.size()) < 2e-6);
+          }
         }
       }
     }
@@ -379,21 +394,34 @@ TEST_SUITE("nn") {
     CHECK_THROWS_AS(sampler_from_name("euler"), std::invalid_argument);
   }
 
-  TEST_CASE("activations: fast against double-precision references") {
+  TEST_CASE("activations: fast kernels of every level against double-precision references") {
     std::vector<float> x;
     for (int i = -4000; i <= 4000; ++i) x.push_back(static_cast<float>(i) * 0.025f);  // [-100, 100]
     for (float v : {-1e30f, -90.0f, 90.0f, 1e30f}) x.push_back(v);
     for (auto a : {kernels::Activation::SiLU, kernels::Activation::Mish, kernels::Activation::GELU,
                    kernels::Activation::ReLU}) {
-      std::vector<float> fast = x, ref = x;
-      kernels::activate(a, fast.data(), static_cast<std::int64_t>(fast.size()));
+      std::vector<float> ref = x;
       kernels::activate_ref(a, ref.data(), static_cast<std::int64_t>(ref.size()));
-      for (std::size_t i = 0; i < x.size(); ++i) {
-        INFO(kernels::activation_name(a), " at x = ", x[i]);
-        REQUIRE(std::isfinite(fast[i]));
-        // GELU's fast erf is within 1.5e-7, scaled by up to |x| / 2 where erf is not saturated.
-        const double tol = a == kernels::Activation::GELU ? 4e-7 : 2e-7;
-        CHECK(std::fabs(fast[i] - ref[i]) <= tol * std::max(1.0f, std::fabs(ref[i])));
+      std::vector<std::string> levels = kernels::supported_simd_levels();
+      levels.push_back("dispatched");
+      for (const std::string& level : levels) {
+        // Odd lengths leave a scalar tail after the vector body of every width.
+        for (std::int64_t n : {static_cast<std::int64_t>(x.size()), std::int64_t{13}}) {
+          std::vector<float> fast = x;
+          if (level == "dispatched") {
+            kernels::activate(a, fast.data(), n);
+          } else {
+            kernels::kernels_at_level(level).activate(a, fast.data(), n);
+          }
+          for (std::int64_t i = 0; i < n; ++i) {
+            INFO(level, " ", kernels::activation_name(a), " at x = ", x[i]);
+            REQUIRE(std::isfinite(fast[i]));
+            // GELU's fast erf is within 1.5e-7, scaled by up to |x| / 2 where erf is not saturated.
+            const double tol = a == kernels::Activation::GELU ? 4e-7 : 2e-7;
+            CHECK(std::fabs(fast[i] - ref[i]) <= tol * std::max(1.0f, std::fabs(ref[i])));
+          }
+          for (std::size_t i = static_cast<std::size_t>(n); i < x.size(); ++i) REQUIRE(fast[i] == x[i]);
+        }
       }
     }
     CHECK(kernels::activation_from_name("mish") == kernels::Activation::Mish);
@@ -412,6 +440,13 @@ TEST_SUITE("nn") {
       kernels::film_norm_act_ref(x.data(), N, scale1.data(), shift.data(), y_ref.data(), N, M, N, 1e-5f,
                                  kernels::Activation::SiLU);
       CHECK(max_abs_diff(y.data(), y_ref.data(), y.size()) < 2e-6);
+      for (const std::string& level : kernels::supported_simd_levels()) {
+        INFO(level, " N ", N);
+        std::fill(y.begin(), y.end(), 0.0f);
+        kernels::kernels_at_level(level).film_norm_act(x.data(), N, scale1.data(), shift.data(), y.data(), N, M, N,
+                                                       1e-5f, kernels::Activation::SiLU);
+        CHECK(max_abs_diff(y.data(), y_ref.data(), y.size()) < 2e-6);
+      }
       // With unit scale and zero shift the reference equals plain layer norm then the activation.
       std::fill(scale1.begin(), scale1.end(), 1.0f);
       std::vector<float> zeros(static_cast<std::size_t>(N), 0.0f), ln(x.size());

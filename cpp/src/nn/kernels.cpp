@@ -1,31 +1,25 @@
 // Compute kernels of the inference engine: naive references and register-blocked fast paths.
 //
-// The fast paths use GCC/Clang vector extensions (16 floats = one AVX-512 register) and are
-// compiled as function clones for x86-64-v4 (AVX-512), x86-64-v3 (AVX2 + FMA) and the baseline;
-// the dynamic loader picks the best clone for the CPU (GNU ifunc). The micro-kernels are
-// always_inline helpers with internal linkage, so each clone gets its own copy compiled for its
-// instruction set and nothing is shared across translation units built with other flags.
+// The fast paths use GCC/Clang vector extensions and are compiled once per x86-64 level:
+// AVX-512 (x86-64-v4), AVX2 + FMA (x86-64-v3) and the baseline, each with its level's native
+// vector width and register tile; simd_level() picks the set at run time, so one build runs on
+// any x86-64 machine. Elsewhere (aarch64) the portable set is compiled for the target. The
+// micro-kernels are always_inline helpers with internal linkage, so each level's functions get
+// their own copy compiled for that instruction set.
 #include "keypose/nn/kernels.hpp"
 
 #include <algorithm>
 #include <chrono>
-#include <vector>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
 #include <stdexcept>
+#include <vector>
 
 #if defined(__x86_64__) && defined(__linux__) && (defined(__GNUC__) || defined(__clang__))
-#define KP_HAVE_CLONES 1  // the linear kernel's per-level functions, picked at run time
+#define KP_HAVE_LEVELS 1  // per-level functions (target attributes), picked at run time
 #else
-#define KP_HAVE_CLONES 0
-#endif
-// The element-wise kernels as GCC function clones. Clang (14) refuses the 16-float helper
-// vectors inside an AVX2 clone ("changes the ABI"), so a clang build runs their baseline code.
-#if KP_HAVE_CLONES && !defined(__clang__)
-#define KP_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
-#else
-#define KP_CLONES
+#define KP_HAVE_LEVELS 0
 #endif
 
 #if defined(__GNUC__) || defined(__clang__)
@@ -39,136 +33,19 @@ namespace keypose::nn::kernels {
 namespace {
 
 // ----------------------------------------------------------------------------------------
-// Vector helpers
+// Vector helpers. Every fast kernel is a template over its vector type V (or float, for the
+// scalar tails), instantiated once per instruction-set level with that level's native width:
+// vf16 on AVX-512, vf8 on AVX2, vf4 on SSE2 / NEON. (A 16-float vector on AVX2 is two ymm
+// registers, which spill: the element-wise kernels ran 4-5x slower that way.)
 // ----------------------------------------------------------------------------------------
 
+typedef float vf4 __attribute__((vector_size(16)));
+typedef float vf8 __attribute__((vector_size(32)));
 typedef float vf16 __attribute__((vector_size(64)));
-constexpr int kLanes = 16;
-
-KP_INLINE vf16 load16(const float* p) {
-  vf16 v;
-  std::memcpy(&v, p, sizeof(v));
-  return v;
-}
-KP_INLINE void store16(float* p, vf16 v) { std::memcpy(p, &v, sizeof(v)); }
-KP_INLINE vf16 splat(float c) {
-  const vf16 zero = {};
-  return zero + c;
-}
-
+typedef std::int32_t vi4 __attribute__((vector_size(16)));
+typedef std::int32_t vi8 __attribute__((vector_size(32)));
 typedef std::int32_t vi16 __attribute__((vector_size(64)));
 
-// exp(x) for float: Cephes' polynomial on [-ln2/2, ln2/2] with a two-part ln2, about 1 ulp for
-// x in [-87.3, 88.7] (the input is clamped to that range). Written once as a template over
-// float and the 16-lane vector, so the scalar tail computes exactly what the vector body does.
-// Rounding to the nearest integer uses the 1.5 * 2^23 trick (no library call).
-template <typename V>
-KP_INLINE V exp_poly(V x, V n) {
-  V r = x - n * 0.693359375f;
-  r = r - n * -2.12194440e-4f;
-  V p = r * 1.9875691500e-4f + 1.3981999507e-3f;
-  p = p * r + 8.3334519073e-3f;
-  p = p * r + 4.1665795894e-2f;
-  p = p * r + 1.6666665459e-1f;
-  p = p * r + 5.0000001201e-1f;
-  return p * r * r + r + 1.0f;
-}
-
-KP_INLINE float fast_exp(float x) {
-  x = x < -87.3f ? -87.3f : (x > 88.7f ? 88.7f : x);
-  const float n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;
-  const float p = exp_poly(x, n);
-  const std::int32_t bits = (static_cast<std::int32_t>(n) + 127) << 23;
-  float scale;
-  std::memcpy(&scale, &bits, sizeof(scale));
-  return p * scale;
-}
-
-KP_INLINE vf16 fast_exp(vf16 x) {
-  const vf16 lo = splat(-87.3f), hi = splat(88.7f);
-  x = x < lo ? lo : (x > hi ? hi : x);
-  const vf16 n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;
-  const vf16 p = exp_poly(x, n);
-  const vi16 bits = (__builtin_convertvector(n, vi16) + 127) << 23;
-  vf16 scale;
-  std::memcpy(&scale, &bits, sizeof(scale));
-  return p * scale;
-}
-
-template <typename V>
-KP_INLINE V silu_fast(V x) {
-  return x / (1.0f + fast_exp(-x));
-}
-
-// mish(x) = x tanh(softplus(x)) = x n / (n + 2) with n = e (e + 2), e = exp(x); x itself above 20.
-KP_INLINE float mish_fast(float x) {
-  const float e = fast_exp(x < 20.0f ? x : 20.0f);
-  const float n = e * (e + 2.0f);
-  return x > 20.0f ? x : x * n / (n + 2.0f);
-}
-KP_INLINE vf16 mish_fast(vf16 x) {
-  const vf16 cap = splat(20.0f);
-  const vf16 e = fast_exp(x < cap ? x : cap);
-  const vf16 n = e * (e + 2.0f);
-  return x > cap ? x : x * n / (n + 2.0f);
-}
-
-// erf(x) by Abramowitz & Stegun 7.1.26 (absolute error below 1.5e-7) with the fast exp; the
-// sign is applied last, so one template serves the scalar tail and the vector body.
-template <typename V>
-KP_INLINE V erf_abs(V a) {
-  const V t = 1.0f / (1.0f + 0.3275911f * a);
-  V p = t * 1.061405429f - 1.453152027f;
-  p = p * t + 1.421413741f;
-  p = p * t - 0.284496736f;
-  p = p * t + 0.254829592f;
-  return 1.0f - p * t * fast_exp(-(a * a));
-}
-KP_INLINE float gelu_fast(float x) {
-  const float z = x * 0.70710678118654752f;
-  const float e = erf_abs(z < 0.0f ? -z : z);
-  return 0.5f * x * (1.0f + (z < 0.0f ? -e : e));
-}
-KP_INLINE vf16 gelu_fast(vf16 x) {
-  const vf16 z = x * 0.70710678118654752f;
-  const vf16 zero = {};
-  const vf16 e = erf_abs(z < zero ? -z : z);
-  return 0.5f * x * (1.0f + (z < zero ? -e : e));
-}
-
-// One activation over a contiguous run: 16-lane body, scalar tail.
-KP_INLINE void activate_run(Activation a, float* x, std::int64_t n) {
-  const std::int64_t nv = n / kLanes * kLanes;
-  switch (a) {
-    case Activation::Identity: return;
-    case Activation::ReLU:
-      for (std::int64_t i = 0; i < n; ++i) x[i] = x[i] > 0.0f ? x[i] : 0.0f;
-      return;
-    case Activation::SiLU:
-      for (std::int64_t i = 0; i < nv; i += kLanes) store16(x + i, silu_fast(load16(x + i)));
-      for (std::int64_t i = nv; i < n; ++i) x[i] = silu_fast(x[i]);
-      return;
-    case Activation::Mish:
-      for (std::int64_t i = 0; i < nv; i += kLanes) store16(x + i, mish_fast(load16(x + i)));
-      for (std::int64_t i = nv; i < n; ++i) x[i] = mish_fast(x[i]);
-      return;
-    case Activation::GELU:
-      for (std::int64_t i = 0; i < nv; i += kLanes) store16(x + i, gelu_fast(load16(x + i)));
-      for (std::int64_t i = nv; i < n; ++i) x[i] = gelu_fast(x[i]);
-      return;
-  }
-}
-
-// ----------------------------------------------------------------------------------------
-// Linear: MR rows x (NC * lanes) columns per micro-tile, accumulators in registers. The tile is
-// chosen per instruction set so that MR * NC accumulators + NC weight vectors + 1 broadcast fit
-// the register file: AVX-512 6 x 4 zmm (28 of 32), AVX2 6 x 2 ymm (15 of 16), SSE2 / NEON 4 x 3
-// xmm (15 of 16). A 16-float vector on AVX2 would be two ymm registers and the AVX-512 tile
-// would spill (measured: 3 GFLOP/s instead of about 40 on an AVX2-only EPYC).
-// ----------------------------------------------------------------------------------------
-
-typedef float vf8 __attribute__((vector_size(32)));
-typedef float vf4 __attribute__((vector_size(16)));
 template <typename V>
 constexpr int lanes_of() { return static_cast<int>(sizeof(V) / sizeof(float)); }
 template <typename V>
@@ -179,7 +56,131 @@ KP_INLINE V loadv(const float* p) {
 }
 template <typename V>
 KP_INLINE void storev(float* p, V v) { std::memcpy(p, &v, sizeof(v)); }
+template <typename V>
+KP_INLINE V splat(float c) {
+  const V zero = {};
+  return zero + c;
+}
+template <typename V>
+KP_INLINE float hsum(V v) {
+  float lanes[lanes_of<V>()];
+  std::memcpy(lanes, &v, sizeof(lanes));
+  float s = 0.0f;
+  for (int i = 0; i < lanes_of<V>(); ++i) s += lanes[i];
+  return s;
+}
 
+// 2^n for whole-number n (float or vector of floats) by building the exponent bits.
+KP_INLINE float pow2i(float n) {
+  const std::int32_t bits = (static_cast<std::int32_t>(n) + 127) << 23;
+  float r;
+  std::memcpy(&r, &bits, sizeof(r));
+  return r;
+}
+template <typename V, typename VI>
+KP_INLINE V pow2i_vec(V n) {
+  const VI bits = (__builtin_convertvector(n, VI) + 127) << 23;
+  V r;
+  std::memcpy(&r, &bits, sizeof(r));
+  return r;
+}
+KP_INLINE vf4 pow2i(vf4 n) { return pow2i_vec<vf4, vi4>(n); }
+KP_INLINE vf8 pow2i(vf8 n) { return pow2i_vec<vf8, vi8>(n); }
+KP_INLINE vf16 pow2i(vf16 n) { return pow2i_vec<vf16, vi16>(n); }
+
+// exp(x) for float: Cephes' polynomial on [-ln2/2, ln2/2] with a two-part ln2, about 1 ulp for
+// x in [-87.3, 88.7] (the input is clamped to that range). One template over float and the
+// vectors, so the scalar tail computes exactly what the vector body does. Rounding to the
+// nearest integer uses the 1.5 * 2^23 trick (no library call).
+template <typename V>
+KP_INLINE V fast_exp(V x) {
+  const V lo = splat<V>(-87.3f), hi = splat<V>(88.7f);
+  x = x < lo ? lo : (x > hi ? hi : x);
+  const V n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;
+  V r = x - n * 0.693359375f;
+  r = r - n * -2.12194440e-4f;
+  V p = r * 1.9875691500e-4f + 1.3981999507e-3f;
+  p = p * r + 8.3334519073e-3f;
+  p = p * r + 4.1665795894e-2f;
+  p = p * r + 1.6666665459e-1f;
+  p = p * r + 5.0000001201e-1f;
+  return (p * r * r + r + 1.0f) * pow2i(n);
+}
+
+template <typename V>
+KP_INLINE V silu_fast(V x) {
+  return x / (1.0f + fast_exp(-x));
+}
+
+// mish(x) = x tanh(softplus(x)) = x n / (n + 2) with n = e (e + 2), e = exp(x); x itself above 20.
+template <typename V>
+KP_INLINE V mish_fast(V x) {
+  const V cap = splat<V>(20.0f);
+  const V e = fast_exp(x < cap ? x : cap);
+  const V n = e * (e + 2.0f);
+  return x > cap ? x : x * n / (n + 2.0f);
+}
+
+// gelu(x) = x (1 + erf(x / sqrt 2)) / 2, erf by Abramowitz & Stegun 7.1.26 (absolute error
+// below 1.5e-7) on |z| with the fast exp, the sign applied last.
+template <typename V>
+KP_INLINE V gelu_fast(V x) {
+  const V z = x * 0.70710678118654752f;
+  const V zero = {};
+  const V a = z < zero ? -z : z;
+  const V t = 1.0f / (1.0f + 0.3275911f * a);
+  V p = t * 1.061405429f - 1.453152027f;
+  p = p * t + 1.421413741f;
+  p = p * t - 0.284496736f;
+  p = p * t + 0.254829592f;
+  const V e = 1.0f - p * t * fast_exp(-(a * a));
+  return 0.5f * x * (1.0f + (z < zero ? -e : e));
+}
+
+// The activations as function objects for map_run (always inlined: a lambda would be compiled
+// for the baseline and take the level's vectors through a mismatched calling convention).
+struct Silu {
+  template <typename T>
+  KP_INLINE T operator()(T v) const { return silu_fast(v); }
+};
+struct Mish {
+  template <typename T>
+  KP_INLINE T operator()(T v) const { return mish_fast(v); }
+};
+struct Gelu {
+  template <typename T>
+  KP_INLINE T operator()(T v) const { return gelu_fast(v); }
+};
+
+// f over a contiguous run: vector body, scalar tail.
+template <typename V, typename F>
+KP_INLINE void map_run(float* x, std::int64_t n, F f) {
+  constexpr int L = lanes_of<V>();
+  const std::int64_t nv = n / L * L;
+  for (std::int64_t i = 0; i < nv; i += L) storev(x + i, f(loadv<V>(x + i)));
+  for (std::int64_t i = nv; i < n; ++i) x[i] = f(x[i]);
+}
+
+template <typename V>
+KP_INLINE void activate_run(Activation a, float* x, std::int64_t n) {
+  switch (a) {
+    case Activation::Identity: return;
+    case Activation::ReLU:
+      for (std::int64_t i = 0; i < n; ++i) x[i] = x[i] > 0.0f ? x[i] : 0.0f;
+      return;
+    case Activation::SiLU: return map_run<V>(x, n, Silu{});
+    case Activation::Mish: return map_run<V>(x, n, Mish{});
+    case Activation::GELU: return map_run<V>(x, n, Gelu{});
+  }
+}
+
+// ----------------------------------------------------------------------------------------
+// Linear: MR rows x (NC * lanes) columns per micro-tile, accumulators in registers. The tile is
+// chosen per instruction set so that MR * NC accumulators + NC weight vectors + 1 broadcast fit
+// the register file: AVX-512 6 x 4 zmm (28 of 32), AVX2 6 x 2 ymm (15 of 16), SSE2 / NEON 4 x 3
+// xmm (15 of 16). A 16-float vector on AVX2 would be two ymm registers and the AVX-512 tile
+// would spill (measured: 3 GFLOP/s instead of about 40 on an AVX2-only EPYC).
+// ----------------------------------------------------------------------------------------
 // Panel rows the linear kernel asks the cache for ahead of use (measured on the paper-size
 // policy, AVX2: 8 % faster per denoising step than leaving it to the hardware prefetcher).
 constexpr int kPrefetchRows = 16;
@@ -273,64 +274,24 @@ KP_INLINE void linear_body(const float* x, int ldx, const float* wt, const float
   }
 }
 
-using LinearFn = void (*)(const float*, int, const float*, const float*, float*, int, int, int, int, bool);
-
-#if KP_HAVE_CLONES
-__attribute__((target("arch=x86-64-v4"))) void linear_avx512(const float* x, int ldx, const float* wt,
-                                                              const float* bias, float* y, int ldy, int M, int K, int N,
-                                                              bool accumulate) {
-  linear_body<vf16, 6, 4>(x, ldx, wt, bias, y, ldy, M, K, N, accumulate);
-}
-__attribute__((target("arch=x86-64-v3"))) void linear_avx2(const float* x, int ldx, const float* wt, const float* bias,
-                                                            float* y, int ldy, int M, int K, int N, bool accumulate) {
-  linear_body<vf8, 6, 2>(x, ldx, wt, bias, y, ldy, M, K, N, accumulate);
-}
-#endif
-void linear_portable(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy, int M, int K,
-                     int N, bool accumulate) {
-  linear_body<vf4, 4, 3>(x, ldx, wt, bias, y, ldy, M, K, N, accumulate);
-}
-
-LinearFn linear_for_level(const std::string& level) {
-#if KP_HAVE_CLONES
-  if (level == "avx512") return linear_avx512;
-  if (level == "avx2") return linear_avx2;
-#endif
-  return linear_portable;
-}
-
-LinearFn select_linear() { return linear_for_level(simd_level()); }
-
-void linear_impl(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy, int M, int K, int N,
-                 bool accumulate) {
-  static const LinearFn fn = select_linear();
-  fn(x, ldx, wt, bias, y, ldy, M, K, N, accumulate);
-}
-
 // ----------------------------------------------------------------------------------------
-// Row reductions for layer norm: 16 partial sums, then a fixed-order tree.
+// Row kernels: layer norm (one pass for the mean, one for the variance, lane-wise partial sums
+// then a fixed-order sum of the lanes), the fused FiLM step, attention.
 // ----------------------------------------------------------------------------------------
 
-KP_INLINE float hsum(vf16 v) {
-  float lanes[kLanes];
-  std::memcpy(lanes, &v, sizeof(lanes));
-  float s = 0.0f;
-  for (int i = 0; i < kLanes; ++i) s += lanes[i];
-  return s;
-}
-
-// Mean and 1 / sqrt(biased variance + eps) of one row: 16 partial sums, then a fixed-order tree.
+template <typename V>
 KP_INLINE void row_moments(const float* xr, int N, float eps, float* mean_out, float* rstd_out) {
-  const int nv = N / kLanes * kLanes;
+  constexpr int L = lanes_of<V>();
+  const int nv = N / L * L;
   const float inv_n = 1.0f / static_cast<float>(N);
-  vf16 s = {};
-  for (int j = 0; j < nv; j += kLanes) s += load16(xr + j);
+  V s = {};
+  for (int j = 0; j < nv; j += L) s += loadv<V>(xr + j);
   float sum = hsum(s);
   for (int j = nv; j < N; ++j) sum += xr[j];
   const float mean = sum * inv_n;
-  vf16 q = {};
-  for (int j = 0; j < nv; j += kLanes) {
-    const vf16 d = load16(xr + j) - mean;
+  V q = {};
+  for (int j = 0; j < nv; j += L) {
+    const V d = loadv<V>(xr + j) - mean;
     q += d * d;
   }
   float sq = hsum(q);
@@ -339,29 +300,32 @@ KP_INLINE void row_moments(const float* xr, int N, float eps, float* mean_out, f
   *rstd_out = 1.0f / std::sqrt(sq * inv_n + eps);
 }
 
-KP_CLONES void film_norm_act_impl(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy,
+template <typename V>
+KP_INLINE void film_norm_act_body(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy,
                                   int M, int N, float eps, Activation act) {
   for (int m = 0; m < M; ++m) {
     const float* xr = x + static_cast<std::ptrdiff_t>(m) * ldx;
     float* yr = y + static_cast<std::ptrdiff_t>(m) * ldy;
     float mean, rstd;
-    row_moments(xr, N, eps, &mean, &rstd);
+    row_moments<V>(xr, N, eps, &mean, &rstd);
     for (int j = 0; j < N; ++j) yr[j] = ((xr[j] - mean) * rstd) * scale1[j] + shift[j];
-    activate_run(act, yr, N);
+    activate_run<V>(act, yr, N);
   }
 }
 
-KP_CLONES void layer_norm_impl(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M,
-                               int N, float eps) {
-  const int nv = N / kLanes * kLanes;
+template <typename V>
+KP_INLINE void layer_norm_body(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy,
+                               int M, int N, float eps) {
+  constexpr int L = lanes_of<V>();
+  const int nv = N / L * L;
   for (int m = 0; m < M; ++m) {
     const float* xr = x + static_cast<std::ptrdiff_t>(m) * ldx;
     float* yr = y + static_cast<std::ptrdiff_t>(m) * ldy;
     float mean, rstd;
-    row_moments(xr, N, eps, &mean, &rstd);
-    for (int j = 0; j < nv; j += kLanes) {
-      const vf16 v = (load16(xr + j) - mean) * rstd;
-      store16(yr + j, gamma ? v * load16(gamma + j) + load16(beta + j) : v);
+    row_moments<V>(xr, N, eps, &mean, &rstd);
+    for (int j = 0; j < nv; j += L) {
+      const V v = (loadv<V>(xr + j) - mean) * rstd;
+      storev(yr + j, gamma ? v * loadv<V>(gamma + j) + loadv<V>(beta + j) : v);
     }
     for (int j = nv; j < N; ++j) {
       const float v = (xr[j] - mean) * rstd;
@@ -370,7 +334,29 @@ KP_CLONES void layer_norm_impl(const float* x, int ldx, const float* gamma, cons
   }
 }
 
-KP_CLONES void attention_impl(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out,
+// sum_d a[d] b[d] over n values: lane-wise products, then the lanes and the tail.
+template <typename V>
+KP_INLINE float dot_run(const float* a, const float* b, int n) {
+  constexpr int L = lanes_of<V>();
+  const int nv = n / L * L;
+  V acc = {};
+  for (int d = 0; d < nv; d += L) acc += loadv<V>(a + d) * loadv<V>(b + d);
+  float s = hsum(acc);
+  for (int d = nv; d < n; ++d) s += a[d] * b[d];
+  return s;
+}
+
+// y[d] += w x[d] over n values.
+template <typename V>
+KP_INLINE void axpy_run(float w, const float* x, float* y, int n) {
+  constexpr int L = lanes_of<V>();
+  const int nv = n / L * L;
+  for (int d = 0; d < nv; d += L) storev(y + d, loadv<V>(y + d) + w * loadv<V>(x + d));
+  for (int d = nv; d < n; ++d) y[d] += w * x[d];
+}
+
+template <typename V>
+KP_INLINE void attention_body(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out,
                               int ldo, int Tq, int Tk, int heads, int head_dim, const int* key_limit) {
   const float scale = 1.0f / std::sqrt(static_cast<float>(head_dim));
   std::vector<float> p(static_cast<std::size_t>(Tk));
@@ -381,10 +367,7 @@ KP_CLONES void attention_impl(const float* q, int ldq, const float* k, int ldk, 
       const float* qi = q + static_cast<std::ptrdiff_t>(i) * ldq + c0;
       float top = -3.0e38f;
       for (int j = 0; j < nk; ++j) {
-        const float* kj = k + static_cast<std::ptrdiff_t>(j) * ldk + c0;
-        float dot = 0.0f;
-        for (int d = 0; d < head_dim; ++d) dot += qi[d] * kj[d];
-        p[j] = dot * scale;
+        p[j] = dot_run<V>(qi, k + static_cast<std::ptrdiff_t>(j) * ldk + c0, head_dim) * scale;
         top = std::max(top, p[j]);
       }
       float total = 0.0f;
@@ -394,17 +377,11 @@ KP_CLONES void attention_impl(const float* q, int ldq, const float* k, int ldk, 
       }
       const float inv = 1.0f / total;
       float* oi = out + static_cast<std::ptrdiff_t>(i) * ldo + c0;
-      for (int d = 0; d < head_dim; ++d) oi[d] = 0.0f;
-      for (int j = 0; j < nk; ++j) {
-        const float w = p[j] * inv;
-        const float* vj = v + static_cast<std::ptrdiff_t>(j) * ldv + c0;
-        for (int d = 0; d < head_dim; ++d) oi[d] += w * vj[d];
-      }
+      std::fill(oi, oi + head_dim, 0.0f);
+      for (int j = 0; j < nk; ++j) axpy_run<V>(p[j] * inv, v + static_cast<std::ptrdiff_t>(j) * ldv + c0, oi, head_dim);
     }
   }
 }
-
-KP_CLONES void activate_impl(Activation a, float* x, std::int64_t n) { activate_run(a, x, n); }
 
 double act_ref(Activation a, double x) {
   switch (a) {
@@ -439,23 +416,57 @@ KP_INLINE double fma_chains(std::int64_t iterations, float seed, double* flops) 
   return s;
 }
 
-#if KP_HAVE_CLONES
-__attribute__((target("arch=x86-64-v4"))) double fma_avx512(std::int64_t n, float seed, double* flops) {
-  return fma_chains<vf16, 24>(n, seed, flops);
-}
-__attribute__((target("arch=x86-64-v3"))) double fma_avx2(std::int64_t n, float seed, double* flops) {
-  return fma_chains<vf8, 12>(n, seed, flops);
-}
-#endif
-double fma_portable(std::int64_t n, float seed, double* flops) { return fma_chains<vf4, 12>(n, seed, flops); }
+// ----------------------------------------------------------------------------------------
+// One set of kernels per instruction-set level: each function compiled for its level with the
+// level's vector type and tile, picked at run time (simd_level) or by name (the tests).
+// ----------------------------------------------------------------------------------------
 
-double fma_loop(std::int64_t iterations, float seed, double* flops) {
-#if KP_HAVE_CLONES
-  static const std::string level = simd_level();
-  if (level == "avx512") return fma_avx512(iterations, seed, flops);
-  if (level == "avx2") return fma_avx2(iterations, seed, flops);
+#define KP_DEFINE_LEVEL(NAME, TARGET, V, MR, NC, CHAINS)                                                        \
+  TARGET void NAME##_linear(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy, int M, \
+                            int K, int N, bool accumulate) {                                                       \
+    linear_body<V, MR, NC>(x, ldx, wt, bias, y, ldy, M, K, N, accumulate);                                         \
+  }                                                                                                                \
+  TARGET void NAME##_activate(Activation a, float* x, std::int64_t n) { activate_run<V>(a, x, n); }               \
+  TARGET void NAME##_layer_norm(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, \
+                                int M, int N, float eps) {                                                         \
+    layer_norm_body<V>(x, ldx, gamma, beta, y, ldy, M, N, eps);                                                    \
+  }                                                                                                                \
+  TARGET void NAME##_film_norm_act(const float* x, int ldx, const float* scale1, const float* shift, float* y,     \
+                                   int ldy, int M, int N, float eps, Activation act) {                             \
+    film_norm_act_body<V>(x, ldx, scale1, shift, y, ldy, M, N, eps, act);                                          \
+  }                                                                                                                \
+  TARGET void NAME##_attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv,         \
+                               float* out, int ldo, int Tq, int Tk, int heads, int head_dim, const int* limit) {   \
+    attention_body<V>(q, ldq, k, ldk, v, ldv, out, ldo, Tq, Tk, heads, head_dim, limit);                           \
+  }                                                                                                                \
+  TARGET double NAME##_fma(std::int64_t n, float seed, double* flops) { return fma_chains<V, CHAINS>(n, seed, flops); } \
+  const KernelSet NAME##_kernels = {NAME##_linear,        NAME##_activate,  NAME##_layer_norm,                      \
+                                    NAME##_film_norm_act, NAME##_attention, NAME##_fma};
+
+#if KP_HAVE_LEVELS
+KP_DEFINE_LEVEL(avx512, __attribute__((target("arch=x86-64-v4"))), vf16, 6, 4, 24)
+KP_DEFINE_LEVEL(avx2, __attribute__((target("arch=x86-64-v3"))), vf8, 6, 2, 12)
 #endif
-  return fma_portable(iterations, seed, flops);
+KP_DEFINE_LEVEL(portable, , vf4, 4, 3, 12)
+#undef KP_DEFINE_LEVEL
+
+std::string cpu_simd_level() {
+#if KP_HAVE_LEVELS
+  __builtin_cpu_init();
+  if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq") &&
+      __builtin_cpu_supports("avx512vl"))
+    return "avx512";
+  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return "avx2";
+  return "baseline";
+#else
+  return "portable";
+#endif
+}
+
+// The kernels simd_level() names, looked up once.
+const KernelSet& active() {
+  static const KernelSet& set = kernels_at_level(simd_level());
+  return set;
 }
 
 }  // namespace
@@ -498,12 +509,8 @@ PackedLinear pack_linear(const float* w, const float* b, int out, int in) {
 
 void linear(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, int M) {
   if (M <= 0) return;
-  linear_impl(x, ldx, p.wt.data(), p.bias.data(), y, ldy, M, p.in, p.out, false);
+  active().linear(x, ldx, p.wt.data(), p.bias.data(), y, ldy, M, p.in, p.out, false);
 }
-
-namespace {
-std::string cpu_simd_level();
-}  // namespace
 
 std::vector<std::string> supported_simd_levels() {
   std::vector<std::string> levels;
@@ -514,19 +521,21 @@ std::vector<std::string> supported_simd_levels() {
   return levels;
 }
 
-void linear_at_level(const std::string& level, const float* x, int ldx, const PackedLinear& p, float* y, int ldy,
-                     int M, bool accumulate) {
+const KernelSet& kernels_at_level(const std::string& level) {
   const std::vector<std::string> ok = supported_simd_levels();
   if (std::find(ok.begin(), ok.end(), level) == ok.end()) {
-    throw std::invalid_argument("linear_at_level: this CPU cannot run level '" + level + "'");
+    throw std::invalid_argument("kernels_at_level: this CPU cannot run level '" + level + "'");
   }
-  if (M <= 0) return;
-  linear_for_level(level)(x, ldx, p.wt.data(), p.bias.data(), y, ldy, M, p.in, p.out, accumulate);
+#if KP_HAVE_LEVELS
+  if (level == "avx512") return avx512_kernels;
+  if (level == "avx2") return avx2_kernels;
+#endif
+  return portable_kernels;
 }
 
 void linear_accumulate(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, int M) {
   if (M <= 0) return;
-  linear_impl(x, ldx, p.wt.data(), p.bias.data(), y, ldy, M, p.in, p.out, true);
+  active().linear(x, ldx, p.wt.data(), p.bias.data(), y, ldy, M, p.in, p.out, true);
 }
 
 Activation activation_from_name(const std::string& name) {
@@ -550,7 +559,7 @@ const char* activation_name(Activation a) {
 }
 
 void activate(Activation a, float* x, std::int64_t n) {
-  if (n > 0 && a != Activation::Identity) activate_impl(a, x, n);
+  if (n > 0 && a != Activation::Identity) active().activate(a, x, n);
 }
 
 void activate_ref(Activation a, float* x, std::int64_t n) {
@@ -581,7 +590,7 @@ void layer_norm_ref(const float* x, int ldx, const float* gamma, const float* be
 void layer_norm(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M, int N,
                 float eps) {
   if (M <= 0 || N <= 0) return;
-  layer_norm_impl(x, ldx, gamma, beta, y, ldy, M, N, eps);
+  active().layer_norm(x, ldx, gamma, beta, y, ldy, M, N, eps);
 }
 
 void check_attention_sizes(int Tq, int Tk, int heads, int head_dim, const int* key_limit) {
@@ -599,7 +608,7 @@ void check_attention_sizes(int Tq, int Tk, int heads, int head_dim, const int* k
 void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo, int Tq,
                int Tk, int heads, int head_dim, const int* key_limit) {
   check_attention_sizes(Tq, Tk, heads, head_dim, key_limit);
-  attention_impl(q, ldq, k, ldk, v, ldv, out, ldo, Tq, Tk, heads, head_dim, key_limit);
+  active().attention(q, ldq, k, ldk, v, ldv, out, ldo, Tq, Tk, heads, head_dim, key_limit);
 }
 
 void attention_ref(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo,
@@ -635,7 +644,7 @@ void attention_ref(const float* q, int ldq, const float* k, int ldk, const float
 void film_norm_act(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy, int M, int N,
                    float eps, Activation act) {
   if (M <= 0 || N <= 0) return;
-  film_norm_act_impl(x, ldx, scale1, shift, y, ldy, M, N, eps, act);
+  active().film_norm_act(x, ldx, scale1, shift, y, ldy, M, N, eps, act);
 }
 
 void film_norm_act_ref(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy, int M,
@@ -662,7 +671,7 @@ double measure_fma_peak_gflops(double seconds) {
   while (seconds_since(start) < seconds) {
     const auto t0 = std::chrono::steady_clock::now();
     double flops = 0.0;
-    sink = sink + fma_loop(iterations, 1.0f, &flops);
+    sink = sink + active().fma(iterations, 1.0f, &flops);
     const double dt = seconds_since(t0);
     if (dt < 1e-3) {
       iterations *= 2;
@@ -693,21 +702,6 @@ double measure_linear_gflops(int M, int K, int N, double seconds) {
   }
   return best;
 }
-
-namespace {
-std::string cpu_simd_level() {
-#if KP_HAVE_CLONES
-  __builtin_cpu_init();
-  if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq") &&
-      __builtin_cpu_supports("avx512vl"))
-    return "avx512";
-  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return "avx2";
-  return "baseline";
-#else
-  return "portable";
-#endif
-}
-}  // namespace
 
 std::string simd_level() {
   // KEYPOSE_SIMD may lower the level (to compare instruction sets on one machine); a level the

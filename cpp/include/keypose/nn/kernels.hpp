@@ -2,12 +2,12 @@
 //! The engine's compute kernels. Each optimised kernel has a naive reference beside it
 //! (suffix _ref, plain loops, double accumulation) and the test suite checks one against the
 //! other. The optimised kernels are compiled for several x86-64 levels (AVX-512, AVX2+FMA,
-//! baseline) and the best one the CPU supports is chosen at load time, so one build runs on
-//! any x86-64 machine; elsewhere the portable code is used.
+//! baseline), each with its level's vector width and register tile, and the best set the CPU
+//! runs is chosen at load time (simd_level), so one build runs on any x86-64 machine;
+//! elsewhere the portable code is used. AVX2 machines thus never run AVX-512-wide code in
+//! spilled halves.
 //!
-//! Matrices are row-major float32 with explicit row strides (ld*, in elements). The linear
-//! kernel's register tile is chosen per instruction set (see kernels.cpp), so AVX2 machines do
-//! not run the AVX-512 tile in spilled halves.
+//! Matrices are row-major float32 with explicit row strides (ld*, in elements).
 
 #include "keypose/nn/tensor.hpp"
 
@@ -41,13 +41,6 @@ PackedLinear pack_linear(const float* w, const float* b, int out, int in);
 void linear(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, int M);
 //! y += x W^T + b (the residual form).
 void linear_accumulate(const float* x, int ldx, const PackedLinear& p, float* y, int ldy, int M);
-
-//! The instruction-set levels this CPU can run (whatever KEYPOSE_SIMD says), best first ("avx512", "avx2", then "baseline";
-//! "portable" off x86-64), and the linear kernel of a given level: the tests check every tile
-//! the CPU can run against the reference, not only the one dispatch picks.
-std::vector<std::string> supported_simd_levels();
-void linear_at_level(const std::string& level, const float* x, int ldx, const PackedLinear& p, float* y, int ldy,
-                     int M, bool accumulate);
 
 enum class Activation { Identity, ReLU, SiLU, Mish, GELU };
 Activation activation_from_name(const std::string& name);  //!< "silu", "mish", "gelu", "relu", "identity"
@@ -87,16 +80,39 @@ void film_norm_act(const float* x, int ldx, const float* scale1, const float* sh
 void film_norm_act_ref(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy, int M,
                        int N, float eps, Activation act);
 
+//! The optimised kernels of one instruction-set level, unchecked (the functions above check
+//! sizes and skip empty calls, then run the set simd_level() names).
+struct KernelSet {
+  //! y (+)= x W^T + b on a packed weight's panels and padded bias (see PackedLinear).
+  void (*linear)(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy, int M, int K, int N,
+                 bool accumulate);
+  void (*activate)(Activation a, float* x, std::int64_t n);
+  void (*layer_norm)(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M, int N,
+                     float eps);
+  void (*film_norm_act)(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy, int M,
+                        int N, float eps, Activation act);
+  void (*attention)(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo,
+                    int Tq, int Tk, int heads, int head_dim, const int* key_limit);
+  //! The register-resident FMA loop of the peak measurement: returns a checksum, *flops the work.
+  double (*fma)(std::int64_t iterations, float seed, double* flops);
+};
+
+//! The instruction-set levels this CPU can run (whatever KEYPOSE_SIMD says), best first
+//! ("avx512", "avx2", then "baseline"; "portable" off x86-64), and the kernels of one of them:
+//! the tests check every level the CPU runs against the references, not only the one picked.
+//! A level the CPU cannot run is std::invalid_argument.
+std::vector<std::string> supported_simd_levels();
+const KernelSet& kernels_at_level(const std::string& level);
+
 //! Micro-benchmarks for the speed report (benchmarks/README.md): the FMA throughput of one
 //! core with every accumulator in registers (the arithmetic peak), and the throughput of the
 //! fast linear kernel on an (M, K) x (K, N) product, each timed for about `seconds`. GFLOP/s.
 double measure_fma_peak_gflops(double seconds);
 double measure_linear_gflops(int M, int K, int N, double seconds);
 
-//! Name of the instruction set the linear kernel and the peak loop run with ("avx512", "avx2",
-//! "baseline" or "portable"): the best this CPU has, or a lower one named by the environment
-//! variable KEYPOSE_SIMD (read once; to compare instruction sets on one machine). The
-//! element-wise kernels always take the best clone the CPU runs.
+//! Name of the instruction set every fast kernel runs with ("avx512", "avx2", "baseline" or
+//! "portable"): the best this CPU has, or a lower one named by the environment variable
+//! KEYPOSE_SIMD (read once; to compare instruction sets on one machine).
 std::string simd_level();
 
 }  // namespace keypose::nn::kernels
