@@ -6,6 +6,7 @@
     python benchmarks/bench_reach.py demos     --map FILE --demos FILE.hdf5
     python benchmarks/bench_reach.py resolution --robot Panda --task square [--poses 4000]
     python benchmarks/bench_reach.py modes     --map Kinova3_square.kpreach --demos square.hdf5
+    python benchmarks/bench_reach.py screens   --map FILE --demos FILE.hdf5 [--rounds 3]
 
 ``build`` times a default build per robot and task (wall and CPU seconds: the machine may be
 shared). ``query`` measures the batched query from Python on one thread. ``accuracy`` compares a
@@ -16,6 +17,9 @@ the accuracy of any cell-lookup map at that resolution. ``modes`` explains a map
 scripted Square demos per insertion mode and event: truly reachable (careful IK with
 collisions), reachable when collisions are ignored, the distance from the base, and reachable
 after the projection of ``kp+reach+project`` (a tilt, turn or shift of the pose).
+``screens`` times the exact rule with and without its screens (blocked and out-of-reach poses
+answered without IK), alternating, on 24 perturbed keyposes per call, counts what each screen
+answers and checks that the answers are the same.
 """
 from __future__ import annotations
 
@@ -218,6 +222,36 @@ def cmd_modes(args) -> dict:
     return {"modes": out}
 
 
+def cmd_screens(args) -> dict:
+    m = reach.ReachMap.load(args.map)
+    pos, quat = reach.perturb_poses(*reach.event_poses(args.demos), 2, seed=0)
+    calls = len(pos) // 24
+    m.model  # load the arm before timing
+    times = {True: [], False: []}
+    answers = {}
+    for _ in range(args.rounds):
+        for screens in (False, True):
+            cpu = time.thread_time()
+            got = [m.query(pos[24 * i:24 * i + 24], quat[24 * i:24 * i + 24], blocked_check=screens,
+                           reach_check=screens)[0] for i in range(calls)]
+            times[screens].append((time.thread_time() - cpu) / calls * 1e6)
+            answers[screens] = np.concatenate(got)
+    far, blocked = m.model.screen(pos[:24 * calls], quat[:24 * calls])
+    reachable = answers[True]
+    out = {"poses": int(24 * calls), "unreachable": int((~reachable).sum()), "out_of_reach": int(far.sum()),
+           "blocked": int(blocked.sum()), "either": int((far | blocked).sum()),
+           "screened_but_reachable": int(((far | blocked) & reachable).sum()),
+           "same_answers": bool(np.array_equal(answers[True], answers[False])),
+           "us_per_24_without": float(np.median(times[False])), "us_per_24_with": float(np.median(times[True])),
+           "ratio": float(np.median(np.array(times[False]) / np.array(times[True])))}
+    print(f"{args.map}: {out['poses']} perturbed keyposes, {out['unreachable']} unreachable; screened "
+          f"{out['either']} (out of reach {out['out_of_reach']}, blocked {out['blocked']}), "
+          f"{out['screened_but_reachable']} of them reachable; same answers: {out['same_answers']}; "
+          f"24 per call {out['us_per_24_without']:.0f} us without, {out['us_per_24_with']:.0f} us with "
+          f"(ratio {out['ratio']:.2f}; CPU time, one thread)")
+    return {"screens": out}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -253,11 +287,16 @@ def main(argv=None) -> int:
     mo.add_argument("--map", required=True)
     mo.add_argument("--demos", required=True)
     mo.add_argument("--restarts", type=int, default=64)
-    for p in (b, q, a, d, r, mo):
+    sc = sub.add_parser("screens")
+    sc.add_argument("--map", required=True)
+    sc.add_argument("--demos", required=True)
+    sc.add_argument("--rounds", type=int, default=3)
+    for p in (b, q, a, d, r, mo, sc):
         p.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args(argv)
     result = {"build": cmd_build, "query": cmd_query, "accuracy": cmd_accuracy,
-              "demos": cmd_demos, "resolution": cmd_resolution, "modes": cmd_modes}[args.command](args)
+              "demos": cmd_demos, "resolution": cmd_resolution, "modes": cmd_modes,
+              "screens": cmd_screens}[args.command](args)
     if args.json:
         with open(args.json, "w") as handle:
             json.dump(result, handle, indent=2, sort_keys=True)

@@ -154,6 +154,32 @@ void register_reach(py::module_& m) {
           },
           py::arg("q"), py::arg("reference") = false)
       .def(
+          "screen",
+          [](const kr::RobotModel& r, const F64& pos, const F64& quat, double position_tolerance,
+             double orientation_tolerance) {
+            const py::ssize_t n = rows_of(pos, 3, "pos");
+            same_rows(n, rows_of(quat, 4, "quat"), "pos", "quat");
+            U8 far(n), blocked(n);
+            const double* p = pos.data();
+            const double* w = quat.data();
+            std::uint8_t* f = far.mutable_data();
+            std::uint8_t* b = blocked.mutable_data();
+            {
+              py::gil_scoped_release release;
+              for (py::ssize_t i = 0; i < n; ++i) {
+                const kr::Frame target = kr::pose_frame(p + 3 * i, w + 4 * i);
+                f[i] = r.site_pose_out_of_reach(target, position_tolerance, orientation_tolerance);
+                b[i] = r.site_pose_blocked(target, position_tolerance, orientation_tolerance);
+              }
+            }
+            return py::make_tuple(far, blocked);
+          },
+          py::arg("pos"), py::arg("quat"), py::arg("position_tolerance"), py::arg("orientation_tolerance"))
+      .def_property_readonly("anchor_range",
+                             [](const kr::RobotModel& r) {
+                               return py::make_tuple(r.anchor_min_distance(), r.anchor_max_distance());
+                             })
+      .def(
           "in_collision",
           [](const kr::RobotModel& r, const F64& q, bool reference, double depth) {
             const py::ssize_t n = rows_of(q, r.dof(), "q");
@@ -293,7 +319,7 @@ void register_reach(py::module_& m) {
           "query_exact",
           [](const kr::ReachMap& map, const kr::RobotModel& robot, const F64& pos, const F64& quat,
              U8 reachable, F32 score, int seeds, int max_iterations, double stall_ratio,
-             int colliding_seeds, int threads) {
+             int colliding_seeds, bool blocked_check, bool reach_check, int threads) {
             const py::ssize_t n = rows_of(pos, 3, "pos");
             same_rows(n, rows_of(quat, 4, "quat"), "pos", "quat");
             check_output(reachable, n, "reachable");
@@ -313,6 +339,8 @@ void register_reach(py::module_& m) {
             }
             o.ik.stall_ratio = stall_ratio;
             o.colliding_seeds = colliding_seeds;
+            o.blocked_check = blocked_check;
+            o.reach_check = reach_check;
             o.threads = threads;
             const double* p = pos.data();
             const double* w = quat.data();
@@ -323,7 +351,8 @@ void register_reach(py::module_& m) {
           },
           py::arg("robot"), py::arg("pos"), py::arg("quat"), py::arg("reachable").noconvert(),
           py::arg("score").noconvert(), py::arg("seeds"), py::arg("max_iterations"),
-          py::arg("stall_ratio"), py::arg("colliding_seeds"), py::arg("threads"))
+          py::arg("stall_ratio"), py::arg("colliding_seeds"), py::arg("blocked_check"), py::arg("reach_check"),
+          py::arg("threads"))
       .def_static("build_defaults",
                   [] {
                     const kr::BuildOptions o;
@@ -344,6 +373,10 @@ void register_reach(py::module_& m) {
                     d["max_iterations"] = o.ik.max_iterations;
                     d["stall_ratio"] = o.ik.stall_ratio;
                     d["colliding_seeds"] = o.colliding_seeds;
+                    d["blocked_check"] = o.blocked_check;
+                    d["reach_check"] = o.reach_check;
+                    d["position_tolerance"] = o.ik.position_tolerance;
+                    d["orientation_tolerance"] = o.ik.orientation_tolerance;
                     return d;
                   })
       .def(

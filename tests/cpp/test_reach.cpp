@@ -197,6 +197,127 @@ TEST_SUITE("reach") {
     CHECK_FALSE(r.in_collision(r.info().home.data()));
   }
 
+  TEST_CASE("a pose the gripper alone blocks is reached by no collision-free configuration") {
+    // site_pose_blocked judges a site pose with no configuration: the hand mesh, placed so
+    // that the site is there, sinks into a static geom (the table, the arm's own base) deeper
+    // than the IK's tolerances could lift it. The property: every configuration whose site is
+    // within the tolerances of a blocked pose collides (FCL and MuJoCo's own mj_collision say
+    // so). The independent check of the depth: MuJoCo's contacts of the hand with the static
+    // geoms at that configuration.
+    const RobotModel& r = arm();
+    mjModel* m = mj_loadXML(kArm.c_str(), nullptr, nullptr, 0);
+    REQUIRE(m != nullptr);
+    mjData* data = mj_makeData(m);
+    const int hand = mj_name2id(m, mjOBJ_GEOM, "hand_col");
+    const int table = mj_name2id(m, mjOBJ_GEOM, "table_top"), base = mj_name2id(m, mjOBJ_GEOM, "base_col");
+    auto mujoco_hand_depth = [&](const std::vector<double>& q) {
+      mju_copy(data->qpos, m->qpos0, m->nq);
+      for (int i = 0; i < r.dof(); ++i) data->qpos[i] = q[i];  // the test arm's joints are qpos 0..5
+      mj_fwdPosition(m, data);
+      double depth = 0;
+      for (int c = 0; c < data->ncon; ++c) {
+        const mjContact& con = data->contact[c];
+        const int other = con.geom1 == hand ? con.geom2 : con.geom2 == hand ? con.geom1 : -1;
+        if (other == table || other == base) depth = std::max(depth, -con.dist);
+      }
+      return depth;
+    };
+    const double tol_p = 1e-3, tol_r = 0.01;
+    std::mt19937_64 rng(31);
+    std::normal_distribution<double> nudge(0.0, 2e-4);
+    int blocked = 0, colliding_not_blocked = 0, deep = 0, deep_blocked = 0, nudged = 0;
+    for (int t = 0; t < 4000; ++t) {
+      const auto q = random_q(r, rng);
+      const Frame f = r.fk(q.data());
+      const bool b = r.site_pose_blocked(f, tol_p, tol_r);
+      const double depth = mujoco_hand_depth(q);
+      // The hand's slack is at most 1 mm + 0.01 x 0.12 m (its bounding sphere seen from the
+      // site): a contact about 3 mm deeper than that must be called blocked.
+      if (depth > 5e-3) {
+        ++deep;
+        deep_blocked += b;
+      }
+      if (!b) {
+        colliding_not_blocked += r.in_collision(q.data());
+        continue;
+      }
+      ++blocked;
+      CHECK(r.in_collision(q.data()));
+      CHECK(r.in_collision_reference(q.data()));
+      CHECK(depth > 0);
+      // Configurations nearby that keep the site within the tolerances collide as well.
+      for (int k = 0; k < 5; ++k) {
+        std::vector<double> q2 = q;
+        for (double& v : q2) v += nudge(rng);
+        if (!r.within_limits(q2.data())) continue;
+        const Frame f2 = r.fk(q2.data());
+        if ((f2.p - f.p).norm() > tol_p || rotation_angle(f2.R, f.R) > tol_r) continue;
+        ++nudged;
+        CHECK(r.in_collision(q2.data()));
+      }
+    }
+    MESSAGE(blocked << " of 4000 random poses blocked, " << colliding_not_blocked
+                    << " colliding but not blocked, " << deep_blocked << " of " << deep
+                    << " with the hand 5 mm into the table or base blocked, " << nudged << " nudged configurations");
+    CHECK(blocked > 50);                 // the trial exercises the check
+    CHECK(colliding_not_blocked > 100);  // it is not in_collision: arm-table and self contacts are not its business
+    CHECK(deep > 50);
+    CHECK(deep_blocked == deep);
+    CHECK(nudged > 100);
+    // Far above the table nothing is blocked.
+    Frame up;
+    up.p = Vec3(0, 0, 1.5);
+    CHECK_FALSE(r.site_pose_blocked(up, tol_p, tol_r));
+    mj_deleteData(data);
+    mj_deleteModel(m);
+  }
+
+  TEST_CASE("the reach screen: every configuration's site pose passes, far poses do not") {
+    // On the test arm the wrist anchor is the origin of l5 (l6 sits 7 cm along j6's axis) and
+    // the shoulder that of l2 (on j1's axis): their distance by MuJoCo's own mj_kinematics over
+    // random configurations must stay inside the measured range and come near its ends.
+    const RobotModel& r = arm();
+    mjModel* m = mj_loadXML(kArm.c_str(), nullptr, nullptr, 0);
+    REQUIRE(m != nullptr);
+    mjData* data = mj_makeData(m);
+    const int l2 = mj_name2id(m, mjOBJ_BODY, "l2"), l5 = mj_name2id(m, mjOBJ_BODY, "l5");
+    const double lo = r.anchor_min_distance(), hi = r.anchor_max_distance();
+    std::mt19937_64 rng(41);
+    double seen_lo = 1e9, seen_hi = 0;
+    int screened = 0;
+    for (int t = 0; t < 20000; ++t) {
+      const auto q = random_q(r, rng);
+      for (int i = 0; i < r.dof(); ++i) data->qpos[i] = q[i];
+      mj_kinematics(m, data);
+      Vec3 d;
+      for (int a = 0; a < 3; ++a) d[a] = data->xpos[3 * l5 + a] - data->xpos[3 * l2 + a];
+      seen_lo = std::min(seen_lo, d.norm());
+      seen_hi = std::max(seen_hi, d.norm());
+      screened += r.site_pose_out_of_reach(r.fk(q.data()), 0.0, 0.0);
+    }
+    MESSAGE("anchor range " << lo << " - " << hi << " m; MuJoCo's samples " << seen_lo << " - " << seen_hi);
+    CHECK(screened == 0);
+    CHECK(seen_lo >= lo - 1e-9);
+    CHECK(seen_hi <= hi + 1e-9);
+    CHECK(seen_lo < lo + 0.02);
+    CHECK(seen_hi > hi - 0.02);
+    // Straight out and up the arm reaches l2 + 0.75 m (l2 to l3 0.4, l3 to l4 0.35) to l4's
+    // centre; l5 is 6 cm further: the stretched distance is 0.81 m.
+    CHECK(hi == doctest::Approx(0.81).epsilon(1e-3));
+    // Pointing up, the site is 17 cm above the anchor (l6 7 cm above l5, the site 10 cm above
+    // l6). The anchor 1 cm beyond the stretched distance is screened (the slack: 1 mm + 0.01 x
+    // 0.17 m + the margin); 1 cm inside it is not.
+    const double slack = 1e-3 + 0.01 * 0.17 + kAnchorMargin;
+    REQUIRE(slack < 0.01);
+    Frame far;
+    far.p = Vec3(-0.5, 0.0, 1.05 + hi + 0.17 + 0.01);
+    CHECK(r.site_pose_out_of_reach(far, 1e-3, 0.01));
+    far.p.z() -= 0.02;
+    CHECK_FALSE(r.site_pose_out_of_reach(far, 1e-3, 0.01));
+    mj_deleteData(data);
+    mj_deleteModel(m);
+  }
+
   TEST_CASE("IK reaches FK poses of collision-free configurations") {
     const RobotModel& r = arm();
     std::mt19937_64 rng(4);
@@ -581,6 +702,13 @@ TEST_SUITE("reach") {
       gained += exact_all[i] > exact[i];
     }
     MESSAGE("with no limit on colliding seeds " << gained << " more reachable");
+    // The screens only skip IK that could not succeed: the same answers without them.
+    ExactOptions no_check;
+    no_check.blocked_check = false;
+    no_check.reach_check = false;
+    std::vector<std::uint8_t> exact_unchecked(n);
+    map.query_exact(r, pos.data(), quat.data(), n, exact_unchecked.data(), nullptr, no_check);
+    CHECK(exact_unchecked == exact);
     // A map without configurations, or another arm, is a clear error.
     const ReachMap bare(map.header(), map.cells());
     CHECK(error_of([&] { bare.query_exact(r, pos.data(), quat.data(), 1, exact.data(), nullptr); })

@@ -164,6 +164,39 @@ def test_ik_round_trip(panda_square):
     assert m.ground_truth(pos[ok], quat[ok], restarts=16).mean() >= 0.9
 
 
+def test_screens_pass_every_reachable_pose(panda_square):
+    """The exact rule's screens never reject a pose some configuration reaches: the site poses
+    of random configurations within the limits pass the reach screen, those of collision-free
+    ones (MuJoCo's own collision test) the blocked screen as well; poses into the table or far
+    away are screened."""
+    m = panda_square
+    rng = np.random.default_rng(12)
+    qs = rng.uniform(m.lower, m.upper, size=(3000, m.dof))
+    pos, quat = m.fk(qs)
+    far, blocked = m.screen(pos, quat)
+    assert far.shape == blocked.shape == (3000,)
+    assert not far.any()
+    free = ~m.in_collision(qs, reference=True)
+    assert free.sum() > 300
+    assert not blocked[free].any()
+    assert blocked.sum() > 20  # some random configurations put the hand into the table or base
+    lo, hi = m.anchor_range
+    assert 0.0 < lo < hi < 1.2
+    # The gripper pointing down, 5 cm into the table top (z = 0.8 in robosuite's arena); the
+    # same pose 2 m from the base; one well inside the workspace above the table.
+    down = np.array([1.0, 0.0, 0.0, 0.0])  # xyzw: 180 degrees about x, the site's z down
+    base = np.asarray(m.info["base_pose"][:3])
+    poses = np.array([base + [0.5, 0.0, 0.0], base + [2.0, 0.0, 0.3], base + [0.5, 0.0, 0.3]])
+    poses[0, 2] = 0.75
+    far, blocked = m.screen(poses, np.tile(down, (3, 1)))
+    assert blocked[0] and not blocked[2]
+    assert far[1] and not far[2]
+    with pytest.raises(reach.PoseError):
+        m.screen(poses[:1], np.zeros((1, 4)))
+    with pytest.raises(reach.PoseError):
+        m.screen(poses, np.tile(down, (2, 1)))
+
+
 # ---------------------------------------------------------------------------------------------
 # Orientation grid and queries
 
@@ -252,6 +285,9 @@ def test_exact_query_agrees_with_careful_ik(small_map, arm):
     truth = arm.ground_truth(pos, quat, restarts=64, seed=5)
     exact, score = m.query(pos, quat)
     any_rule, any_score = m.query(pos, quat, rule="any")
+    # The screens only skip IK that cannot succeed: the same answers without them.
+    unscreened, _ = m.query(pos, quat, blocked_check=False, reach_check=False)
+    np.testing.assert_array_equal(exact, unscreened)
     assert 0.2 < truth.mean() < 0.9
     assert np.mean(exact == truth) >= 0.97
     assert np.mean(exact == truth) > np.mean(any_rule == truth)

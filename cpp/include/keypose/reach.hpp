@@ -38,6 +38,7 @@ struct Frame {
   Mat3 R = Mat3::Identity();
   Vec3 p = Vec3::Zero();
   Frame operator*(const Frame& o) const { return {R * o.R, R * o.p + p}; }
+  Frame inverse() const { return {R.transpose(), -(R.transpose() * p)}; }
 };
 
 //! Which parts of an MJCF file make the robot. Empty fields are read from the file's
@@ -64,6 +65,9 @@ struct ModelInfo {
 };
 
 struct ModelData;  // private: the MuJoCo model and the collision objects
+
+//! Safety margin of RobotModel::site_pose_out_of_reach on the measured anchor range (m).
+constexpr double kAnchorMargin = 0.005;
 
 //! A robot arm loaded from MJCF: kinematics to one site, joint limits, collision geometry.
 //! All methods are const and thread-safe (each call keeps its state on the stack).
@@ -93,6 +97,23 @@ class RobotModel {
   //! The same question answered by MuJoCo's mj_collision over the same pairs, pruned ones
   //! included (the slow reference); penetration deeper than `depth` (m) counts.
   bool in_collision_reference(const double* q, double depth = 0.0) const;
+  //! True when no configuration can put the site within (position_tolerance m,
+  //! orientation_tolerance rad) of `site` collision-free, judged without any configuration:
+  //! some geom rigid with the site (the gripper, the last link), placed there, penetrates a
+  //! static geom of the environment deeper than any pose within the tolerances could move
+  //! it (position_tolerance + orientation_tolerance x the geom's farthest point from the
+  //! site). Tests the pairs in_collision tests. False says nothing.
+  bool site_pose_blocked(const Frame& site, double position_tolerance, double orientation_tolerance) const;
+  //! The same for reach: the wrist anchor (the point of the last joint's axis nearest the joint
+  //! before it, fixed by the site pose) lies farther from the shoulder (the first joint's axis
+  //! at the second joint) than the arm stretches, or nearer than it folds, by more than the
+  //! tolerances and kAnchorMargin. The range is measured at load
+  //! time (the extremes of 100,000 configurations within the limits, refined by a local
+  //! search), not proven: the margin covers a search that stopped short of the true extreme.
+  bool site_pose_out_of_reach(const Frame& site, double position_tolerance, double orientation_tolerance) const;
+  //! That measured range of the anchor's distance (m).
+  double anchor_min_distance() const;
+  double anchor_max_distance() const;
   bool within_limits(const double* q) const;
 
   RobotModel(RobotModel&&) noexcept;
@@ -307,6 +328,12 @@ struct ExactOptions {
   //! blocked (a bin floor, the table) rather than out of reach, and further seeds mostly find
   //! the same colliding posture. 0: no limit.
   int colliding_seeds = 4;
+  //! Answer "no" without IK for a pose the gripper alone already blocks
+  //! (RobotModel::site_pose_blocked at the IK's tolerances; only when collisions are checked).
+  bool blocked_check = true;
+  //! Answer "no" without IK for a pose beyond the arm's stretch
+  //! (RobotModel::site_pose_out_of_reach at the IK's tolerances).
+  bool reach_check = true;
   int threads = 1;    //!< OpenMP threads over the poses
 };
 

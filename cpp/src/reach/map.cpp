@@ -343,8 +343,12 @@ void ReachMap::query_exact(const RobotModel& robot, const double* pos, const dou
         const int k = cell_neighbours(dims, *grid_, c, nb.data());
         // A cell the build never reached is rarely reachable: fewer tries.
         const int budget = cells_[c] != 0 ? o.seeds : std::min(o.seeds, o.unreached_seeds);
+        // Poses no configuration can reach, told without IK.
+        const double tp = o.ik.position_tolerance, tr = o.ik.orientation_tolerance;
+        const bool hopeless = (o.reach_check && robot.site_pose_out_of_reach(target, tp, tr)) ||
+                              (o.blocked_check && o.ik.check_collision && robot.site_pose_blocked(target, tp, tr));
         int tried = 0, colliding = 0;
-        for (int j = -1; j < k && tried < budget && !ok; ++j) {
+        for (int j = -1; !hopeless && j < k && tried < budget && !ok; ++j) {
           if (!cell_seed(j < 0 ? c : nb[j], seed.data())) continue;
           ++tried;
           const IkResult r = solve_ik(robot, target, seed.data(), o.ik);

@@ -100,6 +100,26 @@ struct ModelData {
   std::vector<std::pair<int, int>> all_pairs;  // after the adjacency and contype filters
   // What in_collision tests: all_pairs less those never in collision in the load-time sample.
   std::vector<std::pair<int, int>> pairs;
+  // The pairs of `pairs` between a geom rigid with the site (on its frame) and a static geom
+  // of the environment, as (rigid, static); site_pose_blocked tests them.
+  std::vector<std::pair<int, int>> site_static_pairs;
+  std::vector<double> site_reach;  // per geom on the site's frame: its farthest point from the site (m)
+  // The shoulder: the point of the first joint's axis nearest the second joint's origin
+  // (static; the second joint's origin itself on arms whose first two axes meet).
+  Vec3 shoulder = Vec3::Zero();
+  // The wrist anchor, in the site's frame: the point of the last joint's axis nearest the
+  // joint before it (fixed by the site pose whatever the last joint's angle).
+  Vec3 anchor = Vec3::Zero();
+  // Range of the distance from the shoulder to the anchor over the joint limits, by sampling
+  // and local search (site_pose_out_of_reach).
+  double anchor_min = 0, anchor_max = 0;
+
+  //! Distance from the shoulder to the anchor at q (m).
+  double anchor_distance(const double* q) const {
+    Frame f[kMaxFrames];
+    frames(q, f);
+    return (f[site_frame].R * anchor + f[site_frame].p - shoulder).norm();
+  }
   std::vector<int> body_frame;             // MuJoCo body -> frame
 
   // Frames of a configuration: index 0 is the world.
@@ -120,6 +140,7 @@ struct ModelData {
 
 namespace {
 void prune_pairs(ModelData& d, int samples);
+void measure_anchor_range(ModelData& d);
 }  // namespace
 
 RobotModel::RobotModel() : d_(std::make_unique<ModelData>()) {}
@@ -374,6 +395,19 @@ RobotModel RobotModel::load(const std::string& path, const ModelSpec& spec) {
     }
   }
   prune_pairs(d, spec.prune_samples);
+  d.site_reach.assign(d.geoms.size(), 0.0);
+  const Frame site_inverse = d.site_offset.inverse();
+  for (const auto& [a, b] : d.pairs) {
+    const int fa = d.geoms[a].frame, fb = d.geoms[b].frame;
+    if (!((fa == d.site_frame && fb == 0) || (fb == d.site_frame && fa == 0))) continue;
+    const int rigid = fa == 0 ? b : a;
+    const CollisionGeom& g = d.geoms[rigid];
+    // The geom's bounding sphere, seen from the site.
+    const Frame in_site = site_inverse * g.offset;
+    d.site_reach[rigid] = (in_site.R * g.centre + in_site.p).norm() + g.radius;
+    d.site_static_pairs.emplace_back(rigid, fa == 0 ? a : b);
+  }
+  measure_anchor_range(d);
   return robot;
 }
 
@@ -528,6 +562,60 @@ void prune_pairs(ModelData& d, int samples) {
   for (std::size_t p : order) d.pairs.push_back(d.all_pairs[p]);
 }
 
+//! The smallest and largest anchor distance over the joint limits: the extremes of 100,000
+//! uniform configurations, each then improved by a coordinate search (steps from 0.2 down to
+//! 1e-4 rad) from the 8 best samples. Deterministic (a fixed random stream).
+void measure_anchor_range(ModelData& d) {
+  constexpr int kSamples = 100000, kStarts = 8;
+  const Frame first = d.joints[0].offset;  // the first joint's frame at its zero (z: its axis)
+  const Vec3 axis = first.R.col(2);
+  const bool chain = d.dof > 1 && d.joints[1].parent == 1;
+  const Vec3 second = chain ? (first * d.joints[1].offset).p : first.p;
+  d.shoulder = first.p + axis * axis.dot(second - first.p);
+  // The joint before the last sits at -R^T p in the last joint's frame (offset R, p from it);
+  // turning the last joint swings it about z, keeping its z.
+  const Frame& last = d.joints[d.site_frame - 1].offset;
+  d.anchor = Vec3(0, 0, -(last.R.transpose() * last.p).z());
+  keypose::detail::Rng rng(0xa7c4, 0x11);
+  std::vector<double> q(d.dof);
+  // (distance, configuration) of the best starts for the minimum (sign -1) and maximum (+1).
+  for (const double sign : {-1.0, 1.0}) {
+    std::vector<std::pair<double, std::vector<double>>> best;
+    for (int s = 0; s < kSamples; ++s) {
+      for (int i = 0; i < d.dof; ++i) q[i] = rng.uniform(d.lower[i], d.upper[i]);
+      const double v = sign * d.anchor_distance(q.data());
+      if (best.size() < kStarts || v > best.back().first) {
+        best.emplace_back(v, q);
+        std::sort(best.begin(), best.end(), [](const auto& a, const auto& b) { return a.first > b.first; });
+        if (best.size() > kStarts) best.pop_back();
+      }
+    }
+    double extreme = best.front().first;
+    for (auto& [value, x] : best) {
+      for (double step = 0.2; step >= 1e-4; step *= 0.5) {
+        for (bool moved = true; moved;) {
+          moved = false;
+          for (int i = 0; i < d.dof; ++i) {
+            for (const double dir : {-1.0, 1.0}) {
+              const double keep = x[i];
+              x[i] = std::min(d.upper[i], std::max(d.lower[i], keep + dir * step));
+              const double v = sign * d.anchor_distance(x.data());
+              if (v > value + 1e-12) {
+                value = v;
+                moved = true;
+              } else {
+                x[i] = keep;
+              }
+            }
+          }
+        }
+      }
+      extreme = std::max(extreme, value);
+    }
+    (sign < 0 ? d.anchor_min : d.anchor_max) = sign * extreme;
+  }
+}
+
 }  // namespace
 
 bool RobotModel::in_collision(const double* q) const {
@@ -537,6 +625,44 @@ bool RobotModel::in_collision(const double* q) const {
     if (test_pair(d, pose, a, b) == 2) return true;
   }
   return false;
+}
+
+bool RobotModel::site_pose_blocked(const Frame& site, double position_tolerance,
+                                   double orientation_tolerance) const {
+  const ModelData& d = *d_;
+  const Frame carrier = site * d.site_offset.inverse();  // the site's frame, placed there
+  for (const auto& [a, b] : d.site_static_pairs) {
+    const CollisionGeom& g = d.geoms[a];
+    const CollisionGeom& e = d.geoms[b];
+    const Frame fg = carrier * g.offset;
+    const Frame& fe = e.offset;  // static geoms hang on the world frame
+    // Any site pose within the tolerances moves each point of g by at most this much.
+    const double slack = position_tolerance + orientation_tolerance * d.site_reach[a];
+    const Vec3 cg = fg.R * g.centre + fg.p;
+    const Vec3 ce = fe.R * e.centre + fe.p;
+    const double r = g.radius + e.radius - slack;
+    if (r <= 0 || (cg - ce).squaredNorm() > r * r) continue;
+    if (!boxes_overlap(fg.R, cg, g.half, fe.R, ce, e.half)) continue;
+    fcl::CollisionRequestd request(1, true);
+    fcl::CollisionResultd result;
+    fcl::collide(g.shape.get(), to_fcl(fg), e.shape.get(), to_fcl(fe), request, result);
+    if (result.isCollision() && result.getContact(0).penetration_depth > slack) return true;
+  }
+  return false;
+}
+
+double RobotModel::anchor_min_distance() const { return d_->anchor_min; }
+double RobotModel::anchor_max_distance() const { return d_->anchor_max; }
+
+bool RobotModel::site_pose_out_of_reach(const Frame& site, double position_tolerance,
+                                        double orientation_tolerance) const {
+  const ModelData& d = *d_;
+  const Frame carrier = site * d.site_offset.inverse();  // the site's frame, placed there
+  const double distance = (carrier.R * d.anchor + carrier.p - d.shoulder).norm();
+  // A site pose within the tolerances moves the anchor by at most this much.
+  const double slack =
+      position_tolerance + orientation_tolerance * (d.anchor - d.site_offset.p).norm() + kAnchorMargin;
+  return distance > d.anchor_max + slack || distance < d.anchor_min - slack;
 }
 
 bool RobotModel::in_collision_reference(const double* q, double depth) const {

@@ -120,7 +120,9 @@ class ReachMap:
               seeds: int = EXACT_DEFAULTS["seeds"],
               max_iterations: int = EXACT_DEFAULTS["max_iterations"],
               stall_ratio: float = EXACT_DEFAULTS["stall_ratio"],
-              colliding_seeds: int = EXACT_DEFAULTS["colliding_seeds"]) -> tuple[np.ndarray, np.ndarray]:
+              colliding_seeds: int = EXACT_DEFAULTS["colliding_seeds"],
+              blocked_check: bool = EXACT_DEFAULTS["blocked_check"],
+              reach_check: bool = EXACT_DEFAULTS["reach_check"]) -> tuple[np.ndarray, np.ndarray]:
         """Reachability of site poses: ``(reachable, score)`` of the batch shape of
         ``pos`` (..., 3) and ``quat`` (..., 4, xyzw, any non-zero norm).
 
@@ -129,7 +131,10 @@ class ReachMap:
         ``max_iterations`` each, each stopping early once its error stalls by less than
         ``stall_ratio``; the pose is given up after ``colliding_seeds`` seeds that reach it in
         collision, 0: never) puts the site exactly there (1 mm, 0.01 rad), collision-free, on
-        :attr:`model` (docs/reach.md, "Exact queries"; ``threads`` OpenMP threads).
+        :attr:`model` (docs/reach.md, "Exact queries"; ``threads`` OpenMP threads). Two
+        screens answer "no" without IK: ``blocked_check``, the gripper alone, placed at the
+        pose, already penetrates the table or a bin deeper than the tolerances allow;
+        ``reach_check``, the last joint would sit beyond the arm's stretch.
 
         One lookup, the pose's cell decides: ``rule="any"`` (optimistic: reachable when some
         pose in the cell is, the map's definition); ``rule="centre"``: when the cell's centre
@@ -159,7 +164,7 @@ class ReachMap:
             with _translate(PoseError):
                 self._core.query_exact(model._core, p, w, reachable, score, int(seeds),
                                        int(max_iterations), float(stall_ratio), int(colliding_seeds),
-                                       int(threads))
+                                       bool(blocked_check), bool(reach_check), int(threads))
             return reachable.view(bool).reshape(batch), score.reshape(batch)
         min_value = 1
         if min_score is not None:

@@ -176,6 +176,14 @@ class RobotModel:
     def home(self) -> np.ndarray:
         return np.asarray(self._core.info["home"], dtype=float)
 
+    @property
+    def anchor_range(self) -> tuple[float, float]:
+        """Smallest and largest distance (m) from the shoulder (the first joint's axis at the
+        second joint) to the wrist anchor (the last joint's axis at the joint before it) over
+        the joint limits, measured at load time: the exact rule's reach screen
+        (docs/reach.md, "Exact queries")."""
+        return tuple(self._core.anchor_range)
+
     def fk(self, q, *, reference: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Site pose of configurations q (..., dof), rad: positions (..., 3) and xyzw
         quaternions (..., 4) with w >= 0. ``reference`` uses MuJoCo's mj_kinematics."""
@@ -189,6 +197,26 @@ class RobotModel:
         than ``depth`` metres."""
         flat, batch = _configs(q, self.dof)
         return self._core.in_collision(flat, reference, float(depth)).view(bool).reshape(batch)
+
+    def screen(self, pos, quat, *, position_tolerance: float | None = None,
+               orientation_tolerance: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The exact rule's two screens, which say "unreachable" without IK: ``(out_of_reach,
+        blocked)`` of the batch shape. out_of_reach: the wrist anchor would lie outside
+        :attr:`anchor_range` from the shoulder; blocked: the gripper (every geom rigid with the
+        site), placed at the pose, penetrates the table, a bin or the arm's base deeper than
+        any pose within the tolerances (default: the exact rule's, 1 mm and 0.01 rad) could
+        move it. False says nothing about reachability."""
+        from .map import EXACT_DEFAULTS
+
+        p, w, batch = _poses(pos, quat)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(w)) and np.all(np.linalg.norm(w, axis=1) > 0)):
+            raise PoseError("poses hold NaN, infinity or a zero quaternion")
+        tp = EXACT_DEFAULTS["position_tolerance"] if position_tolerance is None else float(position_tolerance)
+        tr = EXACT_DEFAULTS["orientation_tolerance"] if orientation_tolerance is None else float(orientation_tolerance)
+        if not (tp >= 0 and tr >= 0):
+            raise PoseError("tolerances must be non-negative numbers")
+        far, blocked = self._core.screen(p, w, tp, tr)
+        return far.view(bool).reshape(batch), blocked.view(bool).reshape(batch)
 
     def ik(self, pos, quat, *, seeds=None, restarts: int = 8, seed: int = 0,
            max_iterations: int = 100, position_tolerance: float = 1e-3,
