@@ -83,7 +83,9 @@ void visit_label_config(keypose::LabelConfig& c, Visit&& v) {
   v("object_rest_tolerance", e.object_rest_tolerance);
   v("goal_height", e.goal_height);
   v("goal_radius", e.goal_radius);
-  v("goal_object_radius", e.goal_object_radius);
+  v("object_half_x", e.object_half_x);
+  v("object_half_y", e.object_half_y);
+  v("object_half_z", e.object_half_z);
 }
 
 // Reads every field from a dict (the checked values of keypose.LabelConfig.to_dict()); a

@@ -48,14 +48,32 @@ int lift_onset(const MotionTimeline& motion, int from, int limit, const EventCon
   return kNone;
 }
 
-// The first frame t in [from, limit) at which the object is more than object_lift above its
-// height at `from` and still rising by object_rise over the next object_rise_frames frames.
-int object_lift(const Trajectory3& object, int from, int limit, const EventConfig& config) {
-  const int n = static_cast<int>(object.rows());
+// The height of the object's lowest point at frame t, the object a box of half-extents
+// object_half_{x,y,z} along its axes: z - sum_i half_i |R(2, i)|; the centre's height without
+// orientation.
+double lowest_point(const ObjectTrack& object, int t, const EventConfig& config) {
+  const double half[3] = {config.object_half_x, config.object_half_y, config.object_half_z};
+  if (object.quat.rows() != object.pos.rows() || (half[0] == 0 && half[1] == 0 && half[2] == 0)) {
+    return object.pos(t, 2);
+  }
+  const Eigen::Vector4d q = object.quat.row(t).transpose().normalized();  // xyzw
+  const double x = q[0], y = q[1], z = q[2], w = q[3];
+  const double row2[3] = {2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)};
+  double drop = 0;
+  for (int i = 0; i < 3; ++i) drop += half[i] * std::fabs(row2[i]);
+  return object.pos(t, 2) - drop;
+}
+
+// The first frame t in [from, limit) at which the object's lowest point is more than
+// object_lift above its height at `from` and still rising by object_rise over the next
+// object_rise_frames frames.
+int object_lift(const ObjectTrack& object, int from, int limit, const EventConfig& config) {
+  const int n = static_cast<int>(object.pos.rows());
   const int k = config.object_rise_frames;
+  const double start = lowest_point(object, from, config);
   for (int t = from; t < std::min(limit, n - k); ++t) {
-    if (object(t, 2) - object(from, 2) > config.object_lift &&
-        object(t + k, 2) - object(t, 2) > config.object_rise) {
+    const double low = lowest_point(object, t, config);
+    if (low - start > config.object_lift && lowest_point(object, t + k, config) - low > config.object_rise) {
       return t;
     }
   }
@@ -70,17 +88,6 @@ int object_rest(const Trajectory3& object, int from, const EventConfig& config) 
     if (object(t, 2) - object(n - 1, 2) <= config.object_rest_tolerance) return t;
   }
   return kNone;
-}
-
-// The height of the object's lowest point at frame t: its centre less goal_object_radius times
-// the sine of its tilt (the angle between its z axis and the world's).
-double lowest_point(const ObjectTrack& object, int t, const EventConfig& config) {
-  if (config.goal_object_radius <= 0 || object.quat.rows() != object.pos.rows()) {
-    return object.pos(t, 2);
-  }
-  const Eigen::Vector4d q = object.quat.row(t).transpose().normalized();
-  const double cos_tilt = std::clamp(1.0 - 2.0 * (q[0] * q[0] + q[1] * q[1]), -1.0, 1.0);
-  return object.pos(t, 2) - config.goal_object_radius * std::sqrt(1.0 - cos_tilt * cos_tilt);
 }
 
 // The first frame in [from, limit) at which the object is within goal_radius of its final
@@ -205,7 +212,7 @@ std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline
         continue;
       }
       const GripperInterval& closing = gripper.intervals[interval_of[latest_grasp]];
-      const int lift = with_object ? object_lift(object_pos, events[latest_grasp].frame,
+      const int lift = with_object ? object_lift(object, events[latest_grasp].frame,
                                                  next_release_frame(i), config)
                                    : kNone;
       if (lift != kNone) {

@@ -76,10 +76,10 @@ class LabelConfig:
     # m/s), instead of the authors' rule on the widely smoothed motion phases.
     detach_at_onset: bool = _DEFAULTS["detach_at_onset"]
     onset_speed: float = _DEFAULTS["onset_speed"]
-    # With the object's position (obs/object): detach where the object rises (more than
-    # object_lift above its height at the grasp, and object_rise more within the next
-    # object_rise_frames frames) and land where it is back within object_rest_tolerance of
-    # its final height (docs/labelling.md, section 3).
+    # With the object's position (obs/object): detach where the object's lowest point rises
+    # (more than object_lift above its height at the grasp, and object_rise more within the
+    # next object_rise_frames frames) and land where it is back within object_rest_tolerance
+    # of its final height (docs/labelling.md, section 3).
     object_events: bool = _DEFAULTS["object_events"]
     object_lift: float = _DEFAULTS["object_lift"]
     object_rise_frames: int = _DEFAULTS["object_rise_frames"]
@@ -90,9 +90,13 @@ class LabelConfig:
     # above it (the task's goal geometry; the square preset sets the peg's 0.13 m).
     goal_height: float = _DEFAULTS["goal_height"]
     goal_radius: float = _DEFAULTS["goal_radius"]
-    # The object's half-extent in its own plane (m): a tilted object's lowest point, not its
-    # centre, meets the goal (the square preset: 0.044 m, the nut's ring).
-    goal_object_radius: float = _DEFAULTS["goal_object_radius"]
+    # The object as a box of these half-extents along its own axes (m): a tilted object's
+    # lowest point, z - sum_i half_i |R[2, i]|, not its centre, leaves the table and meets the
+    # goal (the presets: the can's and the square nut's, from robosuite's models). All 0: the
+    # centre.
+    object_half_x: float = _DEFAULTS["object_half_x"]
+    object_half_y: float = _DEFAULTS["object_half_y"]
+    object_half_z: float = _DEFAULTS["object_half_z"]
     # How grasps and releases find their gripper intervals (docs/labelling.md, sections 3, 3a):
     # "ordinal" is the authors' k-th grasp to k-th closing; "aligned" the time-aware alignment.
     matching: str = _DEFAULTS["matching"]
@@ -168,7 +172,7 @@ class LabelConfig:
         for name in ("subtle_range_fraction", "change_threshold", "moving_speed", "onset_speed",
                      "closed_width", "idle_reversal_max", "large_short_min_travel", "min_travel",
                      "object_lift", "object_rise", "object_rest_tolerance", "goal_height",
-                     "goal_radius", "goal_object_radius"):
+                     "goal_radius", "object_half_x", "object_half_y", "object_half_z"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         need(self.rules in RULES,
              f"rules must be one of {', '.join(RULES)}, got {self.rules!r}")
@@ -226,9 +230,12 @@ _TASK_PARAMETERS = {
 #: nut rests on the 0.82 m table with its centre 0.01 m up (half-thickness 0.01 m), so the nut's
 #: underside meets the peg top when its centre is 0.95 + 0.01 - 0.83 = 0.13 m above its rest.
 _GOAL_HEIGHTS = {"square": 0.13}
-#: The object's half-extent in its plane: the square nut's ring reaches 0.03325 + 0.0105 m
-#: from its centre (robosuite's square-nut.xml).
-_GOAL_OBJECT_RADII = {"square": 0.04375}
+#: The held object as a box about its centre (half-extents along its axes, m), from robosuite's
+#: models: the square nut's ring reaches 0.03325 + 0.0105 m from its centre and is 0.01 m
+#: half-thick (square-nut.xml; the handle, which the gripper holds up, is left out); the
+#: can's convex hull has its bottom rim 0.0234 m from the axis, 0.0407 m below the centre
+#: (can.xml's mesh as MuJoCo compiles it).
+_OBJECT_HALF_EXTENTS = {"square": (0.04375, 0.04375, 0.01), "can": (0.0234, 0.0234, 0.0407)}
 
 #: Overrides that turn on every real-robot gripper option (LeRobot-style data), e.g.
 #: ``preset("square", **REAL_ROBOT_GRIPPER)``.
@@ -255,7 +262,8 @@ def preset(name: str, **overrides) -> LabelConfig:
     if key not in _TASK_PARAMETERS:
         raise ConfigError(f"unknown task preset {name!r}; choose one of {', '.join(PRESETS)}")
     window, theta = _TASK_PARAMETERS[key]
+    half_x, half_y, half_z = _OBJECT_HALF_EXTENTS.get(key, (0.0, 0.0, 0.0))
     config = LabelConfig(window=window, theta=theta, velocity_interval=AUTHORS_VELOCITY_INTERVAL,
-                         goal_height=_GOAL_HEIGHTS.get(key, 0.0),
-                         goal_object_radius=_GOAL_OBJECT_RADII.get(key, 0.0), preset=key)
+                         goal_height=_GOAL_HEIGHTS.get(key, 0.0), object_half_x=half_x,
+                         object_half_y=half_y, object_half_z=half_z, preset=key)
     return config.replace(**overrides)

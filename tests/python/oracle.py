@@ -544,13 +544,15 @@ def _normalise_workflow(workflow) -> list[tuple[str, int, int]]:
 
 
 def object_lowest_point(pos: np.ndarray, quat: np.ndarray | None, config: dict) -> np.ndarray:
-    """Per frame: the height of the object's centre less goal_object_radius times the sine of
-    the angle between the object's z axis and the world's (the centre's without a quaternion)."""
-    radius = config["goal_object_radius"]
-    if quat is None or radius <= 0:
+    """Per frame: the height of the lowest corner of the box of half-extents object_half_{x,y,z}
+    about the object's centre, rotated with the object (the centre's without a quaternion or
+    with all half-extents 0). Written as the eight corners, not the docs' closed form."""
+    half = np.array([config["object_half_x"], config["object_half_y"], config["object_half_z"]])
+    if quat is None or not half.any():
         return pos[:, 2].copy()
-    z_axis = np.stack([oracle_quat_to_rotation(q)[:, 2] for q in quat])
-    return pos[:, 2] - radius * np.sqrt(np.clip(1.0 - z_axis[:, 2] ** 2, 0.0, 1.0))
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    return np.array([p[2] + min((oracle_quat_to_rotation(q) @ c)[2] for c in corners)
+                     for p, q in zip(pos, quat)])
 
 
 def match_events(workflow, n_frames: int, reference_length: int, intervals: list[dict],
@@ -642,7 +644,8 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
                               if events[j][0] == "grasp" and used[j] is not None), None)
                 lift = None
                 if grasp is not None and object_pos is not None:
-                    z, g, k = object_pos[:, 2], used[grasp]["start"], config["object_rise_frames"]
+                    z = object_lowest_point(object_pos, object_quat, config)
+                    g, k = used[grasp]["start"], config["object_rise_frames"]
                     limit = next((used[j]["start"] for j in range(i + 1, n_events)
                                   if events[j][0] == "release" and used[j] is not None),
                                  n_frames)

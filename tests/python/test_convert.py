@@ -18,13 +18,15 @@ from keypose.sim.convert import convert_robosuite, parse_segment
 
 HUMAN = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "robosuite_human"
 #: Per recording: replay environment, the square nut's or the can's segment start, and the
-#: README's frames of that object (close command, open command, landing).
+#: README's frames of that object (close command, lift-off, open command, landing).
 RECORDINGS = {
     "nut": ("nut-assembly-panda.hdf5", "NutAssemblySquare", "square", 450,
-            {"grasp": 692, "release": 1019, "land": 1026}),
+            {"grasp": 692, "detach": 734, "release": 1019, "land": 1026}),
     "can": ("pick-place-panda.hdf5", "PickPlaceCan", "can", 1100,
-            {"grasp": 1283, "release": 1463, "land": 1472}),
+            {"grasp": 1283, "detach": 1299, "release": 1463, "land": 1472}),
 }
+#: The issue's tolerances (frames): grasp, release and land within 1, detach within 2.
+TOLERANCE = {"grasp": 1, "detach": 2, "release": 1, "land": 1}
 
 
 def recording(name: str) -> Path:
@@ -78,7 +80,7 @@ def test_single_object_segments_label_on_the_contacts(converted, name):
     assert labels.ok, labels.problems
     frames = {e.primitive: e.frame + start for e in labels.events}
     for primitive, frame in truth.items():
-        assert abs(frames[primitive] - frame) <= 1, (primitive, frames[primitive], frame)
+        assert abs(frames[primitive] - frame) <= TOLERANCE[primitive], (primitive, frames[primitive], frame)
     if name == "nut":
         # Within 10 frames of the first nut-peg contact (863) or of the peg entering the hole
         # (933), through a slow, tilted alignment.

@@ -53,16 +53,20 @@ struct EventConfig {
   //! land where it comes down to its final height and, with goal_height > 0, interact where
   //! it first comes within reach of its goal; the hand-only rules otherwise.
   bool object_events = true;
-  double object_lift = 0.0005;          //!< rise above the height at the grasp (m)
+  double object_lift = 0.0002;          //!< rise of the lowest point above its height at the grasp (m)
   int object_rise_frames = 5;           //!< frames over which the rise must continue
   double object_rise = 0.001;           //!< further rise within those frames (m)
   double object_rest_tolerance = 0.003; //!< height above its final one of a landed object (m)
   double goal_height = 0.0;  //!< height above its final place at which the object meets its
                              //!< goal (m; Square: 0.13, the peg top over the resting nut); 0: off
   double goal_radius = 0.04; //!< horizontal distance from its final place within which (m)
-  //! The object's half-extent in its own x-y plane (m; Square: 0.044, the nut's ring): a tilted
-  //! object's lowest point is radius * sin(tilt) below its centre. 0: the centre's height.
-  double goal_object_radius = 0.0;
+  //! The object as a box of these half-extents along its own axes, about its centre (m;
+  //! Square: 0.04375, 0.04375, 0.01, the nut's ring): its lowest point is
+  //! z - sum_i half_i |R(2, i)|, which detach and interact follow (a tilting object's centre
+  //! rises while its rim stays down). All 0: the centre.
+  double object_half_x = 0.0;
+  double object_half_y = 0.0;
+  double object_half_z = 0.0;
 };
 
 //! The object's track in the dataset: position (T, 3) m and orientation (T, 4) xyzw, or 0 rows.
