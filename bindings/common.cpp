@@ -77,6 +77,7 @@ void visit_label_config(keypose::LabelConfig& c, Visit&& v) {
   v("detach_at_onset", e.detach_at_onset);
   v("onset_speed", e.onset_speed);
   v("object_events", e.object_events);
+  v("interact_at_slow_alignment", e.interact_at_slow_alignment);
   v("object_lift", e.object_lift);
   v("object_rise_frames", e.object_rise_frames);
   v("object_rise", e.object_rise);

@@ -48,6 +48,16 @@ int lift_onset(const MotionTimeline& motion, int from, int limit, const EventCon
   return kNone;
 }
 
+// True for an interval of the subtle-motion layer: slow on some axis (+-2), fast on none.
+bool is_slow(const Signature& s) {
+  bool slow = false;
+  for (int axis = 0; axis < 3; ++axis) {
+    if (s[axis] == 1 || s[axis] == -1) return false;
+    slow = slow || s[axis] != 0;
+  }
+  return slow;
+}
+
 // The height of the object's lowest point at frame t, the object a box of half-extents
 // object_half_{x,y,z} along its axes: z - sum_i half_i |R(2, i)|; the centre's height without
 // orientation.
@@ -257,6 +267,11 @@ std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline
       if (holder < 0) {
         fail(i, "no moving phase before the release at frame " + std::to_string(r));
         continue;
+      }
+      if (config.interact_at_slow_alignment) {
+        int slow = holder;
+        while (slow > 0 && is_slow(motion.timeline[slow - 1].signature)) --slow;
+        holder = slow;
       }
       match(i, motion.timeline[holder].start);
     } else if (type == Primitive::Land) {

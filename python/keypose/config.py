@@ -76,6 +76,10 @@ class LabelConfig:
     # m/s), instead of the authors' rule on the widely smoothed motion phases.
     detach_at_onset: bool = _DEFAULTS["detach_at_onset"]
     onset_speed: float = _DEFAULTS["onset_speed"]
+    # Without the object at its goal: interact at the start of the slow-motion run just before
+    # the moving phase holding the release (a person's slow alignment; off: scripted experts
+    # approach slowly too, docs/labelling.md section 3).
+    interact_at_slow_alignment: bool = _DEFAULTS["interact_at_slow_alignment"]
     # With the object's position (obs/object): detach where the object's lowest point rises
     # (more than object_lift above its height at the grasp, and object_rise more within the
     # next object_rise_frames frames) and land where it is back within object_rest_tolerance

@@ -696,17 +696,27 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
                                      < config["goal_radius"]
                                      and low[t] - low[-1] < config["goal_height"]),
                                     None)
+                    holder = None
                     if goal is not None:
                         frame = goal
                     elif is_moving_row(index):
-                        frame = timeline_rows[index][0]
+                        holder = index
                     else:
                         before = [k for k in range(index - 1, -1, -1) if is_moving_row(k)]
                         if before:
-                            frame = timeline_rows[before[0]][0]
+                            holder = before[0]
                         else:
                             # READING: no moving interval before I: the interact is unmatched.
                             reason = "no moving interval before its release"
+                    if holder is not None:
+                        if config is not None and config.get("interact_at_slow_alignment"):
+                            # Back over the slow-motion rows (+-2 on some axis, +-1 on none).
+                            def slow(k):
+                                sig = [abs(int(v)) for v in timeline_rows[k][2]]
+                                return 1 not in sig and 2 in sig
+                            while holder > 0 and slow(holder - 1):
+                                holder -= 1
+                        frame = timeline_rows[holder][0]
             elif name == "land":
                 release = next((j for j in range(i - 1, -1, -1)
                                 if events[j][0] == "release" and used[j] is not None), None)

@@ -15,6 +15,9 @@ import keypose
 from keypose import cli
 from keypose.errors import DatasetError
 from keypose.sim.convert import convert_robosuite, parse_segment
+from keypose.workflow import shipped_workflow
+
+import oracle
 
 HUMAN = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "robosuite_human"
 #: Per recording: replay environment, the square nut's or the can's segment start, and the
@@ -85,6 +88,34 @@ def test_single_object_segments_label_on_the_contacts(converted, name):
         # Within 10 frames of the first nut-peg contact (863) or of the peg entering the hole
         # (933), through a slow, tilted alignment.
         assert min(abs(frames["interact"] - 863), abs(frames["interact"] - 933)) <= 10, frames
+
+
+def test_slow_alignment_interact_without_object_state(converted):
+    """Without the object's state the hand rule puts the nut's interact at the final descent
+    (996); the slow-alignment option moves it to the start of the person's slow alignment,
+    within 10 frames of the first nut-peg contact (863)."""
+    start = RECORDINGS["nut"][3]
+    frames = {}
+    for option in (False, True):
+        config = keypose.preset("square", object_events=False, interact_at_slow_alignment=option)
+        labels = keypose.label(converted["nut", "segment"], config=config, progress=False).demos[0]
+        frames[option] = {e.primitive: e.frame + start for e in labels.events}["interact"]
+    assert abs(frames[True] - 863) <= 10, frames
+    assert frames[False] - 863 > 100, frames
+    # The test suite's independent labeller (tests/python/oracle.py) agrees on this demo, the
+    # one here with a slow alignment.
+    with h5py.File(converted["nut", "segment"], "r") as f:
+        d = f["data/demo_0"]
+        demo = {"eef_pos": d["obs/robot0_eef_pos"][()], "eef_quat": d["obs/robot0_eef_quat"][()],
+                "gripper_qpos": d["obs/robot0_gripper_qpos"][()], "gripper_command": d["actions"][:, -1]}
+    config = keypose.preset("square", interact_at_slow_alignment=True)
+    workflow = shipped_workflow("square")
+    labels = keypose.label_arrays([demo], config=config, workflow=workflow).demos[0]
+    events = [(e.primitive, e.subtask, e.frame) for e in workflow.events]
+    ref = oracle.oracle_label_demo(demo, config.to_dict(), events, workflow.reference_length)
+    got = [int(f) for f in labels.arrays["event_frames"]]
+    assert got == [int(f) for f in ref["event_frames"]]
+    assert got[2] + start == frames[True]  # grasp, detach, interact: the slow-alignment frame
 
 
 @pytest.mark.parametrize("name", list(RECORDINGS))

@@ -113,8 +113,9 @@ def test_auto_mode_matches_oracle():
 
 @pytest.mark.parametrize("overrides", [
     {"snap_to_command": False},
-    {"matching": "ordinal", "snap_to_command": False, "detach_at_onset": False}],
-    ids=["no snap", "ordinal, no snap, phase detach"])
+    {"matching": "ordinal", "snap_to_command": False, "detach_at_onset": False},
+    {"object_events": False, "interact_at_slow_alignment": True}],
+    ids=["no snap", "ordinal, no snap, phase detach", "slow-alignment interact"])
 def test_without_command_snap_matches_oracle(overrides):
     config = keypose.preset("square", **overrides)
     workflow = shipped_workflow("square")

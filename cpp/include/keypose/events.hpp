@@ -49,6 +49,12 @@ struct EventConfig {
   //! onset_speed, before the next release; false (or no onset speed): the authors' rule.
   bool detach_at_onset = true;
   double onset_speed = 0.015;  //!< speed at which the held object starts to move (m/s)
+  //! Without an object at its goal (no object state, or no goal height): interact at the start
+  //! of the run of slow-motion intervals (the subtle-motion layer, signature values +-2) just
+  //! before the moving phase that holds the release, when there is one: a person's slow
+  //! alignment over the peg. Off by default: scripted experts approach slowly too, and it put
+  //! their interact a median 46 frames early (docs/label_accuracy.md, "Human demonstrations").
+  bool interact_at_slow_alignment = false;
   //! With the object's position (its state in the dataset): detach where the object rises,
   //! land where it comes down to its final height and, with goal_height > 0, interact where
   //! it first comes within reach of its goal; the hand-only rules otherwise.
