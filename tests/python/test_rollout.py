@@ -212,6 +212,24 @@ def test_filmstrip_renders_the_evaluated_episode(can, tmp_path, capsys):
     assert "needs -o/--output" in capsys.readouterr().err
 
 
+def test_experiment_preset_seeds_and_workers():
+    from keypose.errors import KeyposeError
+    from keypose.transfer.experiment import PRESETS, choose_preset
+
+    chosen = choose_preset("cpu", workers=1, seeds=[0, 1])
+    assert chosen.seeds == [0, 1] and chosen.workers == 1
+    assert PRESETS["cpu"].seeds == [0]  # the preset itself is not changed
+    assert choose_preset("paper").seeds == [0, 1, 2]
+    for bad in ([], [0, 0], [-1]):
+        with pytest.raises(KeyposeError, match="--seeds"):
+            choose_preset("cpu", seeds=bad)
+    with pytest.raises(KeyposeError, match="--preset"):
+        choose_preset("gpu")
+    from keypose import cli
+
+    assert cli.main(["experiment", "transfer", "-o", "unused", "--seeds", "0,x"]) == 2
+
+
 def test_experiment_table_aggregates_checkpoints(tmp_path):
     from keypose.transfer.experiment import PRESETS, Experiment
     from keypose.transfer.report import markdown, plot

@@ -25,6 +25,9 @@ def register(subparsers) -> None:
     t.add_argument("--tasks", default=",".join(TASKS))
     t.add_argument("--robots", default=",".join(ROBOTS))
     t.add_argument("--methods", default=",".join(METHODS))
+    t.add_argument("--seeds", default=None,
+                   help="training seeds, comma-separated (default: the preset's; cpu 0, paper 0,1,2); "
+                        "the seeds already trained and evaluated are reused")
     t.add_argument("--workers", type=int, default=None,
                    help="processes for demos and evaluation (default: the preset's, 2)")
     t.add_argument("--max-minutes", type=float, default=0.0,
@@ -42,13 +45,24 @@ def _names(text: str, allowed: tuple, what: str) -> tuple:
     return names
 
 
+def _seeds(text: str | None) -> list[int] | None:
+    from ..errors import KeyposeError
+
+    if text is None:
+        return None
+    try:
+        return [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise KeyposeError(f"--seeds: {text!r} is not a comma-separated list of integers") from None
+
+
 def run(args: argparse.Namespace) -> int:
     from ..transfer.experiment import ROBOTS, TASKS, run_experiment
     from ..transfer.rollout import METHODS
 
     exp = run_experiment(args.output, args.preset, tasks=_names(args.tasks, TASKS, "tasks"),
                          robots=_names(args.robots, ROBOTS, "robots"), methods=_names(args.methods, METHODS, "methods"),
-                         max_minutes=args.max_minutes, workers=args.workers)
+                         max_minutes=args.max_minutes, workers=args.workers, seeds=_seeds(args.seeds))
     from ..outputs import write_text as atomic_write_text
     from ..transfer.report import markdown, plot
 

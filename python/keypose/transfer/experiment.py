@@ -197,11 +197,24 @@ class Experiment:
         return summarise(read_logs(self.logs()))
 
 
-def run_experiment(root: str | Path, preset: str = "cpu", *, tasks=TASKS, robots=ROBOTS, methods=METHODS,
-                   max_minutes: float = 0.0, workers: int | None = None) -> Experiment:
+def choose_preset(preset: str, *, workers: int | None = None, seeds=None) -> ExperimentPreset:
+    """A preset by name, with the worker count and the training seeds optionally replaced."""
     if preset not in PRESETS:
         raise KeyposeError(f"--preset must be one of {', '.join(PRESETS)}, got {preset!r}")
-    chosen = PRESETS[preset] if workers is None else replace(PRESETS[preset], workers=int(workers))
+    chosen = PRESETS[preset]
+    if workers is not None:
+        chosen = replace(chosen, workers=int(workers))
+    if seeds is not None:
+        seeds = [int(s) for s in seeds]
+        if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
+            raise KeyposeError(f"--seeds must be distinct non-negative integers, got {seeds}")
+        chosen = replace(chosen, seeds=seeds)
+    return chosen
+
+
+def run_experiment(root: str | Path, preset: str = "cpu", *, tasks=TASKS, robots=ROBOTS, methods=METHODS,
+                   max_minutes: float = 0.0, workers: int | None = None, seeds=None) -> Experiment:
+    chosen = choose_preset(preset, workers=workers, seeds=seeds)
     exp = Experiment(Path(root), chosen, tuple(tasks), tuple(robots), tuple(methods),
                      deadline=time.time() + 60.0 * max_minutes if max_minutes > 0 else None)
     exp.root.mkdir(parents=True, exist_ok=True)
