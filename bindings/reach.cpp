@@ -162,6 +162,7 @@ void register_reach(py::module_& m) {
             U8 far(n), blocked(n);
             const double* p = pos.data();
             const double* w = quat.data();
+            kr::check_poses(p, w, static_cast<std::size_t>(n));
             std::uint8_t* f = far.mutable_data();
             std::uint8_t* b = blocked.mutable_data();
             {

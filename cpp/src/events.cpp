@@ -66,7 +66,9 @@ double lowest_point(const ObjectTrack& object, int t, const EventConfig& config)
   if (object.quat.rows() != object.pos.rows() || (half[0] == 0 && half[1] == 0 && half[2] == 0)) {
     return object.pos(t, 2);
   }
-  const Eigen::Vector4d q = object.quat.row(t).transpose().normalized();  // xyzw
+  const Eigen::Vector4d raw = object.quat.row(t).transpose();
+  if (is_zero_quaternion(raw.data())) return object.pos(t, 2);  // a frame with no orientation
+  const Eigen::Vector4d q = raw.normalized();  // xyzw
   const double x = q[0], y = q[1], z = q[2], w = q[3];
   const double row2[3] = {2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)};
   double drop = 0;

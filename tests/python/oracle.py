@@ -551,8 +551,9 @@ def object_lowest_point(pos: np.ndarray, quat: np.ndarray | None, config: dict) 
     if quat is None or not half.any():
         return pos[:, 2].copy()
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    # READING: a frame whose quaternion is zero (no orientation) falls back to its centre.
     return np.array([p[2] + min((oracle_quat_to_rotation(q) @ c)[2] for c in corners)
-                     for p, q in zip(pos, quat)])
+                     if np.abs(q).max() >= 1e-12 else p[2] for p, q in zip(pos, quat)])
 
 
 def match_events(workflow, n_frames: int, reference_length: int, intervals: list[dict],

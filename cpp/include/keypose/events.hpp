@@ -49,7 +49,8 @@ struct EventConfig {
   //! onset_speed, before the next release; false (or no onset speed): the authors' rule.
   bool detach_at_onset = true;
   double onset_speed = 0.015;  //!< speed at which the held object starts to move (m/s)
-  //! Without an object at its goal (no object state, or no goal height): interact at the start
+  //! When the object-at-goal rule gives no frame (no object state, no goal height, or the
+  //! object never comes within reach of its goal): interact at the start
   //! of the run of slow-motion intervals (the subtle-motion layer, signature values +-2) just
   //! before the moving phase that holds the release, when there is one: a person's slow
   //! alignment over the peg. Off by default: scripted experts approach slowly too, and it put

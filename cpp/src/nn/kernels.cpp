@@ -452,11 +452,15 @@ KP_DEFINE_LEVEL(portable, , vf4, 4, 3, 12)
 
 std::string cpu_simd_level() {
 #if KP_HAVE_LEVELS
+  // The levels are compiled as arch=x86-64-v3 / v4, which may also use BMI1/2 (and AVX512CD):
+  // a CPU or VM that hides one of them gets the lower level.
   __builtin_cpu_init();
-  if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq") &&
-      __builtin_cpu_supports("avx512vl"))
+  const bool v3 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("bmi") &&
+                  __builtin_cpu_supports("bmi2");
+  if (v3 && __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+      __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("avx512cd"))
     return "avx512";
-  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return "avx2";
+  if (v3) return "avx2";
   return "baseline";
 #else
   return "portable";

@@ -100,15 +100,17 @@ struct ModelData {
   std::vector<std::pair<int, int>> all_pairs;  // after the adjacency and contype filters
   // What in_collision tests: all_pairs less those never in collision in the load-time sample.
   std::vector<std::pair<int, int>> pairs;
-  // The pairs of `pairs` between a geom rigid with the site (on its frame) and a static geom
-  // of the environment, as (rigid, static); site_pose_blocked tests them.
+  // The pairs of `pairs` between a geom rigid with the site (on the frame the site hangs on)
+  // and a static geom of the environment, as (rigid, static); site_pose_blocked tests them.
   std::vector<std::pair<int, int>> site_static_pairs;
   std::vector<double> site_reach;  // per geom on the site's frame: its farthest point from the site (m)
+  Frame site_inverse;              // site_offset.inverse(): site pose -> pose of the site's frame
   // The shoulder: the point of the first joint's axis nearest the second joint's origin
   // (static; the second joint's origin itself on arms whose first two axes meet).
   Vec3 shoulder = Vec3::Zero();
-  // The wrist anchor, in the site's frame: the point of the last joint's axis nearest the
-  // joint before it (fixed by the site pose whatever the last joint's angle).
+  // The wrist anchor, in the coordinates of the frame the site hangs on (the last joint's):
+  // the point of that joint's axis nearest the joint before it (fixed by the site pose
+  // whatever the last joint's angle).
   Vec3 anchor = Vec3::Zero();
   // Range of the distance from the shoulder to the anchor over the joint limits, by sampling
   // and local search (site_pose_out_of_reach).
@@ -396,14 +398,14 @@ RobotModel RobotModel::load(const std::string& path, const ModelSpec& spec) {
   }
   prune_pairs(d, spec.prune_samples);
   d.site_reach.assign(d.geoms.size(), 0.0);
-  const Frame site_inverse = d.site_offset.inverse();
+  d.site_inverse = d.site_offset.inverse();
   for (const auto& [a, b] : d.pairs) {
     const int fa = d.geoms[a].frame, fb = d.geoms[b].frame;
     if (!((fa == d.site_frame && fb == 0) || (fb == d.site_frame && fa == 0))) continue;
     const int rigid = fa == 0 ? b : a;
     const CollisionGeom& g = d.geoms[rigid];
     // The geom's bounding sphere, seen from the site.
-    const Frame in_site = site_inverse * g.offset;
+    const Frame in_site = d.site_inverse * g.offset;
     d.site_reach[rigid] = (in_site.R * g.centre + in_site.p).norm() + g.radius;
     d.site_static_pairs.emplace_back(rigid, fa == 0 ? a : b);
   }
@@ -514,18 +516,25 @@ class GeomPoses {
   bool ready_[kMaxGeoms] = {};
 };
 
+//! The broad phase of two placed geoms: false when their bounding spheres overlap by no more
+//! than `depth` (m) or their oriented bounding boxes are apart, so that they cannot
+//! interpenetrate deeper than `depth` (0: cannot touch).
+bool may_overlap(const CollisionGeom& ga, const Frame& fa, const CollisionGeom& gb, const Frame& fb,
+                 double depth) {
+  const Vec3 ca = fa.R * ga.centre + fa.p;
+  const Vec3 cb = fb.R * gb.centre + fb.p;
+  const double r = ga.radius + gb.radius - depth;
+  if (r < 0 || (ca - cb).squaredNorm() > r * r) return false;
+  return boxes_overlap(fa.R, ca, ga.half, fb.R, cb, gb.half);
+}
+
 //! 0: culled by the broad phase; 1: FCL says apart; 2: FCL says in collision.
 int test_pair(const ModelData& d, GeomPoses& pose, int a, int b) {
   const CollisionGeom& ga = d.geoms[a];
   const CollisionGeom& gb = d.geoms[b];
   const Frame& fa = pose(a);
   const Frame& fb = pose(b);
-  // Broad phase: bounding spheres, then the geoms' oriented bounding boxes.
-  const Vec3 ca = fa.R * ga.centre + fa.p;
-  const Vec3 cb = fb.R * gb.centre + fb.p;
-  const double r = ga.radius + gb.radius;
-  if ((ca - cb).squaredNorm() > r * r) return 0;
-  if (!boxes_overlap(fa.R, ca, ga.half, fb.R, cb, gb.half)) return 0;
+  if (!may_overlap(ga, fa, gb, fb, 0.0)) return 0;
   fcl::CollisionRequestd request(1, false);
   fcl::CollisionResultd result;
   fcl::collide(ga.shape.get(), to_fcl(fa), gb.shape.get(), to_fcl(fb), request, result);
@@ -578,18 +587,25 @@ void measure_anchor_range(ModelData& d) {
   d.anchor = Vec3(0, 0, -(last.R.transpose() * last.p).z());
   keypose::detail::Rng rng(0xa7c4, 0x11);
   std::vector<double> q(d.dof);
-  // (distance, configuration) of the best starts for the minimum (sign -1) and maximum (+1).
-  for (const double sign : {-1.0, 1.0}) {
-    std::vector<std::pair<double, std::vector<double>>> best;
-    for (int s = 0; s < kSamples; ++s) {
-      for (int i = 0; i < d.dof; ++i) q[i] = rng.uniform(d.lower[i], d.upper[i]);
-      const double v = sign * d.anchor_distance(q.data());
+  // The best starts, (signed distance, configuration), for the minimum (sign -1, index 0) and
+  // the maximum (+1, index 1), from one stream of samples.
+  std::vector<std::pair<double, std::vector<double>>> starts[2];
+  for (int s = 0; s < kSamples; ++s) {
+    for (int i = 0; i < d.dof; ++i) q[i] = rng.uniform(d.lower[i], d.upper[i]);
+    const double distance = d.anchor_distance(q.data());
+    for (int k = 0; k < 2; ++k) {
+      auto& best = starts[k];
+      const double v = k == 0 ? -distance : distance;
       if (best.size() < kStarts || v > best.back().first) {
         best.emplace_back(v, q);
         std::sort(best.begin(), best.end(), [](const auto& a, const auto& b) { return a.first > b.first; });
         if (best.size() > kStarts) best.pop_back();
       }
     }
+  }
+  for (int k = 0; k < 2; ++k) {
+    const double sign = k == 0 ? -1.0 : 1.0;
+    auto& best = starts[k];
     double extreme = best.front().first;
     for (auto& [value, x] : best) {
       for (double step = 0.2; step >= 1e-4; step *= 0.5) {
@@ -630,7 +646,7 @@ bool RobotModel::in_collision(const double* q) const {
 bool RobotModel::site_pose_blocked(const Frame& site, double position_tolerance,
                                    double orientation_tolerance) const {
   const ModelData& d = *d_;
-  const Frame carrier = site * d.site_offset.inverse();  // the site's frame, placed there
+  const Frame carrier = site * d.site_inverse;  // the frame the site hangs on, placed there
   for (const auto& [a, b] : d.site_static_pairs) {
     const CollisionGeom& g = d.geoms[a];
     const CollisionGeom& e = d.geoms[b];
@@ -638,11 +654,7 @@ bool RobotModel::site_pose_blocked(const Frame& site, double position_tolerance,
     const Frame& fe = e.offset;  // static geoms hang on the world frame
     // Any site pose within the tolerances moves each point of g by at most this much.
     const double slack = position_tolerance + orientation_tolerance * d.site_reach[a];
-    const Vec3 cg = fg.R * g.centre + fg.p;
-    const Vec3 ce = fe.R * e.centre + fe.p;
-    const double r = g.radius + e.radius - slack;
-    if (r <= 0 || (cg - ce).squaredNorm() > r * r) continue;
-    if (!boxes_overlap(fg.R, cg, g.half, fe.R, ce, e.half)) continue;
+    if (!may_overlap(g, fg, e, fe, slack)) continue;
     fcl::CollisionRequestd request(1, true);
     fcl::CollisionResultd result;
     fcl::collide(g.shape.get(), to_fcl(fg), e.shape.get(), to_fcl(fe), request, result);
@@ -657,7 +669,7 @@ double RobotModel::anchor_max_distance() const { return d_->anchor_max; }
 bool RobotModel::site_pose_out_of_reach(const Frame& site, double position_tolerance,
                                         double orientation_tolerance) const {
   const ModelData& d = *d_;
-  const Frame carrier = site * d.site_offset.inverse();  // the site's frame, placed there
+  const Frame carrier = site * d.site_inverse;  // the frame the site hangs on, placed there
   const double distance = (carrier.R * d.anchor + carrier.p - d.shoulder).norm();
   // A site pose within the tolerances moves the anchor by at most this much.
   const double slack =

@@ -134,7 +134,8 @@ class ReachMap:
         :attr:`model` (docs/reach.md, "Exact queries"; ``threads`` OpenMP threads). Two
         screens answer "no" without IK: ``blocked_check``, the gripper alone, placed at the
         pose, already penetrates the table or a bin deeper than the tolerances allow;
-        ``reach_check``, the last joint would sit beyond the arm's stretch.
+        ``reach_check``, the wrist would sit beyond the arm's stretch or nearer the shoulder
+        than it folds.
 
         One lookup, the pose's cell decides: ``rule="any"`` (optimistic: reachable when some
         pose in the cell is, the map's definition); ``rule="centre"``: when the cell's centre

@@ -209,13 +209,12 @@ class RobotModel:
         from .map import EXACT_DEFAULTS
 
         p, w, batch = _poses(pos, quat)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(w)) and np.all(np.linalg.norm(w, axis=1) > 0)):
-            raise PoseError("poses hold NaN, infinity or a zero quaternion")
         tp = EXACT_DEFAULTS["position_tolerance"] if position_tolerance is None else float(position_tolerance)
         tr = EXACT_DEFAULTS["orientation_tolerance"] if orientation_tolerance is None else float(orientation_tolerance)
         if not (tp >= 0 and tr >= 0):
             raise PoseError("tolerances must be non-negative numbers")
-        far, blocked = self._core.screen(p, w, tp, tr)
+        with _translate(PoseError):
+            far, blocked = self._core.screen(p, w, tp, tr)
         return far.view(bool).reshape(batch), blocked.view(bool).reshape(batch)
 
     def ik(self, pos, quat, *, seeds=None, restarts: int = 8, seed: int = 0,
