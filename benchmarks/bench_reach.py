@@ -66,6 +66,12 @@ def uniform_poses(bounds, n, seed):
     return reach.sample_poses(bounds, n, seed=seed, orientations="uniform")
 
 
+def perturbed_keyposes(demos) -> tuple[np.ndarray, np.ndarray]:
+    """The perturbed set of docs/reach.md section 8: two perturbations (seed 0) of each event
+    pose of the demos, a proxy for the predictor's candidates."""
+    return reach.perturb_poses(*reach.event_poses(demos), 2, seed=0)
+
+
 def cmd_query(args) -> dict:
     if args.map:
         m = reach.load(args.map)
@@ -96,8 +102,7 @@ def cmd_query(args) -> dict:
     if args.demos:
         # The exact rule where the transfer asks it: 24 perturbed keyposes per call (the
         # predictor's candidates), on one thread, CPU time of this thread.
-        events = reach.event_poses(args.demos)
-        p, q = reach.perturb_poses(*events, 2, seed=0)
+        p, q = perturbed_keyposes(args.demos)
         calls = len(p) // 24
         m.model  # load the arm before timing (the first exact query would)
         cpu = time.thread_time()
@@ -224,7 +229,7 @@ def cmd_modes(args) -> dict:
 
 def cmd_screens(args) -> dict:
     m = reach.ReachMap.load(args.map)
-    pos, quat = reach.perturb_poses(*reach.event_poses(args.demos), 2, seed=0)
+    pos, quat = perturbed_keyposes(args.demos)
     calls = len(pos) // 24
     m.model  # load the arm before timing
     times = {True: [], False: []}

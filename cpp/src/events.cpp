@@ -68,11 +68,9 @@ double lowest_point(const ObjectTrack& object, int t, const EventConfig& config)
   }
   const Eigen::Vector4d raw = object.quat.row(t).transpose();
   if (is_zero_quaternion(raw.data())) return object.pos(t, 2);  // a frame with no orientation
-  const Eigen::Vector4d q = raw.normalized();  // xyzw
-  const double x = q[0], y = q[1], z = q[2], w = q[3];
-  const double row2[3] = {2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)};
+  const Eigen::Matrix3d R = quat_to_matrix(raw);
   double drop = 0;
-  for (int i = 0; i < 3; ++i) drop += half[i] * std::fabs(row2[i]);
+  for (int i = 0; i < 3; ++i) drop += half[i] * std::fabs(R(2, i));
   return object.pos(t, 2) - drop;
 }
 
