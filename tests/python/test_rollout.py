@@ -256,3 +256,15 @@ def test_experiment_table_aggregates_checkpoints(tmp_path):
     assert "| can | UR5e | kp+reach | 50.0 % | 25.0 % | - |" in text
     assert plot(exp.table(), tmp_path / "chart.png").stat().st_size > 1000
     assert exp.episodes_log("can", "UR5e", "kp+reach", 0, 20).name == "can_UR5e_kp-reach_s0_e0020.jsonl"
+
+
+def test_experiment_stages_create_their_output_folders(tmp_path):
+    """From nothing: the first stage (scripted demos, whose writer refuses a missing folder)
+    writes into a root that does not exist yet."""
+    from keypose.transfer.experiment import PRESETS, Experiment
+
+    exp = Experiment(tmp_path / "fresh", PRESETS["cpu"], tasks=("can",))
+    exp._cli(["demos", "--task", "can", "-n", "1", "--seed", "0", "-o", str(exp.data("can")),
+              "--workers", "1", "--quiet"])
+    with RobomimicDataset(exp.data("can")) as ds:
+        assert ds.demo_names == ["demo_0"]

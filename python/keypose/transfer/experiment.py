@@ -94,6 +94,9 @@ class Experiment:
     def _cli(self, argv: list[str]) -> None:
         from .. import cli
 
+        # The experiment owns its output tree; the commands refuse a missing output folder.
+        if "-o" in argv:
+            Path(argv[argv.index("-o") + 1]).parent.mkdir(parents=True, exist_ok=True)
         self.log.append(" ".join(["keypose"] + argv))
         print("$ keypose " + " ".join(argv), file=sys.stderr, flush=True)
         if cli.main(argv) != 0:
