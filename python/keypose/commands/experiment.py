@@ -21,7 +21,8 @@ def register(subparsers) -> None:
                     "OUTPUT/table.json with the success rates (mean and std over checkpoints).")
     t.add_argument("-o", "--output", required=True, help="experiment folder (the cache)")
     t.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
-                   help="cpu: 1 training seed x 3 checkpoints x 20 episodes per cell; paper: 3 x 3 x 50")
+                   help="cpu: 1 training seed x 3 checkpoints x 20 episodes per cell; paper: 3 x 3 x 50; "
+                        "smoke: every stage at toy size in minutes (checks an installation, measures nothing)")
     t.add_argument("--tasks", default=",".join(TASKS))
     t.add_argument("--robots", default=",".join(ROBOTS))
     t.add_argument("--methods", default=",".join(METHODS))

@@ -51,6 +51,9 @@ class ExperimentPreset:
 PRESETS = {
     "cpu": ExperimentPreset(demos=200, policy_preset="cpu", predictor_preset="default", seeds=[0], epochs=70,
                             keep_epochs=[60, 65, 70], episodes=20),
+    # Every stage from nothing in minutes: checks an installation end to end, measures nothing.
+    "smoke": ExperimentPreset(demos=4, policy_preset="cpu", predictor_preset="small", seeds=[0], epochs=1,
+                              keep_epochs=[1], episodes=1, sampler="ddim", denoise_steps=10, map_samples=100_000),
     "paper": ExperimentPreset(demos=200, policy_preset="paper", predictor_preset="default", seeds=[0, 1, 2],
                               epochs=3000, keep_epochs=[2000, 2500, 3000], episodes=50, map_samples=20_000_000),
 }
