@@ -22,6 +22,7 @@ import numpy as np
 from keypose.geometry import r6d_to_matrix, rotation_angle_deg
 from keypose.predictor.dataset import load_training_data
 from keypose.predictor.engine import Predictor
+from keypose.predictor.evaluate import split_demos
 from keypose.reach import ReachMap
 from keypose.transfer.filter import filter_candidates
 from keypose.transfer.frames import keyposes_to_site_poses
@@ -47,7 +48,7 @@ def main() -> int:
 
     predictor = Predictor(args.predictor)
     data = load_training_data(args.labels)
-    names = [n for n in predictor.header.get("training", {}).get("valid_demos", data.valid) if n in data.demos]
+    names = split_demos(predictor, data, "valid")
     obs, label, stage = [], [], []
     for name in names:
         d = data.demos[name]

@@ -88,6 +88,20 @@ class Assessment:
         return "\n".join(lines)
 
 
+def split_demos(predictor, data, split: str = "valid") -> list[str]:
+    """The demos of `data` (a :class:`TrainingData`) in `split` of `predictor`'s training run:
+    "valid" (the validation demos recorded in the weight file, else the dataset's), "train"
+    (likewise) or "all"."""
+    if split not in ("valid", "train", "all"):
+        raise KeyposeError(f"split must be valid, train or all, got {split!r}")
+    if split == "all":
+        return list(data.demos)
+    recorded = predictor.header.get("training", {}).get(f"{split}_demos")
+    if recorded:
+        return [n for n in recorded if n in data.demos]
+    return data.valid if split == "valid" else data.train
+
+
 def assess_predictor(weights: str | Path, labels: str | Path, dataset: str | Path | None = None, *,
                      candidates: int = 24, seed: int = 0, stride: int = 1, split: str = "valid",
                      insertion_stage: int | None = None, check_hash: bool = True, progress: bool = False,
@@ -106,20 +120,8 @@ def assess_predictor(weights: str | Path, labels: str | Path, dataset: str | Pat
 
     predictor = Predictor(weights)
     data = load_training_data(labels, dataset, check_hash=check_hash)
-    recorded = predictor.header.get("training", {}).get("valid_demos")
-    if demos is not None:
-        names = list(demos)
-    elif split == "all":
-        names = list(data.demos)
-    elif split == "train":
-        recorded_train = predictor.header.get("training", {}).get("train_demos")
-        names = [n for n in recorded_train if n in data.demos] if recorded_train else data.train
-    elif recorded:
-        names = [n for n in recorded if n in data.demos]
-    else:
-        names = data.valid
-    if split not in ("valid", "train", "all"):
-        raise KeyposeError(f"split must be valid, train or all, got {split!r}")
+    in_split = split_demos(predictor, data, split)  # also checks `split`
+    names = list(demos) if demos is not None else in_split
     if not names:
         raise KeyposeError(f"{labels}: no demos to assess in split {split!r}")
     if insertion_stage is None:
