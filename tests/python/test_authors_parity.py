@@ -1,5 +1,5 @@
 """Reference mode against the authors' labeller itself: the fixtures in
-``../shared/fixtures/authors_labeller`` are the output of their unchanged code
+``tests/fixtures/authors_labeller`` are the output of their unchanged code
 (CQU-finnalweapon/Keyframe_detection) on three files, in auto and VL mode, for the can and square
 presets. Every demo must give the same movement and gripper intervals, the same events and the
 same keypose frames. The comparison is with the authors' program, not with a reading of it."""
@@ -14,7 +14,7 @@ import keypose
 from keypose.config import AUTHORS_REFERENCE
 from keypose.workflow import ALIASES, Workflow
 
-FIXTURES = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "authors_labeller"
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "authors_labeller"
 #: (input file, fixture stem, VL answers folder or None for auto mode)
 CASES = [("synth_s11.hdf5", "synth_s11", None), ("edge_s3.hdf5", "edge_s3", None),
          ("rs_can_s99_slim.hdf5", "rs_can_s99", None),
@@ -24,7 +24,7 @@ KINDS = {1: "closing", 2: "opening"}
 
 def fixture_records(stem: str, preset: str) -> list[dict]:
     path = FIXTURES / f"ref_{stem}_{preset}.jsonl"
-    assert path.is_file(), f"the authors' fixture {path} is missing (CI has ../shared)"
+    assert path.is_file(), f"the authors' fixture {path} is missing (tests/fixtures is part of the repository)"
     lines = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
     return [r for r in lines if not r.get("summary")]
 

@@ -1,4 +1,4 @@
-"""Raw robosuite recordings of real people (../shared/fixtures/robosuite_human): converted by
+"""Raw robosuite recordings of real people (tests/fixtures/robosuite_human): converted by
 `keypose convert robosuite`, then labelled. The expected frames are those the fixture's README
 measured from the replayed contacts (frames of the full recordings)."""
 from __future__ import annotations
@@ -19,7 +19,7 @@ from keypose.workflow import shipped_workflow
 
 import oracle
 
-HUMAN = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "robosuite_human"
+HUMAN = Path(__file__).resolve().parents[1] / "fixtures" / "robosuite_human"
 #: Per recording: replay environment, the square nut's or the can's segment start, and the
 #: README's frames of that object (close command, lift-off, open command, landing).
 RECORDINGS = {
@@ -34,7 +34,7 @@ TOLERANCE = {"grasp": 1, "detach": 2, "release": 1, "land": 1}
 
 def recording(name: str) -> Path:
     path = HUMAN / RECORDINGS[name][0]
-    assert path.is_file(), f"the human recording {path} is missing (CI has ../shared)"
+    assert path.is_file(), f"the human recording {path} is missing (tests/fixtures is part of the repository)"
     return path
 
 
