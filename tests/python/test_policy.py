@@ -278,6 +278,51 @@ def test_weight_file_checks(trained, tmp_path):
 # Training: resume, time limit
 # ------------------------------------------------------------------------------------------
 
+def test_observation_normalisers(labelled, tmp_path):
+    from keypose.errors import DatasetError
+    from keypose.policy.dataset import OBS_HALF_RANGE_FLOOR, OBS_NORMS
+
+    data = {how: load_policy_dataset(labelled[1], obs_norm=how) for how in OBS_NORMS}
+    obs = np.concatenate([data["minmax"].base.demos[n].obs for n in data["minmax"].train])
+    low, high = obs.min(axis=0), obs.max(axis=0)
+    np.testing.assert_allclose(data["minmax"].obs_norm.low, low)
+    np.testing.assert_allclose(data["minmax"].obs_norm.high, high)
+    # floor: every half range at least the floor about the same centre; wide channels unchanged
+    floor = data["floor"].obs_norm
+    assert np.all((floor.high - floor.low) / 2 >= OBS_HALF_RANGE_FLOOR - 1e-12)
+    np.testing.assert_allclose((floor.high + floor.low) / 2, (high + low) / 2)
+    wide = (high - low) / 2 >= OBS_HALF_RANGE_FLOOR
+    assert wide.any() and not wide.all()
+    np.testing.assert_allclose(floor.low[wide], low[wide])
+    # global: diffusion_policy's x / max|x| on every channel
+    part = data["global"].split("train", PolicyConfig(kind="dp"))
+    np.testing.assert_allclose(part.obs, obs / np.abs(obs).max(), rtol=1e-5, atol=1e-6)
+    for how in OBS_NORMS:
+        normalised = data[how].split("train", PolicyConfig(kind="dp")).obs
+        assert np.abs(normalised).max() <= 1 + 1e-5
+    assert data["floor"].normalisers()["observation"] == floor.to_dict()  # what the weights store
+    with pytest.raises(DatasetError, match="observation normaliser"):
+        load_policy_dataset(labelled[1], obs_norm="zscore")
+    with pytest.raises(KeyposeError, match="another observation normaliser"):
+        train_policy(data["minmax"], tmp_path / "x.ckpt", model_config=PolicyConfig(kind="dp", **TINY),
+                     train_config=tiny_train(obs_norm="floor"), progress=False, log=lambda m: None)
+
+
+def test_bf16_autocast_trains_like_fp32(labelled, tmp_path):
+    data = load_policy_dataset(labelled[1])
+    cfg = PolicyConfig(kind="kp", **TINY)
+    runs = {p: train_policy(data, tmp_path / f"{p}.ckpt", model_config=cfg, train_config=tiny_train(precision=p),
+                            progress=False, log=lambda m: None) for p in ("fp32", "bf16")}
+    assert runs["bf16"]["train_config"]["precision"] == "bf16"
+    fp32, bf16 = ([h["valid_loss"] for h in runs[p]["history"]] for p in ("fp32", "bf16"))
+    assert all(np.isfinite(bf16)) and bf16[-1] < bf16[0]
+    assert abs(bf16[-1] - fp32[-1]) < 0.25 * fp32[-1]  # rounding, not another model
+    for value in runs["bf16"]["ema"].values():
+        assert value.dtype == torch.float32  # weights stay float32; only the arithmetic is bf16
+    with pytest.raises(KeyposeError, match="precision"):
+        tiny_train(precision="fp16")
+
+
 def test_resume_continues_exactly(labelled, tmp_path):
     data = load_policy_dataset(labelled[1])
     cfg = PolicyConfig(kind="kp", **TINY)

@@ -268,3 +268,37 @@ def test_experiment_stages_create_their_output_folders(tmp_path):
               "--workers", "1", "--quiet"])
     with RobomimicDataset(exp.data("can")) as ds:
         assert ds.demo_names == ["demo_0"]
+
+
+def test_grasp_probe_on_the_experts_own_actions():
+    """The probe, fed a scripted Square demo's actions replayed from its seed, finds the first
+    closing where the actions first close, with the fingers on the handle and across it, the
+    lift after the demo's true detach, and no observation outside the demo's own range."""
+    from keypose.predictor.dataset import MinMax
+    from keypose.sim.episode import Recorder, attempt_seeds
+    from keypose.sim.expert import ExpertConfig
+    from keypose.transfer.rollout import OBJECT_Z, GraspProbe
+
+    recorder = Recorder("square", config=ExpertConfig.preset("ph"))
+    demo = next(e for e in (recorder.record(3, a) for a in range(6)) if e.success)
+    env = recorder.env
+    obs = obs_vector(simenv.reset(env, attempt_seeds(3, demo.attempt)[0]))
+    rows = [obs]
+    for action in demo.actions[:-1]:
+        env.step(action)
+        rows.append(obs_vector(simenv.observe(env)))
+    rows = np.stack(rows)
+    recorded = np.concatenate([demo.obs[key].reshape(len(rows), -1)[:, :width] for key, width in
+                               keypose.predictor.OBS_KEYS], axis=1)
+    np.testing.assert_allclose(rows, recorded, atol=1e-9)  # the replay is the demo
+    simenv.reset(env, attempt_seeds(3, demo.attempt)[0])
+    probe = GraspProbe(env, "square", MinMax.fit(rows, 1e-6))
+    for step, action in enumerate(demo.actions):
+        env.step(action)
+        now = obs_vector(simenv.observe(env))
+        probe.observe(step, rows[min(step + 1, len(rows) - 1)], float(action[-1]), float(now[OBJECT_Z] - rows[0][OBJECT_Z]))
+    facts = probe.facts()
+    assert facts["close_step"] == int(np.flatnonzero(demo.actions[:, -1] > 0)[0])
+    assert facts["close_offset"] < 0.02 and facts["close_angle_deg"] < 8.0
+    assert demo.events["detach"][0] <= facts["lift_step"] < demo.events["release"][0]
+    assert 0.999 < facts["max_abs_obs"] <= 1.0 + 1e-9

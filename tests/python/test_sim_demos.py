@@ -215,3 +215,46 @@ def test_scripted_demos_load_in_the_labeller(datasets, task):
     assert "detach" in rows and "land" in rows
     assert ("interact" in rows) == (task == "square")
     assert "| grasp | 1 |" in report.table()
+
+
+def test_presets_and_their_checks():
+    ph = ExpertConfig.preset("ph", retry_prob=0.5)
+    assert ph.hesitation_prob == 0.0 and ph.grasp_side == "pose" and ph.retry_prob == 0.5
+    assert ExpertConfig.preset("mh") == ExpertConfig()
+    for bad in ({"grasp_side": "left"}, {"tempo": (0.9, 0.5)}, {"pause_scale": -1.0},
+                {"hesitation_prob": 1.5}):
+        with pytest.raises(KeyposeError, match=next(iter(bad))):
+            ExpertConfig(**bad)
+    with pytest.raises(KeyposeError, match="preset"):
+        ExpertConfig.preset("fast")
+
+
+def test_ph_grasps_each_nut_pose_from_one_side():
+    """With grasp_side "pose" every insertion mode reachable for a nut heading is planned from
+    the same grasp heading, whatever the expert's random draws; with "mode" (the mh expert)
+    some nut headings are grasped from opposite sides depending on the mode: the hidden 180
+    degree grasp mode that a policy cannot see."""
+    from keypose.sim.expert import SquareExpert
+    from keypose.sim.modes import SQUARE_MODES
+    from keypose.sim.scene import Scene
+
+    recorder = Recorder("square")
+    simenv.reset(recorder.env, 1)
+    scene = Scene(recorder.env, "square")
+    experts = {side: [SquareExpert(scene, np.random.default_rng(s), ExpertConfig(grasp_side=side))
+                      for s in (0, 1)] for side in ("mode", "pose")}
+    mixed = 0
+    for yaw in np.radians(np.arange(-180.0, 180.0, 7.5)):
+        sides = {}
+        for side, pair in experts.items():
+            plans = []
+            for expert in pair:
+                grasps = expert._grasp_headings(yaw)
+                if side == "pose":
+                    grasps = expert._side_from_pose(yaw, grasps)
+                plans.append([expert._plan_turn(yaw, target, grasps) for _, target in SQUARE_MODES.values()])
+            assert plans[0] == plans[1]  # a function of the nut pose alone
+            sides[side] = {round(p[0], 9) for p in plans[0] if p is not None}
+        assert len(sides["pose"]) == 1
+        mixed += len(sides["mode"]) > 1
+    assert mixed > 0

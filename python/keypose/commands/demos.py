@@ -19,7 +19,7 @@ def _probabilities(text: str) -> tuple[float, float, float]:
 
 
 def register(subparsers) -> None:
-    from ..sim.modes import SQUARE_MODE_PROBS, SQUARE_MODES
+    from ..sim.modes import EXPERT_PRESETS, SQUARE_MODE_PROBS, SQUARE_MODES
 
     modes = ", ".join(f"{name}" for name, _ in SQUARE_MODES.values())
     p = subparsers.add_parser(
@@ -40,6 +40,10 @@ def register(subparsers) -> None:
                    help="arm (default: Panda, the source robot)")
     p.add_argument("--gripper", default="PandaGripper",
                    help="gripper model, or 'default' for the arm's own (default: PandaGripper)")
+    p.add_argument("--preset", choices=EXPERT_PRESETS, default="ph",
+                   help="ph: a proficient operator, demos like robomimic's proficient-human sets "
+                        "(default); mh: the slow, hesitant expert of the earlier datasets, whose "
+                        "grasp side follows the insertion mode (docs/demos.md)")
     p.add_argument("--retry-prob", type=float, default=0.0,
                    help="probability of a missed grasp followed by a re-grasp in a demo "
                         "(default: 0)")
@@ -67,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         raise KeyposeError(f"{output} is a directory; give a file name")
     if args.num_demos < 1:
         raise KeyposeError(f"-n must be at least 1, got {args.num_demos}")
-    config = ExpertConfig(retry_prob=args.retry_prob, mode_probs=args.mode_probs)
+    config = ExpertConfig.preset(args.preset, retry_prob=args.retry_prob, mode_probs=args.mode_probs)
     report = generate(args.task, args.num_demos, args.seed, output, workers=args.workers,
                       robot=args.robot, gripper=None if args.gripper == "default" else args.gripper,
                       config=config, valid_fraction=args.valid_fraction,

@@ -239,6 +239,8 @@ def run_assess(args: argparse.Namespace) -> int:
 
 def _register_train_policy(sub) -> None:
     from ..policy.config import PRESETS
+    from ..policy.dataset import OBS_NORMS
+    from ..policy.training import PRECISIONS
 
     t = sub.add_parser(
         "policy", help="a diffusion policy (DP baseline or keypose-guided KP)",
@@ -265,6 +267,12 @@ def _register_train_policy(sub) -> None:
     t.add_argument("--max-minutes", type=float, default=0.0,
                    help="stop cleanly (with a checkpoint) at the first epoch end after this many minutes; "
                         "--resume continues (default: no limit)")
+    t.add_argument("--obs-norm", choices=OBS_NORMS, default=None,
+                   help="observation normaliser: minmax per channel, floor (per channel, half range at "
+                        "least 0.05), global (diffusion_policy's one scale) (default: the preset's)")
+    t.add_argument("--precision", choices=PRECISIONS, default=None,
+                   help="fp32, or bf16 autocast (CPUs with AVX512-BF16 or AMX, recent GPUs) "
+                        "(default: the preset's)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--device", default="auto", help="auto (CUDA when present, else CPU), cpu, cuda, cuda:1 ...")
     t.add_argument("--threads", type=int, default=0, help="PyTorch CPU threads (default: PyTorch's choice)")
@@ -283,7 +291,8 @@ def _policy_configs(args):
     preset = PRESETS[args.preset]
     train = dict(preset["train"])
     overrides = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
-                 "checkpoint_every": args.checkpoint_every}
+                 "checkpoint_every": args.checkpoint_every, "obs_norm": args.obs_norm,
+                 "precision": args.precision}
     train.update({k: v for k, v in overrides.items() if v is not None})
     if args.keep_epochs:
         try:
@@ -322,7 +331,9 @@ def run_train_policy(args: argparse.Namespace) -> int:
         seed = resumed["train_config"]["seed"]
         if args.epochs is None:
             train_config.epochs = resumed["train_config"]["epochs"]
-    data = load_policy_dataset(args.labels, args.dataset, check_hash=not args.no_hash_check, seed=seed)
+        train_config.obs_norm = resumed["train_config"].get("obs_norm", "minmax")
+    data = load_policy_dataset(args.labels, args.dataset, check_hash=not args.no_hash_check, seed=seed,
+                               obs_norm=train_config.obs_norm)
     print(data.summary())
     start = time.perf_counter()
     state = train_policy(data, output, model_config=model_config, train_config=train_config, resume=args.resume,

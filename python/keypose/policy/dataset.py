@@ -8,7 +8,8 @@ outside the demo repeat its first or last step (diffusion_policy's ``SequenceSam
 ``pad_before = To - 1``, ``pad_after = Ta - 1``).
 
 Normalisers (fit on the training demos, stored with the weights, shared by every robot):
-observations min-max to [-1, 1] (the predictor's); action positions min-max, the 6-D rotation
+observations by one of :data:`OBS_NORMS` (all stored as per-channel bounds, so the C++ engine
+applies any of them); action positions min-max, the 6-D rotation
 and the gripper left as they are (their range is already [-1, 1]; diffusion_policy's
 normaliser for robomimic's absolute actions); keyposes with the label file's normaliser (the
 predictor's output space, so its candidates condition the policy directly).
@@ -31,6 +32,14 @@ from .config import ACTION_DIM, PolicyConfig
 
 #: Action channels left unnormalised: the 6-D rotation and the gripper command.
 ACTION_IDENTITY_CHANNELS = slice(3, ACTION_DIM)
+#: Observation normalisers. ``minmax``: each channel min-max to [-1, 1] (the predictor's; a
+#: channel that barely varies in the demos is amplified many times). ``floor``: the same with
+#: each half range at least :data:`OBS_HALF_RANGE_FLOOR` about the channel's centre. ``global``:
+#: diffusion_policy's for robomimic low-dim observations, one scale 1 / max|x| for every channel.
+OBS_NORMS = ("minmax", "floor", "global")
+#: Smallest half range of the ``floor`` normaliser (metres for positions, unit quaternion
+#: components, finger joint metres alike): 5 cm, or about 6 degrees of quaternion tilt.
+OBS_HALF_RANGE_FLOOR = 0.05
 
 
 def axis_angle_to_r6d(axis_angle: np.ndarray) -> np.ndarray:
@@ -68,6 +77,22 @@ def fit_action_norm(actions: np.ndarray, min_range: float) -> MinMax:
     norm.low[ACTION_IDENTITY_CHANNELS] = -1.0
     norm.high[ACTION_IDENTITY_CHANNELS] = 1.0
     return norm
+
+
+def fit_obs_norm(predictor_norm: MinMax, how: str) -> MinMax:
+    """The policy's observation normaliser (see :data:`OBS_NORMS`) from the min-max bounds of
+    the training observations."""
+    low, high = predictor_norm.low.copy(), predictor_norm.high.copy()
+    if how == "floor":
+        centre = 0.5 * (low + high)
+        low = np.minimum(low, centre - OBS_HALF_RANGE_FLOOR)
+        high = np.maximum(high, centre + OBS_HALF_RANGE_FLOOR)
+    elif how == "global":
+        bound = float(np.max(np.maximum(np.abs(low), np.abs(high))))
+        low, high = np.full_like(low, -bound), np.full_like(high, bound)
+    elif how != "minmax":
+        raise DatasetError(f"observation normaliser must be one of {OBS_NORMS}, got {how!r}")
+    return MinMax(low, high, predictor_norm.min_range)
 
 
 def window_indices(length: int, horizon: int, n_obs_steps: int, n_action_steps: int) -> np.ndarray:
@@ -117,10 +142,7 @@ class PolicyDataset:
     base: TrainingData
     actions: dict[str, np.ndarray]   # demo -> (T, 10) raw
     action_norm: MinMax
-
-    @property
-    def obs_norm(self) -> MinMax:
-        return self.base.obs_norm
+    obs_norm: MinMax
 
     @property
     def keypose_norm(self) -> MinMax:
@@ -168,9 +190,12 @@ class PolicyDataset:
 
 
 def load_policy_dataset(labels: str | Path, dataset: str | Path | None = None, *, check_hash: bool = True,
-                        seed: int = 0, valid_fraction: float = 0.1) -> PolicyDataset:
+                        seed: int = 0, valid_fraction: float = 0.1, obs_norm: str = "minmax") -> PolicyDataset:
     """Observations, keyposes and split of :func:`keypose.predictor.load_training_data`, plus
-    the 10-D actions and their normaliser fit on the training demos."""
+    the 10-D actions and their normaliser fit on the training demos; ``obs_norm`` names the
+    observation normaliser (:data:`OBS_NORMS`)."""
+    if obs_norm not in OBS_NORMS:
+        raise DatasetError(f"observation normaliser must be one of {OBS_NORMS}, got {obs_norm!r}")
     base = load_training_data(labels, dataset, check_hash=check_hash, seed=seed, valid_fraction=valid_fraction)
     actions = {}
     with open_dataset(base.dataset_path, base.column_map) as ds:
@@ -183,7 +208,7 @@ def load_policy_dataset(labels: str | Path, dataset: str | Path | None = None, *
                                    f"{int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])}")
             actions[name] = a
     action_norm = fit_action_norm(np.concatenate([actions[n] for n in base.train]), base.obs_norm.min_range)
-    return PolicyDataset(base, actions, action_norm)
+    return PolicyDataset(base, actions, action_norm, fit_obs_norm(base.obs_norm, obs_norm))
 
 
 class PolicyWindows:

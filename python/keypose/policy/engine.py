@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..predictor.dataset import MinMax
 from ..predictor.export import WeightFileError, load_engine, read_weight_file
 from .export import POLICY_MODEL
 
@@ -101,6 +102,11 @@ class Policy:
     def num_train_timesteps(self) -> int:
         return int(self.header["scheduler"]["num_train_timesteps"])
 
+    @property
+    def obs_norm(self) -> MinMax:
+        """The observation normaliser the policy was trained with (its weight file's)."""
+        return MinMax.from_dict(self.header["normaliser"]["observation"])
+
     def flops_per_step(self) -> float:
         return self._engine.flops_per_step()
 
@@ -147,7 +153,6 @@ class TorchPolicy:
     def __init__(self, path: str | Path, device: str = "cpu"):
         import torch
 
-        from ..predictor.dataset import MinMax
         from .config import PolicyConfig
         from .model import DiffusionTransformer
 

@@ -30,9 +30,10 @@ from torch.nn import functional as F
 from ..errors import KeyposeError
 from ..predictor.training import _device, read_checkpoint, save_checkpoint
 from .config import PolicyConfig
-from .dataset import PolicyDataset, load_policy_dataset
+from .dataset import OBS_NORMS, PolicyDataset, fit_obs_norm, load_policy_dataset
 from .model import DiffusionTransformer
 
+PRECISIONS = ("fp32", "bf16")
 CHECKPOINT_FORMAT = "keypose-policy-checkpoint"
 CHECKPOINT_VERSION = 1
 
@@ -56,6 +57,11 @@ class PolicyTrainConfig:
     valid_max_windows: int = 2048
     #: stop cleanly (with a checkpoint) at the first epoch end after this many minutes; 0: never
     max_minutes: float = 0.0
+    #: the observation normaliser (keypose.policy.dataset.OBS_NORMS); the data must be loaded with it
+    obs_norm: str = "minmax"
+    #: fp32, or bf16: forward and loss under bfloat16 autocast (weights, optimiser and EMA stay
+    #: float32); fast on CPUs with AVX512-BF16 or AMX and on recent GPUs
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "checkpoint_every", "valid_max_windows"):
@@ -72,6 +78,10 @@ class PolicyTrainConfig:
             raise KeyposeError(f"max_minutes must be >= 0, got {self.max_minutes}")
         if not 0 <= self.ema_max_decay < 1:
             raise KeyposeError(f"ema_max_decay must be in [0, 1), got {self.ema_max_decay}")
+        if self.precision not in PRECISIONS:
+            raise KeyposeError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
+        if self.obs_norm not in OBS_NORMS:
+            raise KeyposeError(f"obs_norm must be one of {OBS_NORMS}, got {self.obs_norm!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -154,6 +164,7 @@ def train_policy(data: PolicyDataset, output: str | Path, *, model_config: Polic
     if resumed is not None:
         # The run goes on as configured; only its length, time limit and device may change.
         tc = PolicyTrainConfig.from_dict({**resumed["train_config"], "epochs": tc.epochs,
+                                          "precision": resumed["train_config"].get("precision", "fp32"),
                                           "device": tc.device, "max_minutes": tc.max_minutes,
                                           "keep_epochs": tc.keep_epochs or resumed["train_config"]["keep_epochs"]})
         mc = PolicyConfig.from_dict(resumed["model_config"])
@@ -161,7 +172,11 @@ def train_policy(data: PolicyDataset, output: str | Path, *, model_config: Polic
     else:
         mc = model_config or PolicyConfig()
 
+    if data.obs_norm.to_dict() != fit_obs_norm(data.base.obs_norm, tc.obs_norm).to_dict():
+        raise KeyposeError(f"the data were loaded with another observation normaliser than the "
+                           f"run's {tc.obs_norm!r}; load them with obs_norm={tc.obs_norm!r}")
     device = _device(tc.device)
+    autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=tc.precision == "bf16")
     torch.manual_seed(tc.seed)
     np_rng = np.random.default_rng(tc.seed)
     train = _Batches(data, "train", mc, device)
@@ -241,7 +256,8 @@ def train_policy(data: PolicyDataset, output: str | Path, *, model_config: Polic
             cond, a0 = train.get(order[i:i + tc.batch_size])
             noise = torch.randn(a0.shape, device=device)
             t = torch.randint(0, mc.num_train_timesteps, (a0.shape[0],), device=device)
-            loss = F.mse_loss(model(add_noise(a0, noise, t), t, cond), noise)
+            with autocast:
+                loss = F.mse_loss(model(add_noise(a0, noise, t), t, cond).float(), noise)
             if not torch.isfinite(loss):
                 raise KeyposeError(f"training diverged at epoch {epoch}, step {step} (loss {float(loss)}); "
                                    f"lower --lr")

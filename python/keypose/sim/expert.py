@@ -30,7 +30,7 @@ import numpy as np
 
 from .env import DT, SimError
 from .rotations import RotationPath, angle_between, rotz, wrap_angle, yaw_of
-from .modes import SQUARE_MODE_PROBS, SQUARE_MODES
+from .modes import EXPERT_PRESETS, GRASP_SIDES, SQUARE_MODE_PROBS, SQUARE_MODES
 from .scene import Scene
 
 #: Comfortable heading changes of the closing axis from the home pose, degrees (low, high), per
@@ -67,11 +67,33 @@ class ExpertConfig:
     hesitation_prob: float = 0.3  # chance of a short pause at each motion boundary
     tremor_rms: float = 6e-4  # hand tremor, metres RMS per axis
     tremor_rot_rms: float = 0.003  # rotational tremor, radians RMS per axis
+    align_pause_prob: float = 0.5  # chance of a pause before aligning the nut over the peg
+    pause_scale: float = 1.0  # factor on the waits: reaction time, before closing, looking
+    grip_wait_scale: float = 1.0  # factor on the waits while the fingers close or open
     tempo: tuple[float, float] = (0.8, 1.15)  # per-demo duration factor range
     approach_speed: tuple[float, float] = (0.016, 0.028)  # careful approach, m/s
+    #: Square: "mode" grasps the handle from the side that suits the drawn insertion mode (so
+    #: one nut pose is grasped from either side); "pose" picks the side from the nut pose alone
+    #: and draws the insertion mode among those reachable from it.
+    grasp_side: str = "mode"
+    #: Square: turn the held nut at the unhurried pace whatever the tempo (a quick turn swings the
+    #: nut about its handle and drops it).
+    gentle_turns: bool = False
     max_steps: int = 400  # the evaluation horizon: a longer attempt is abandoned as failed
 
     def __post_init__(self):
+        if self.grasp_side not in GRASP_SIDES:
+            raise SimError(f"grasp_side must be one of {GRASP_SIDES}, got {self.grasp_side!r}")
+        for name in ("hesitation_prob", "align_pause_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise SimError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("pause_scale", "grip_wait_scale"):
+            if not getattr(self, name) >= 0.0:
+                raise SimError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("tempo", "approach_speed"):
+            low, high = getattr(self, name)
+            if not 0.0 < low <= high:
+                raise SimError(f"{name} must be a range 0 < low <= high, got {getattr(self, name)}")
         self.mode_probs = tuple(float(p) for p in self.mode_probs)
         if len(self.mode_probs) != 3 or min(self.mode_probs) < 0 or sum(self.mode_probs) <= 0:
             raise SimError(f"mode_probs must be 3 non-negative numbers, got {self.mode_probs}")
@@ -82,6 +104,15 @@ class ExpertConfig:
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+    @classmethod
+    def preset(cls, name: str, **overrides) -> "ExpertConfig":
+        """The settings of one of :data:`EXPERT_PRESETS`, with ``overrides`` on top."""
+        if name not in EXPERT_PRESETS:
+            raise SimError(f"expert preset must be one of {', '.join(EXPERT_PRESETS)}, got {name!r}")
+        return cls(**{**EXPERT_PRESETS[name], **overrides})
+
+
 
 
 class Abort(Exception):
@@ -168,16 +199,21 @@ class Expert:
         if self.rng.random() < prob:
             yield from self.hold(self.rng.uniform(0.15, 0.6), phase)
 
+    def pause(self, seconds: float, phase: str) -> Iterator[Command]:
+        """A wait of the operator's (reaction, looking), scaled by the preset's ``pause_scale``."""
+        if seconds * self.config.pause_scale >= 0.5 * DT:
+            yield from self.hold(seconds * self.config.pause_scale, phase)
+
     def gripper(self, value: float, seconds: float, phase: str) -> Iterator[Command]:
         """Switch the gripper command and keep the hand still while the fingers move."""
         self.grip = float(value)
-        yield from self.hold(seconds, phase)
+        yield from self.hold(seconds * self.config.grip_wait_scale, phase)
 
     def close_on_object(self, miss: bool) -> Iterator[Command]:
         """Pause at the grasp pose and close; after a planned miss (the fingers closed on air),
         lift a little, wait, open and wait again before the re-grasp."""
         rng = self.rng
-        yield from self.hold(rng.uniform(0.0, 0.3), "approach")
+        yield from self.pause(rng.uniform(0.0, 0.3), "approach")
         yield from self.gripper(1.0, rng.uniform(0.5, 0.8), "grasp")
         if miss:
             yield from self.move(self.pos + [0, 0, rng.uniform(0.03, 0.05)], speed=0.08, phase="miss")
@@ -326,7 +362,7 @@ class CanExpert(Expert):
 
     def script(self) -> Iterator[Command]:
         rng = self.rng
-        yield from self.hold(rng.uniform(0.3, 0.8), "start")  # reaction time; the can settles
+        yield from self.pause(rng.uniform(0.3, 0.8), "start")  # reaction time; the can settles
         if rng.random() < self.config.retry_prob:
             self.info["retry"] = True
             yield from self._grasp(miss=True)
@@ -409,7 +445,7 @@ class CanExpert(Expert):
         # its target (more so stretched out over the far bin), so the hand adjusts to what it sees.
         drop = rng.uniform(0.008, 0.02)
         for _ in range(3):
-            yield from self.hold(rng.uniform(0.1, 0.2), "lower")
+            yield from self.pause(rng.uniform(0.1, 0.2), "lower")
             error = CAN_REST_Z + drop - self.scene.object_pose()[0][2]
             if abs(error) < 0.004:
                 break
@@ -428,10 +464,13 @@ class SquareExpert(Expert):
         # Draw the insertion mode before anything else, so that it depends on the seed alone.
         drawn = int(rng.choice(3, p=self.config.mode_probs))
         yaw_noise = rng.uniform(-0.04, 0.04)
-        yield from self.hold(rng.uniform(0.3, 0.8), "start")  # reaction time; the nut settles
+        yield from self.pause(rng.uniform(0.3, 0.8), "start")  # reaction time; the nut settles
         _, nut_rot = self.scene.object_pose()
         nut_yaw = yaw_of(nut_rot)
-        plans = {mode: self._plan_turn(nut_yaw, SQUARE_MODES[mode][1] + yaw_noise)
+        grasps = self._grasp_headings(nut_yaw)
+        if self.config.grasp_side == "pose":
+            grasps = self._side_from_pose(nut_yaw, grasps)
+        plans = {mode: self._plan_turn(nut_yaw, SQUARE_MODES[mode][1] + yaw_noise, grasps)
                  for mode in SQUARE_MODES}
         mode = drawn
         if plans[mode] is None:
@@ -451,19 +490,32 @@ class SquareExpert(Expert):
         yield from self._grasp(grasp_yaw, miss=False)
         yield from self._insert(SQUARE_MODES[mode][1] + yaw_noise, turn)
 
-    def _plan_turn(self, nut_yaw: float, target_yaw: float):
-        """Grasp heading (unwrapped) and the turn that brings the nut to ``target_yaw``.
-
-        The closing axis goes across the handle, on either side (two headings half a turn
-        apart); the nut may turn either way round. Of the combinations whose headings all stay
-        in the comfortable range, the one with the least total wrist rotation wins; None when
-        there is none.
-        """
+    def _grasp_headings(self, nut_yaw: float) -> list[float]:
+        """The unwrapped headings of the closing axis across the handle that the wrist reaches
+        comfortably: either side of the handle (half a turn apart), a whole turn either way."""
         base = self.unwrap_yaw(nut_yaw + 0.5 * np.pi)
+        return [base + k * np.pi for k in range(-2, 3) if self.in_reach(base + k * np.pi)]
+
+    def _side_from_pose(self, nut_yaw: float, grasps: list[float]) -> list[float]:
+        """The one grasp heading a proficient operator uses for this nut pose: the one from which
+        the most insertion modes are reachable, then the least wrist rotation from the start
+        (a function of the nut's heading alone: no per-demo noise enters it)."""
+        def score(grasp):
+            feasible = sum(self._plan_turn(nut_yaw, SQUARE_MODES[m][1], [grasp]) is not None
+                           for m in SQUARE_MODES)
+            return -feasible, abs(grasp - self.heading)
+        return [min(grasps, key=score)] if grasps else []
+
+    def _plan_turn(self, nut_yaw: float, target_yaw: float, grasps: list[float]):
+        """The grasp heading among ``grasps`` and the turn that bring the nut to ``target_yaw``.
+
+        The nut may turn either way round. Of the combinations whose headings all stay in the
+        comfortable range, the one with the least total wrist rotation wins; None when there is
+        none.
+        """
         short = wrap_angle(target_yaw - nut_yaw)
         best = None
-        for k in range(-2, 3):
-            grasp = base + k * np.pi
+        for grasp in grasps:
             for turn in (short, short - 2 * np.pi, short + 2 * np.pi):
                 if not (self.in_reach(grasp) and self.in_reach(grasp + turn)):
                     continue
@@ -536,10 +588,11 @@ class SquareExpert(Expert):
         _, nut_rot = self.scene.object_pose()
         turn = turn + wrap_angle(target_yaw - yaw_of(nut_rot) - turn)
         # Turning the nut swings it about the grasp on its handle; people turn it gently.
+        turn_speed = rng.uniform(0.8, 1.1) * (self.tempo if self.config.gentle_turns else 1.0)
         yield from self.move(site_pos, site_rot, via=via, speed=rng.uniform(0.12, 0.17),
-                             turn=turn, turn_speed=rng.uniform(0.8, 1.1), phase="carry")
+                             turn=turn, turn_speed=turn_speed, phase="carry")
         self._check_held("during the carry")
-        yield from self.hesitate("align", prob=0.5)
+        yield from self.hesitate("align", prob=self.config.align_pause_prob)
         for tries in range(3):
             yield from self._align(peg, hover_z, target_yaw)
             # Careful insertion: crawl down until the nut is well onto the peg.
@@ -558,7 +611,7 @@ class SquareExpert(Expert):
         nut_pos, _ = self.scene.object_pose()
         down = self.pos + np.array([0, 0, release_z - nut_pos[2]])
         yield from self.move(down, speed=rng.uniform(0.06, 0.1), phase="insert")
-        yield from self.hold(rng.uniform(0.0, 0.3), "insert")
+        yield from self.pause(rng.uniform(0.0, 0.3), "insert")
         yield from self.gripper(-1.0, rng.uniform(0.4, 0.7), "release")
         yield from self.move(self.pos + [rng.uniform(-0.03, 0.0), rng.uniform(-0.02, 0.02),
                                          rng.uniform(0.08, 0.13)], speed=0.12, phase="retreat")
@@ -568,7 +621,7 @@ class SquareExpert(Expert):
         """Look at the nut and move it over the peg, turned to the target (one or two passes)."""
         rng = self.rng
         for attempt in range(3):
-            yield from self.hold(rng.uniform(0.1, 0.2), "align")
+            yield from self.pause(rng.uniform(0.1, 0.2), "align")
             self._check_held("while aligning")
             nut_pos, nut_rot = self.scene.object_pose()
             error = np.array([peg[0] - nut_pos[0], peg[1] - nut_pos[1], hover_z - nut_pos[2]])

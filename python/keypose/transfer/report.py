@@ -69,7 +69,34 @@ def summarise(rows: list[dict]) -> dict:
             "projected_per_episode": float(np.mean(projected)) if projected else None,
             "planning_share": (seconds["predictor"] + seconds["filter"] + seconds["policy"])
             / max(seconds["simulation"], 1e-9),
+            "grasp": grasp_summary(episodes),
         }
+    return out
+
+
+def _median(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.median(values)) if values else None
+
+
+def grasp_summary(episodes: list[dict]) -> dict:
+    """The failure classes of a cell from its episodes' grasp facts (GraspProbe): the share of
+    episodes whose fingers closed, the medians of the closing point's offset from the grasp
+    point (m) and angle to the handle (degrees), of the first lift's step and of the largest
+    absolute normalised observation; per outcome, the same medians."""
+    def medians(rows):
+        facts = [r.get("grasp") or {} for r in rows]
+        return {"episodes": len(rows),
+                "closed": float(np.mean([f.get("close_step") is not None for f in facts])) if rows else None,
+                "close_offset": _median(f.get("close_offset") for f in facts),
+                "close_angle_deg": _median(f.get("close_angle_deg") for f in facts),
+                "lift_step": _median(f.get("lift_step") for f in facts),
+                "max_abs_obs": _median(f.get("max_abs_obs") for f in facts)}
+
+    if not any(r.get("grasp") for r in episodes):  # logs written before the probe existed
+        return {}
+    out = medians(episodes)
+    out["by_outcome"] = {o: medians([r for r in episodes if r.get("outcome") == o]) for o in OUTCOMES}
     return out
 
 
@@ -111,7 +138,23 @@ def markdown(table: dict) -> str:
     for (task, robot, m), c in sorted(table.items()):
         counts = " | ".join(str(c["outcomes"][o]) for o in OUTCOMES)
         lines.append(f"| {task} | {robot} | {m} | {counts} | {100 * c['object_lift']:.1f} | {100 * c['planning_share']:.1f} % |")
+    grasp = [(k, c["grasp"]) for k, c in sorted(table.items()) if c.get("grasp")]
+    if grasp:
+        lines += ["", "| task | robot | method | outcome | episodes | closed | close offset (cm) | "
+                      "angle to handle (deg) | first lift (step) | max abs normalised obs |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for (task, robot, m), g in grasp:
+            for outcome, f in [("all", g)] + list(g["by_outcome"].items()):
+                if not f["episodes"]:
+                    continue
+                lines.append(f"| {task} | {robot} | {m} | {outcome} | {f['episodes']} | {100 * f['closed']:.0f} % | "
+                             f"{_fmt(f['close_offset'], 100)} | {_fmt(f['close_angle_deg'])} | "
+                             f"{_fmt(f['lift_step'], digits=0)} | {_fmt(f['max_abs_obs'])} |")
     return "\n".join(lines) + "\n"
+
+
+def _fmt(value, scale: float = 1.0, digits: int = 1) -> str:
+    return "-" if value is None else f"{scale * value:.{digits}f}"
 
 
 def plot(table: dict, path) -> Path:

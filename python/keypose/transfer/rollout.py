@@ -56,8 +56,8 @@ EEF_QUAT = _columns("robot0_eef_quat")
 def quaternion_reference(policy) -> np.ndarray:
     """The middle of the training data's hand quaternions (the policy's observation
     normaliser): the side of q ~ -q the networks were trained on."""
-    norm = policy.header["normaliser"]["observation"]
-    mid = (np.asarray(norm["low"], np.float64) + np.asarray(norm["high"], np.float64))[EEF_QUAT] / 2
+    norm = policy.obs_norm
+    mid = (norm.low + norm.high)[EEF_QUAT] / 2
     return mid / max(np.linalg.norm(mid), 1e-12)
 
 
@@ -176,6 +176,7 @@ class EpisodeResult:
     object_lift: float = 0.0      # highest rise of the object above its start (m)
     outcome: str = ""             # success, "not lifted" or "lifted, not placed" (OUTCOMES)
     homing_steps: int = 0         # steps that brought the grip site to the Panda's start pose
+    grasp: dict = field(default_factory=dict)  # where the fingers first closed (GraspProbe.facts)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -195,6 +196,51 @@ def outcome_of(success: bool, object_lift: float) -> str:
     if success:
         return OUTCOMES[0]
     return OUTCOMES[1] if object_lift < LIFTED_M else OUTCOMES[2]
+
+
+class GraspProbe:
+    """What an episode's failure class rests on: the step and place of the first closing command
+    (distance from the grip site to the grasp point: the can's centre, or the middle of the
+    nut's handle; on Square the angle between the closing axis and the handle's cross axis,
+    folded to [0, 90] degrees), the step of the first lift by LIFTED_M, and the largest absolute
+    normalised observation the policy saw (far above 1: outside its training data)."""
+
+    def __init__(self, env, task: str, obs_norm):
+        from ..sim.scene import Scene
+
+        self.scene = Scene(env, task)
+        self.half = obs_norm.half_range
+        self.centre = obs_norm.centre
+        self.close_step = self.lift_step = None
+        self.offset = self.angle = None
+        self.max_abs_obs = 0.0
+
+    def _grasp_point(self) -> tuple[np.ndarray, np.ndarray]:
+        from ..sim.expert import NUT_HANDLE_OFFSET
+
+        pos, rot = self.scene.object_pose()
+        if self.scene.spec.name == "square":
+            return pos + NUT_HANDLE_OFFSET * rot[:, 0], rot[:, 1]
+        return pos, None
+
+    def observe(self, step: int, obs: np.ndarray, grip_command: float, rise: float) -> None:
+        self.max_abs_obs = max(self.max_abs_obs, float(np.max(np.abs((obs - self.centre) / self.half))))
+        if self.close_step is None and grip_command > 0:
+            self.close_step = step
+            site, site_rot = self.scene.site_pose()
+            point, across = self._grasp_point()
+            self.offset = float(np.linalg.norm(site - point))
+            if across is not None:  # the closing axis (site x) against the handle's cross axis
+                closing = site_rot[:, 0]
+                horizontal = np.array([closing[0], closing[1], 0.0])
+                cos = abs(float(np.dot(horizontal, across))) / max(np.linalg.norm(horizontal), 1e-12)
+                self.angle = float(np.degrees(np.arccos(min(1.0, cos))))
+        if self.lift_step is None and rise >= LIFTED_M:
+            self.lift_step = step
+
+    def facts(self) -> dict:
+        return {"close_step": self.close_step, "close_offset": self.offset, "close_angle_deg": self.angle,
+                "lift_step": self.lift_step, "max_abs_obs": self.max_abs_obs}
 
 
 class Planner:
@@ -277,6 +323,7 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
     history = deque([obs] * to, maxlen=to)
     planner.times.simulation += time.perf_counter() - t0
     start_z = top_z = obs[OBJECT_Z]
+    probe = GraspProbe(env, task, planner.policy.obs_norm)
     success, step, queue = False, 0, []
     if on_step:
         on_step(env, 0)
@@ -285,9 +332,11 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
         if not queue:
             queue = list(action_to_env(planner.plan(np.stack(history), int(rng.integers(1 << 62)))))
         t1 = time.perf_counter()
-        env.step(queue.pop(0))
+        action = queue.pop(0)
+        env.step(action)
         history.append(canonical_quaternion(obs_vector(simenv.observe(env)), reference))
         top_z = max(top_z, history[-1][OBJECT_Z])
+        probe.observe(step, history[-1], float(action[-1]), float(top_z - start_z))
         success = simenv.check_success(env)
         planner.times.simulation += time.perf_counter() - t1
         step += 1
@@ -299,4 +348,5 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
                          planner.accepted / planner.proposed if reach and planner.proposed else None,
                          planner.fallbacks / planner.plans if reach and planner.plans else None,
                          planner.projected if planner.method == "kp+reach+project" else None, planner.times,
-                         float(top_z - start_z), outcome_of(bool(success), float(top_z - start_z)), homing)
+                         float(top_z - start_z), outcome_of(bool(success), float(top_z - start_z)), homing,
+                         probe.facts())
