@@ -366,6 +366,14 @@ def test_train_export_assess_commands(labelled, tmp_path, capsys, monkeypatch):
     assert "trained kp policy: epoch 2/2" in out
     assert (tmp_path / "kp.kpw").is_file() and (tmp_path / "kp.e0001.kpw").is_file()
     assert Policy(tmp_path / "kp.e0002.kpw").header["training"]["epoch"] == 2
+    # The training record beside the checkpoint: the loss curve, settings and weight hashes.
+    import hashlib
+
+    record = json.loads((tmp_path / "kp.json").read_text())
+    assert [h["epoch"] for h in record["history"]] == [1, 2] and record["kind"] == "kp"
+    assert record["train_config"]["keep_epochs"] == [1, 2] and record["machine"]["simd"]
+    for name in ("kp.e0001.kpw", "kp.e0002.kpw", "kp.kpw"):
+        assert record["weights"][name] == hashlib.sha256((tmp_path / name).read_bytes()).hexdigest()
     assert cli.main(["export", "policy", str(ckpt), "-o", str(tmp_path / "raw.kpw"), "--which", "model"]) == 0
     assert Policy(tmp_path / "raw.kpw").kind == "kp"
     report = tmp_path / "assess.json"

@@ -306,18 +306,14 @@ def _policy_configs(args):
         raise KeyposeError(str(error)) from None
 
 
-def kept_weight_path(checkpoint: Path, epoch: int) -> Path:
-    """Where --keep-epochs writes the weights of `epoch`."""
-    return checkpoint.with_name(f"{checkpoint.stem}.e{epoch:04d}.kpw")
-
-
 def run_train_policy(args: argparse.Namespace) -> int:
     import torch
 
     from ..errors import KeyposeError
     from ..policy.dataset import load_policy_dataset
     from ..policy.export import export_checkpoint
-    from ..policy.training import load_policy_checkpoint, train_policy
+    from ..policy.training import (kept_weight_path, load_policy_checkpoint, record_path, train_policy,
+                                   write_training_record)
 
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -341,11 +337,12 @@ def run_train_policy(args: argparse.Namespace) -> int:
                          on_keep=lambda s, e: export_checkpoint(s, kept_weight_path(output, e)))
     elapsed = time.perf_counter() - start
     export_checkpoint(state, weights)
+    write_training_record(output, state, [weights])
     last = state["history"][-1] if state["history"] else {}
     done = state["epoch"] >= state["train_config"]["epochs"]
     print(f"{'trained' if done else 'paused'} {args.kind} policy: epoch {state['epoch']}/"
           f"{state['train_config']['epochs']}, {state['step']} steps, {elapsed:.0f} s this run; "
-          f"wrote {output} and {weights}")
+          f"wrote {output}, {weights} and the record {record_path(output)}")
     if last:
         print(f"last epoch: train loss {last['train_loss']:.5f}, validation loss "
               f"{last['valid_loss'] if last['valid_loss'] is None else round(last['valid_loss'], 5)}")

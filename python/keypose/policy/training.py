@@ -92,6 +92,53 @@ class PolicyTrainConfig:
         return cls(**{k: v for k, v in d.items() if k in known})
 
 
+def kept_weight_path(checkpoint: str | Path, epoch: int) -> Path:
+    """Where the weights of kept epoch `epoch` of a run with this checkpoint are written."""
+    checkpoint = Path(checkpoint)
+    return checkpoint.with_name(f"{checkpoint.stem}.e{epoch:04d}.kpw")
+
+
+def record_path(checkpoint: str | Path) -> Path:
+    """The training record beside a checkpoint (``run.ckpt`` -> ``run.json``)."""
+    return Path(checkpoint).with_suffix(".json")
+
+
+def machine_record() -> dict:
+    """The machine a run trained on, as the record names it: CPU model, the instruction set of
+    the engine's kernels, cores, PyTorch's version and threads."""
+    import os
+    import platform
+
+    from .. import _core
+
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": model, "simd": _core.nn_simd_level(), "cores": os.cpu_count(), "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(),
+            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+
+
+def write_training_record(checkpoint: str | Path, state: dict, weights=()) -> Path:
+    """Writes (atomically) the run's record beside its checkpoint: settings, data and their
+    hashes, the per-epoch loss curve, the machine, and the sha256 of every weight file written
+    so far (the kept epochs' and ``weights``). Small enough for docs/results; no weights."""
+    from ..outputs import write_text
+    from ..robomimic import file_sha256
+
+    files = [kept_weight_path(checkpoint, e) for e in state["train_config"]["keep_epochs"]] + [Path(w) for w in weights]
+    record = {"format": "keypose-policy-training-record", "version": 1, "kind": state["model_config"]["kind"],
+              "epoch": state["epoch"], "step": state["step"], "model_config": state["model_config"],
+              "train_config": state["train_config"], "data": state["data"], "machine": machine_record(),
+              "weights": {f.name: file_sha256(f) for f in files if f.is_file()}, "history": state["history"]}
+    return write_text(record_path(checkpoint), json.dumps(record, indent=1) + "\n")
+
+
 def ema_decay(step: int, power: float, inv_gamma: float, max_decay: float) -> float:
     """diffusion_policy's EMAModel.get_decay of optimisation step `step` (1-based)."""
     k = step - 1
@@ -287,6 +334,7 @@ def train_policy(data: PolicyDataset, output: str | Path, *, model_config: Polic
             save_checkpoint(output, state)
             if epoch in tc.keep_epochs and on_keep is not None:
                 on_keep(state, epoch)
+            write_training_record(output, state)
         if out_of_time and epoch < tc.epochs:
             log(f"stopped after {tc.max_minutes:g} minutes at epoch {epoch}/{tc.epochs}; "
                 f"continue with --resume {output}")

@@ -83,7 +83,7 @@ class Experiment:
         return self.root / "policy" / f"{task}_{kind}_s{seed}.ckpt"
 
     def kept(self, task, kind, seed, epoch):
-        from ..commands.train import kept_weight_path
+        from ..policy.training import kept_weight_path
 
         return kept_weight_path(self.policy(task, kind, seed), epoch)
 
