@@ -174,6 +174,21 @@ def test_eval_command_logs_caches_and_resumes(can, tmp_path, capsys):
     assert all(r["sampler"] == "ddim" and r["denoise_steps"] == 10 for r in rows)
     assert cli.main(base + ["--episodes", "3", "--sampler", "ddpm", "--denoise-steps", "100"]) == 2
     assert "ddim 10 steps" in capsys.readouterr().err
+    # Every episode names the weights it ran; a log is not continued with other weights.
+    import hashlib
+    import shutil
+
+    assert {r["policy_sha256"] for r in rows} == {hashlib.sha256(can["policies"]["kp"].path.read_bytes()).hexdigest()}
+    assert {r["predictor_sha256"] for r in rows} == {hashlib.sha256(can["predictor"].path.read_bytes()).hexdigest()}
+    assert all(r["grasp"]["max_abs_obs"] > 0 for r in rows)
+    retrained = tmp_path / "retrained.kpw"
+    shutil.copy(can["policies"]["kp"].path, retrained)
+    with open(retrained, "ab") as f:
+        f.write(b"\0")  # other bytes, same header: the hash alone tells them apart
+    swapped = base.copy()
+    swapped[swapped.index(str(can["policies"]["kp"].path))] = str(retrained)
+    assert cli.main(swapped + ["--episodes", "4"]) == 2
+    assert "policy_sha256 differ" in capsys.readouterr().err
 
 
 

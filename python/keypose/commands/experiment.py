@@ -1,4 +1,5 @@
-"""`keypose experiment transfer`: the cached, resumable transfer experiment (docs/transfer.md)."""
+"""`keypose experiment transfer`: the cached, resumable transfer experiment (docs/transfer.md);
+`keypose experiment curves`: learning curves from its records and logs (docs/policy.md)."""
 from __future__ import annotations
 
 import argparse
@@ -34,6 +35,13 @@ def register(subparsers) -> None:
     t.add_argument("--max-minutes", type=float, default=0.0,
                    help="stop between stages (training: at an epoch end) after this many minutes; rerun to continue")
     t.set_defaults(func=run)
+    c = sub.add_parser(
+        "curves", help="learning curves: success of the kept checkpoints against steps and CPU-hours",
+        description="Join the training records (RUN/policy/*.json, written beside each checkpoint) with the "
+                    "episode logs (RUN/eval/*.jsonl) on the weight files' sha256 and write RUN/curves.json and "
+                    "RUN/curves.png: success against gradient steps and CPU-hours per run and method.")
+    c.add_argument("run", help="experiment folder (or any folder with policy/*.json and eval/*.jsonl)")
+    c.set_defaults(func=run_curves)
 
 
 def _names(text: str, allowed: tuple, what: str) -> tuple:
@@ -76,4 +84,26 @@ def run(args: argparse.Namespace) -> int:
         plot(table, out / "success.png")
     print(markdown(table))
     print(f"wrote {out / 'table.json'}, {out / 'report.md'} and {out / 'success.png'}")
+    return 0
+
+
+def run_curves(args: argparse.Namespace) -> int:
+    from ..errors import KeyposeError
+    from ..outputs import write_text
+    from ..transfer.curves import learning_curves, plot_curves
+
+    root = Path(args.run)
+    records, logs = sorted(root.glob("policy/*.json")), sorted(root.glob("eval/*.jsonl"))
+    if not records or not logs:
+        raise KeyposeError(f"{root}: needs training records in policy/*.json and episode logs in eval/*.jsonl "
+                           f"(found {len(records)} and {len(logs)})")
+    curves = learning_curves(records, logs)
+    if not curves:
+        raise KeyposeError(f"{root}: no episode log ran a kept checkpoint of these training records")
+    write_text(root / "curves.json", json.dumps(curves, indent=1) + "\n")
+    plot_curves(curves, root / "curves.png")
+    for curve in curves:
+        points = ", ".join(f"{p['step'] / 1000:.1f}k: {100 * p['success']:.0f} %" for p in curve["points"])
+        print(f"{curve['task']} {curve['robot']} {curve['method']} seed {curve['seed']}: {points}")
+    print(f"wrote {root / 'curves.json'} and {root / 'curves.png'}")
     return 0

@@ -98,7 +98,16 @@ def run_one(spec: EvalSpec, episode: int) -> dict:
                        max_steps=spec.max_steps, home_env=home_env).to_dict()
 
 
-def _done_episodes(output: Path, spec: EvalSpec) -> dict[int, dict]:
+def input_hashes(spec: EvalSpec) -> dict:
+    """The sha256 of the files an evaluation runs (policy, predictor, map), recorded in every
+    episode row so that a number can be traced to the weights behind it."""
+    from ..robomimic import file_sha256
+
+    return {f"{name}_sha256": file_sha256(path) for name, path in
+            (("policy", spec.policy), ("predictor", spec.predictor), ("reach", spec.reach)) if path}
+
+
+def _done_episodes(output: Path, spec: EvalSpec, hashes: dict) -> dict[int, dict]:
     done = {}
     if not output.exists():
         return done
@@ -116,6 +125,10 @@ def _done_episodes(output: Path, spec: EvalSpec) -> dict[int, dict]:
             raise KeyposeError(f"{output}: line {n} belongs to another evaluation ({row.get('task')}, "
                                f"{row.get('robot')}, {row.get('method')}, seed {row.get('seed')}, "
                                f"{row.get('sampler', 'ddim')} {row.get('denoise_steps', 10)} steps)")
+        changed = [k for k, v in hashes.items() if k in row and row[k] != v]
+        if changed:
+            raise KeyposeError(f"{output}: line {n} was evaluated with other files ({', '.join(changed)} differ); "
+                               f"choose another output for these weights")
         done[int(row["episode"])] = row
     return done
 
@@ -148,13 +161,14 @@ def evaluate(spec: EvalSpec, episodes: int, output: str | Path, *, workers: int 
     if output.exists() and not output.is_file():
         raise KeyposeError(f"{output} exists and is not a regular file")
     output.parent.mkdir(parents=True, exist_ok=True)
-    done = _done_episodes(output, spec)
+    hashes = input_hashes(spec)
+    done = _done_episodes(output, spec, hashes)
     todo = [e for e in range(episodes) if e not in done]
     bar = tqdm(total=episodes, initial=episodes - len(todo), disable=not progress, unit="episode",
                desc=f"{spec.task} {spec.robot} {spec.method}", dynamic_ncols=True)
 
     def record(row: dict) -> None:
-        row = {**row, "sampler": spec.sampler, "denoise_steps": spec.steps}
+        row = {**row, "sampler": spec.sampler, "denoise_steps": spec.steps, **hashes}
         done[row["episode"]] = row
         with open(output, "a") as f:  # one line per finished episode: the cache
             f.write(json.dumps(row) + "\n")
