@@ -219,10 +219,8 @@ GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
   g.dropped_leading = static_cast<int>(first_closing - corrected.begin());
   g.intervals.assign(first_closing, corrected.end());
 
-  // 8. Sentinel release when the demo ends while holding.
-  if (!g.intervals.empty() && g.intervals.back().kind == Motion::Closing) {
-    g.intervals.push_back({n - 1, n, Motion::Opening, true});
-  }
+  // 8. A demo that ends holding has no release: none is invented (the authors' labeller appends
+  // a 1-frame sentinel opening on the last frame; reference mode, authors.cpp, keeps it).
   // 9. The fingers follow the command a frame or more late: an interval that agrees with the
   // binary command starts where that command run starts.
   if (config.snap_to_command && !config.mask_setpoint_frames && !command.empty()) {

@@ -49,14 +49,13 @@ TEST_SUITE("gripper") {
     CHECK_FALSE(g.final_closed);
   }
 
-  TEST_CASE("a demo that ends holding gets a sentinel opening on its last frame") {
+  TEST_CASE("a demo that ends holding gets no invented release") {
     const int n = 120;
     const GripperTimeline g = gripper_timeline(fingers(grasp_profile(n, 50, 10, -1, 0)), {},
                                                speeds(n, 0.1), GripperConfig{});
-    REQUIRE(g.intervals.size() == 2);
-    CHECK(g.intervals[1].sentinel);
-    CHECK(g.intervals[1].start == n - 1);
-    CHECK(g.intervals[1].end == n);
+    REQUIRE(g.intervals.size() == 1);
+    CHECK(g.intervals[0].kind == GripperMotion::Closing);
+    CHECK(g.final_closed);
   }
 
   TEST_CASE("closings shorter than 4 frames are dropped") {
@@ -94,7 +93,7 @@ TEST_SUITE("gripper") {
     std::vector<double> command(n, -1.0);
     for (int t = 40; t < n; ++t) command[t] = 1.0;
     const GripperTimeline g = gripper_timeline(fingers(w), command, speeds(n, 0.1), GripperConfig{});
-    REQUIRE(g.intervals.size() == 2);  // closing + sentinel
+    REQUIRE(g.intervals.size() == 1);  // the closing; the demo ends holding
     CHECK(g.intervals[0].start == 40);
     CHECK(g.frame_labels[80] == GripperMotion::None);
     CHECK(g.frame_labels[46] == GripperMotion::Closing);
@@ -158,10 +157,10 @@ TEST_SUITE("gripper") {
     GripperConfig config;
     config.correction_window = 0;
     const GripperTimeline plain = gripper_timeline(fingers(w), {}, speeds(n, 0.1), config);
-    CHECK(plain.intervals.size() == 4);  // closing, opening, closing, sentinel
+    CHECK(plain.intervals.size() == 3);  // closing, opening, closing
     config.merge_hiccups = true;
     const GripperTimeline merged = gripper_timeline(fingers(w), {}, speeds(n, 0.1), config);
-    REQUIRE(merged.intervals.size() == 2);
+    REQUIRE(merged.intervals.size() == 1);  // one closing, held to the end
     CHECK(merged.intervals[0].start == 50);
     CHECK(merged.intervals[0].end == 64);
 
@@ -171,7 +170,7 @@ TEST_SUITE("gripper") {
     GripperConfig gaps;
     gaps.merge_idle_gaps = true;
     const GripperTimeline idle_merged = gripper_timeline(fingers(idle), {}, speeds(n, 0.1), gaps);
-    REQUIRE(idle_merged.intervals.size() == 2);
+    REQUIRE(idle_merged.intervals.size() == 1);
     CHECK(idle_merged.intervals[0].end == 106);
 
     std::vector<double> jump(n, 0.08);
@@ -179,6 +178,6 @@ TEST_SUITE("gripper") {
     GripperConfig keep;
     CHECK(gripper_timeline(fingers(jump), {}, speeds(n, 0.1), keep).intervals.empty());
     keep.keep_large_short = true;
-    CHECK(gripper_timeline(fingers(jump), {}, speeds(n, 0.1), keep).intervals.size() == 2);
+    CHECK(gripper_timeline(fingers(jump), {}, speeds(n, 0.1), keep).intervals.size() == 1);
   }
 }

@@ -482,11 +482,8 @@ def gripper_timeline(gripper_qpos: np.ndarray, command: np.ndarray | None,
 
     # Step 8. final_closed is recorded for every demo from the last width (page revision of
     # f8edc00; it used to be defined only for the no-interval case).
-    if intervals and intervals[-1]["kind"] == CLOSING:
-        # READING: the sentinel is appended even when the closing itself reaches T (then the
-        # two overlap on frame T-1).
-        intervals.append({"start": n_frames - 1, "end": n_frames, "kind": OPENING,
-                          "sentinel": True})
+    # A demo that ends holding gets no release (the authors' 1-frame sentinel opening is a
+    # reference-mode rule only): nothing is appended.
     # Step 9: command snap. With a binary command, a non-sentinel interval whose kind agrees
     # with the command at its first frame starts at the first frame of that command run, but
     # not before the end of the interval before it.

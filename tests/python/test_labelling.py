@@ -133,6 +133,24 @@ def test_cli_auto_mode(dataset, tmp_path, capsys):
     assert primitives == {"grasp", "release"}
 
 
+def test_cli_exits_non_zero_when_no_demo_is_labelled(dataset, tmp_path, capsys):
+    import h5py
+
+    broken = copy_dataset(dataset, tmp_path / "no_eef.hdf5")
+    with h5py.File(broken, "r+") as f:
+        for demo in f["data"].values():
+            del demo["obs/robot0_eef_pos"]
+    out = tmp_path / "labels.hdf5"
+    assert cli.main(["label", str(broken), "-o", str(out), "--quiet"]) == 1
+    captured = capsys.readouterr()
+    assert "0 ok, 12 flagged" in captured.out and "robot0_eef_pos" in captured.out
+    assert "no demo" in captured.err and "could be labelled" in captured.err
+    assert out.is_file()  # written, with each demo's reason
+    with pytest.raises(SystemExit):
+        cli.main(["label", "--help"])
+    assert "exit status: 0 when at least one demo was labelled; 1 when none" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("args, message", [
     (["--set", "windw=3"], "unknown parameter"),
     (["--set", "window=-1"], "window must be >= 1"),

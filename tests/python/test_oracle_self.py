@@ -352,16 +352,16 @@ def test_correction_needs_few_moving_frames_and_short_window():
     assert timeline_of(w30)[1] == [(20, 25, 1, False), (50, 55, 2, False)]
 
 
-def test_sentinel_appended_after_final_closing():
+def test_no_release_invented_after_final_closing():
     w = widths(80, {t: -0.007 for t in range(50, 60)})      # 0.08 -> 0.01
     result, intervals = timeline_of(w)
-    assert intervals == [(50, 60, 1, False), (79, 80, 2, True)]
-    np.testing.assert_array_equal(result["gripper_kinds"], [1, 2])
-    np.testing.assert_array_equal(result["gripper_sentinel"], [False, True])
+    assert intervals == [(50, 60, 1, False)]
+    np.testing.assert_array_equal(result["gripper_kinds"], [1])
+    np.testing.assert_array_equal(result["gripper_sentinel"], [False])
     assert result["final_closed"] is True                   # width[T-1] = 0.01 < 0.02
-    # Holding a can (0.044 wide) also gets the sentinel, but final_closed is the width test.
+    # Holding a can (0.044 wide): no release either; final_closed is the width test.
     result, intervals = timeline_of(widths(80, {t: -0.0036 for t in range(50, 60)}))
-    assert intervals == [(50, 60, 1, False), (79, 80, 2, True)]
+    assert intervals == [(50, 60, 1, False)]
     assert result["final_closed"] is False
     # No sentinel after a final opening.
     w = widths(80, {**{t: -0.004 for t in range(10, 20)}, **{t: 0.004 for t in range(50, 60)}})
@@ -380,8 +380,7 @@ def test_openings_before_first_closing_and_short_closings_dropped():
         (20, 23, 1, False), (30, 40, 1, False), (60, 65, 2, False)]
     w_small = widths(100, {**{t: -0.001 for t in range(20, 23)},
                            **{t: -0.002 for t in range(30, 40)}})
-    assert timeline_of(w_small, keep_large_short=True)[1] == [(30, 40, 1, False),
-                                                              (99, 100, 2, True)]
+    assert timeline_of(w_small, keep_large_short=True)[1] == [(30, 40, 1, False)]
 
 
 def test_constant_gripper_records_final_width():
@@ -396,8 +395,8 @@ def test_merge_hiccups():
     # option the first two are a correction pair (no frame between them can be moving).
     w = widths(60, {**{t: -0.002 for t in range(10, 15)}, **{t: 0.001 for t in range(15, 17)},
                     **{t: -0.002 for t in range(17, 22)}})
-    assert timeline_of(w)[1] == [(17, 22, 1, False), (59, 60, 2, True)]
-    assert timeline_of(w, merge_hiccups=True)[1] == [(10, 22, 1, False), (59, 60, 2, True)]
+    assert timeline_of(w)[1] == [(17, 22, 1, False)]
+    assert timeline_of(w, merge_hiccups=True)[1] == [(10, 22, 1, False)]
     assert timeline_of(w, merge_hiccups=True, hiccup_max_open=1)[1] == timeline_of(w)[1]
 
 
@@ -406,13 +405,13 @@ def test_merge_idle_gaps():
     # [40,45). Drift over frames 15..29 = 0.75 mm <= 1 mm: merged; over 15..38 = 1.2 mm: not.
     steps = {**{t: -0.002 for t in range(10, 15)}, **{t: -0.002 for t in range(40, 45)}}
     w = widths(100, {**steps, **{t: 5e-5 for t in range(15, 30)}})
-    assert timeline_of(w, merge_idle_gaps=True)[1] == [(10, 45, 1, False), (99, 100, 2, True)]
-    assert timeline_of(w)[1] == [(10, 15, 1, False), (40, 45, 1, False), (99, 100, 2, True)]
+    assert timeline_of(w, merge_idle_gaps=True)[1] == [(10, 45, 1, False)]
+    assert timeline_of(w)[1] == [(10, 15, 1, False), (40, 45, 1, False)]
     w_far = widths(100, {**steps, **{t: 5e-5 for t in range(15, 39)}})
     assert timeline_of(w_far, merge_idle_gaps=True)[1] == [
-        (10, 15, 1, False), (40, 45, 1, False), (99, 100, 2, True)]
+        (10, 15, 1, False), (40, 45, 1, False)]
     assert timeline_of(w, merge_idle_gaps=True, idle_gap_max=24)[1] == [
-        (10, 15, 1, False), (40, 45, 1, False), (99, 100, 2, True)]  # gap 25 > 24
+        (10, 15, 1, False), (40, 45, 1, False)]  # gap 25 > 24
 
 
 # --------------------------------------------------------------------------------------------
@@ -657,12 +656,13 @@ def test_regrasp_both_closings_found_and_ordinal_takes_the_missed_one():
     assert aligned["notes"][0].endswith("skipped (closed on nothing)")
 
 
-def test_hold_end_gets_a_sentinel_release():
+def test_hold_end_has_no_release():
+    """A demo that ends holding the object (like the human Lift recording) released nothing:
+    the grasp is its only gripper event."""
     demo = synthetic.make_synthetic_demo(np.random.default_rng(5), kind="hold_end")
-    n = len(demo["eef_pos"])
     result = oracle.oracle_label_demo(demo, cfg("square"), None)
-    np.testing.assert_array_equal(result["event_frames"], [demo["gt_grasp"][0], n - 1])
-    np.testing.assert_array_equal(result["gripper_sentinel"], [False, True])
+    np.testing.assert_array_equal(result["event_frames"], [demo["gt_grasp"][0]])
+    np.testing.assert_array_equal(result["gripper_sentinel"], [False])
     # Holding a can: the command is closed at the end (the width alone, ~0.042 m, says open).
     assert result["final_closed"] is True
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -10,6 +11,8 @@ from ..config import AUTHORS_REFERENCE, PRESETS, preset
 from ..errors import ConfigError
 from ..lerobot import COLUMN_MAP_PRESETS, ColumnMap, is_lerobot_dataset
 
+#: Exit status of a run that labelled no demo (every demo flagged).
+NOTHING_LABELLED = 1
 #: Output names that mean a label file; any other name for a LeRobot dataset is a labelled copy.
 LABEL_FILE_SUFFIXES = (".hdf5", ".h5")
 
@@ -19,7 +22,10 @@ def register(subparsers) -> None:
         "label", help="label every demo of a robomimic or LeRobot dataset with keyposes",
         description="Label every demo of a robomimic HDF5 file or every episode of a LeRobot "
                     "dataset folder, and write a label file (OUT.hdf5) or, for a LeRobot "
-                    "dataset, a labelled copy of it (OUT a folder). The input is never modified.")
+                    "dataset, a labelled copy of it (OUT a folder). The input is never modified.",
+        epilog="exit status: 0 when at least one demo was labelled; 1 when none could be (every demo "
+               "flagged; the output is still written, with each demo's reason); 2 on bad input or "
+               "options; 130 when interrupted.")
     p.add_argument("dataset", help="robomimic HDF5 file or LeRobot dataset folder")
     p.add_argument("--task", default="square", choices=PRESETS,
                    help="parameter preset (and shipped workflow) of the task (default: square)")
@@ -101,4 +107,8 @@ def run(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - start
     print(result.summary())
     print(f"wrote {args.output} in {elapsed:.2f} s")
+    if len(result.flagged) == len(result.demos):
+        print(f"keypose label: no demo of {args.dataset} could be labelled (see the reasons above)",
+              file=sys.stderr)
+        return NOTHING_LABELLED
     return 0
