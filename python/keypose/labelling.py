@@ -1,7 +1,6 @@
 """Labelling demos: the public entry point :func:`label` and its results."""
 from __future__ import annotations
 
-import sys
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -13,6 +12,7 @@ import numpy as np
 from . import _core
 from .config import LabelConfig, preset
 from .errors import DatasetError, KeyposeError
+from .progress import progress as progress_bar
 from .datasets import dataset_sha256, open_dataset
 from .workflow import PRIMITIVES, Workflow, shipped_workflow
 
@@ -144,25 +144,6 @@ def _resolve_workflow(workflow: Workflow | str | Path | None, task: str,
     return workflow
 
 
-class _NoProgress:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        pass
-
-    def update(self, n: int = 1) -> None:
-        pass
-
-
-def _progress(total: int, enabled: bool, description: str):
-    if not enabled:  # tqdm costs a twentieth of a second to import
-        return _NoProgress()
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=description, unit="demo", file=sys.stderr, leave=False)
-
-
 def label_arrays(demos: Sequence[dict], *, names: Sequence[str] | None = None,
                  task: str = "square", workflow: Workflow | str | Path | None = None,
                  config: LabelConfig | None = None, threads: int = 0,
@@ -186,7 +167,7 @@ def label_arrays(demos: Sequence[dict], *, names: Sequence[str] | None = None,
     results = []
     core_config = config.to_dict()
     core_events = resolved.core_events() if resolved else None
-    with _progress(len(demos), progress, "labelling") as bar:
+    with progress_bar(len(demos), desc="labelling", unit="demo", enabled=progress, leave=False) as bar:
         for start in range(0, len(demos), _CHUNK):
             chunk = list(demos[start:start + _CHUNK])
             raw = _core.label_demos(chunk, core_events,
@@ -265,7 +246,7 @@ def label(dataset: str | Path, *, task: str = "square",
             if not names:
                 raise DatasetError(f"{path}: the 'data' group holds no demo_N groups")
             readable, arrays, unreadable = [], [], {}
-            with _progress(len(names), progress, "reading") as bar:
+            with progress_bar(len(names), desc="reading", unit="demo", enabled=progress, leave=False) as bar:
                 for name in names:
                     try:
                         arrays.append(ds.read_demo(name))

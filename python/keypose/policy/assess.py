@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import KeyposeError
+from ..progress import iterate
 from ..geometry import r6d_to_matrix, rotation_angle_deg
 from .dataset import load_policy_dataset
 from .engine import Policy
@@ -255,8 +256,6 @@ def assess_policy(weights: str | Path, labels: str | Path, dataset: str | Path |
                   mode_states: int = 200, check_hash: bool = True, progress: bool = True) -> PolicyAssessment:
     """Chunk errors per stage on the held-out demos named in the weight file, and for KP the
     mode-following check (see the module docstring)."""
-    from tqdm import tqdm
-
     if stride < 1:
         raise KeyposeError(f"stride must be >= 1, got {stride}")
     policy = Policy(weights)
@@ -272,7 +271,7 @@ def assess_policy(weights: str | Path, labels: str | Path, dataset: str | Path |
     per_stage: dict[int, list] = {}
     all_errors = []
     plot_data = {}
-    for name in tqdm(names, disable=not progress, desc="assess policy", unit="demo"):
+    for name in iterate(names, enabled=progress, desc="assess policy", unit="demo"):
         demo = data.base.demos[name]
         actions = data.actions[name]
         starts = np.arange(0, len(demo), stride)

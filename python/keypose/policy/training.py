@@ -28,6 +28,7 @@ import torch
 from torch.nn import functional as F
 
 from ..errors import KeyposeError
+from ..progress import progress as progress_bar
 from ..predictor.training import _device, read_checkpoint, save_checkpoint
 from .config import PolicyConfig
 from .dataset import OBS_NORMS, PolicyDataset, fit_obs_norm, load_policy_dataset
@@ -203,7 +204,6 @@ def train_policy(data: PolicyDataset, output: str | Path, *, model_config: Polic
     (``state["ema"]`` holds the weights to export). ``on_keep(state, epoch)`` is called at
     each of ``keep_epochs``."""
     from diffusers.optimization import get_cosine_schedule_with_warmup
-    from tqdm import tqdm
 
     tc = train_config or PolicyTrainConfig()
     log = log or (lambda msg: print(msg, file=sys.stderr))
@@ -293,8 +293,7 @@ def train_policy(data: PolicyDataset, output: str | Path, *, model_config: Polic
     output = Path(output)
     t_start = time.perf_counter()
     elapsed_before = float(history[-1]["seconds"]) if history else 0.0
-    bar = tqdm(total=tc.epochs, initial=epoch, disable=not progress, desc=f"train {mc.kind} policy",
-               unit="epoch", dynamic_ncols=True)
+    bar = progress_bar(tc.epochs, initial=epoch, enabled=progress, desc=f"train {mc.kind} policy", unit="epoch")
     while epoch < tc.epochs:
         model.train()
         order = torch.from_numpy(np_rng.permutation(train.n)).to(device)

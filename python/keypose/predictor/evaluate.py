@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import KeyposeError
+from ..progress import iterate
 from ..geometry import quat_to_matrix, r6d_to_matrix, rotation_angle_deg  # noqa: F401 (re-exported)
 
 #: Handle headings (radians) of the Square insertion modes (keypose.sim.modes.SQUARE_MODES).
@@ -113,8 +114,6 @@ def assess_predictor(weights: str | Path, labels: str | Path, dataset: str | Pat
     noise level without touching the held-out ones) or "all". ``insertion_stage``: the stage of pre-insertion
     states (default: the stage of the ``interact`` event of the workflow, when the demos carry
     an ``insertion_mode``)."""
-    from tqdm import tqdm
-
     from .dataset import load_training_data
     from .engine import Predictor
 
@@ -129,7 +128,7 @@ def assess_predictor(weights: str | Path, labels: str | Path, dataset: str | Pat
 
     rows = {k: [] for k in ("demo", "step", "stage", "stage_pred", "pos_err", "rot_err", "conf", "modes",
                             "label_mode", "own_mode", "frac")}
-    for name in tqdm(names, disable=not progress, desc="assess", unit="demo"):
+    for name in iterate(names, enabled=progress, desc="assess", unit="demo"):
         d = data.demos[name]
         steps = np.arange(0, len(d), max(1, stride))
         out = predictor.sample(d.obs[steps], candidates=candidates, seed=seed + _stable_hash(name))

@@ -34,6 +34,7 @@ import torch
 from torch.nn import functional as F
 
 from ..errors import KeyposeError
+from ..progress import progress as progress_bar
 from .dataset import TrainingData, load_training_data
 from .model import KeyposeConsistencyModel, PredictorConfig
 from ..outputs import atomic_output
@@ -247,8 +248,6 @@ def train_predictor(data: TrainingData | str | Path, output: str | Path, *, data
                     resume: str | Path | None = None, progress: bool = True, log=None) -> dict:
     """Trains a predictor and writes checkpoints to ``output``; returns the final checkpoint
     state (``state["ema"]`` holds the weights to export)."""
-    from tqdm import tqdm
-
     tc = train_config or TrainConfig()
     log = log or (lambda msg: print(msg, file=sys.stderr))
     resumed = load_checkpoint(resume) if resume else None
@@ -314,8 +313,7 @@ def train_predictor(data: TrainingData | str | Path, output: str | Path, *, data
 
     output = Path(output)
     eval_gen = torch.Generator().manual_seed(tc.seed + 2)
-    bar = tqdm(total=tc.steps, initial=start, disable=not progress, desc="train predictor", unit="step",
-               dynamic_ncols=True)
+    bar = progress_bar(tc.steps, initial=start, enabled=progress, desc="train predictor", unit="step")
     t0 = time.perf_counter()
     cached_n, sigmas_t, probs = -1, None, None
     running = {"loss_kp": 0.0, "loss_stage": 0.0, "n": 0}

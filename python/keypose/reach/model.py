@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import contextlib
 import os
-import sys
 
 import numpy as np
 
 from .. import _core
+from ..progress import progress as progress_bar
 from .mjcf import COMPOSER_VERSION, TASK_ENVS, ReachError, ReachModelError, canonical_gripper, canonical_robot, canonical_task, compose
 
 #: Tasks with a robosuite arena to place the robot in.
@@ -58,7 +58,7 @@ def _configs(q, dof: int) -> tuple[np.ndarray, tuple]:
 
 
 class _Progress:
-    """A tqdm bar per phase for the core's progress callbacks (or nothing)."""
+    """A progress bar per phase for the core's progress callbacks (or nothing)."""
 
     def __init__(self, enabled: bool, unit: str = "it"):
         self.enabled = enabled
@@ -69,13 +69,10 @@ class _Progress:
     def __call__(self, phase: str, done: int, total: int) -> None:
         if not self.enabled:
             return
-        from tqdm.auto import tqdm
-
         if phase != self.phase:
             self.close()
             self.phase = phase
-            self.bar = tqdm(total=total, desc=phase, unit=self.unit, file=sys.stderr,
-                            dynamic_ncols=True, leave=False)
+            self.bar = progress_bar(total, desc=phase, unit=self.unit, leave=False)
         self.bar.n = done
         self.bar.refresh()
 

@@ -14,6 +14,7 @@ import h5py
 import numpy as np
 
 from ..errors import DatasetError
+from ..progress import iterate
 from ..geometry import quat_to_r6d
 from . import env as simenv
 from .writer import DatasetWriter
@@ -135,8 +136,6 @@ def convert_robosuite(raw: str | Path, output: str | Path, *, env_name: str | No
     in another order (joints that were only renamed are listed in the demo's ``renamed_joints``
     attribute).
     """
-    from tqdm.auto import tqdm
-
     raw, output = Path(raw), Path(output)
     if not raw.is_file():
         raise DatasetError(f"{raw}: no such file")
@@ -180,8 +179,7 @@ def convert_robosuite(raw: str | Path, output: str | Path, *, env_name: str | No
             if model_file.lstrip().startswith("<"):
                 renamed = check_model_layout(model_file, env, name, f"{raw}: {demo}")
             rows = []
-            for state in tqdm(states, desc=f"replaying {demo}", unit="frame", disable=not progress,
-                              leave=False):
+            for state in iterate(states, desc=f"replaying {demo}", unit="frame", enabled=progress):
                 try:
                     simenv.set_state(env, state)
                 except simenv.SimError as error:

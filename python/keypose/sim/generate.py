@@ -16,6 +16,7 @@ from pathlib import Path
 
 from .._version import __version__
 from ..errors import KeyposeError
+from ..progress import progress as progress_bar
 from .env import task_spec
 from .episode import Episode, Recorder
 from .expert import ExpertConfig
@@ -96,7 +97,7 @@ def generate(task: str, n: int, seed: int, out: str | Path, workers: int = 1,
     failures: collections.Counter = collections.Counter()
     modes: collections.Counter = collections.Counter()
     retries = 0
-    bar = _progress(n, f"{spec.name} demos", progress)
+    bar = progress_bar(n, desc=f"{spec.name} demos", unit="demo", enabled=progress)
     pending: dict[int, Episode] = {}
     next_attempt = 0  # next attempt to hand out
     next_written = 0  # next attempt to consume, in order
@@ -171,27 +172,6 @@ def _finish(writer: DatasetWriter, seed: int, valid_fraction: float, attempts: i
                  info={"attempts": attempts, "success_rate": len(writer.names) / attempts,
                        "failures": dict(failures),
                        "insertion_modes": {str(k): v for k, v in sorted(modes.items())}})
-
-
-class _NoBar:
-    def update(self, *_):
-        pass
-
-    def set_postfix(self, **_):
-        pass
-
-    def close(self):
-        pass
-
-
-def _progress(total: int, label: str, enabled: bool, unit: str = "demo"):
-    if not enabled:
-        return _NoBar()
-    try:
-        from tqdm import tqdm
-    except ImportError:  # tqdm is a dependency; degrade quietly if it is missing
-        return _NoBar()
-    return tqdm(total=total, desc=label, unit=unit, dynamic_ncols=True)
 
 
 def default_workers() -> int:

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DatasetError, KeyposeError
+from ..progress import progress as progress_bar
 from ..robomimic import RobomimicDataset
 from .env import CONTROL_FREQ, SimError
 
@@ -113,7 +114,7 @@ def render_demo(dataset: str | Path, demo: str | int, out_dir: str | Path, fps: 
     frames = sample_frames(len(states), fps)
     written = []
     try:
-        bar = _bar(len(frames), progress)
+        bar = progress_bar(len(frames), desc="render", unit="frame", enabled=progress)
         for t, image in rendered_states(states, frames, env_args=env_args, model_file=model_file,
                                         camera=camera, size=size, where=f"{dataset}: {name}"):
             path = out_dir / FRAME_PATTERN.format(t)
@@ -157,9 +158,3 @@ def rendered_states(states: np.ndarray, frames: list[int], *, env_args: dict, mo
             yield t, env.sim.render(camera_name=camera, width=size, height=size)[::-1]
     finally:
         env.close()
-
-
-def _bar(total: int, enabled: bool):
-    from .generate import _progress
-
-    return _progress(total, "render", enabled, unit="frame")

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import KeyposeError
+from ..progress import progress as progress_bar
 from .rollout import METHODS, demo_robot_env
 
 BACKENDS = ("local", "ray")
@@ -150,8 +151,6 @@ def summarise(rows: list[dict]) -> dict:
 def evaluate(spec: EvalSpec, episodes: int, output: str | Path, *, workers: int = 1, backend: str = "local",
              address: str | None = None, progress: bool = True) -> dict:
     """Runs the episodes `0 .. episodes - 1` not yet in `output` and returns the summary of all."""
-    from tqdm import tqdm
-
     spec.check()
     if backend not in BACKENDS:
         raise KeyposeError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
@@ -164,8 +163,8 @@ def evaluate(spec: EvalSpec, episodes: int, output: str | Path, *, workers: int 
     hashes = input_hashes(spec)
     done = _done_episodes(output, spec, hashes)
     todo = [e for e in range(episodes) if e not in done]
-    bar = tqdm(total=episodes, initial=episodes - len(todo), disable=not progress, unit="episode",
-               desc=f"{spec.task} {spec.robot} {spec.method}", dynamic_ncols=True)
+    bar = progress_bar(episodes, initial=episodes - len(todo), enabled=progress, unit="episode",
+                       desc=f"{spec.task} {spec.robot} {spec.method}")
 
     def record(row: dict) -> None:
         row = {**row, "sampler": spec.sampler, "denoise_steps": spec.steps, **hashes}

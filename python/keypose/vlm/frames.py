@@ -19,7 +19,6 @@ from __future__ import annotations
 import base64
 import io
 import json
-import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 
 from ..config import DEMO_DT
 from ..errors import DatasetError, KeyposeError
+from ..progress import progress as progress_bar
 from .parse import SampledFrames
 
 IMAGE_SOURCES = ("auto", "obs", "render", "frames", "schematic")
@@ -85,13 +85,6 @@ def to_data_url(image, quality: int = 90) -> str:
     return "data:image/jpeg;base64," + base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
-def _bar(total: int, enabled: bool, description: str):
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, disable=not enabled, desc=description, unit="frame",
-                file=sys.stderr, leave=False)
-
-
 def schematic_frames(eef_pos: np.ndarray, gripper_qpos: np.ndarray, frames: list[int],
                      size: int = 384, object_pos: np.ndarray | None = None,
                      progress: bool = False) -> list:
@@ -115,7 +108,7 @@ def schematic_frames(eef_pos: np.ndarray, gripper_qpos: np.ndarray, frames: list
         return (12 + u * (size - 40), top + 4 + (1 - v) * (panel - 8))
 
     images = []
-    with _bar(len(frames), progress, "drawing") as bar:
+    with progress_bar(len(frames), desc="drawing", unit="frame", enabled=progress, leave=False) as bar:
         for t in frames:
             picture = Image.new("RGB", (size, size), (250, 250, 248))
             draw = ImageDraw.Draw(picture)
@@ -150,7 +143,7 @@ def _render_states(dataset: Path, name: str, states: np.ndarray, model_file, env
     from PIL import Image
 
     images = []
-    with _bar(len(frames), progress, "rendering") as bar:
+    with progress_bar(len(frames), desc="rendering", unit="frame", enabled=progress, leave=False) as bar:
         for _, pixels in rendered_states(states, frames, env_args=env_args, model_file=model_file,
                                          camera=camera, size=size, where=f"{dataset}: {name}"):
             images.append(Image.fromarray(np.ascontiguousarray(pixels)))
