@@ -23,7 +23,7 @@ PACKAGE_SOURCES := pyproject.toml CMakeLists.txt $(shell find cpp bindings pytho
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup demo test test-cpp test-noreach test-sanitize test-python bench fuzz stubs wheel clean
+.PHONY: setup demo lint format test test-cpp test-noreach test-sanitize test-python bench fuzz stubs wheel clean
 
 setup: $(STAMPS)/installed
 
@@ -46,7 +46,7 @@ $(PY):
 $(STAMPS)/deps: $(STAMPS)/apt $(PY) pyproject.toml constraints.txt
 	$(PY) -m pip install -q -c constraints.txt "scikit-build-core>=0.10" "pybind11>=2.12" "cmake>=3.18" ninja \
 	  torch diffusers robosuite mujoco "pytest>=7" "hypothesis>=6" "nbclient>=0.8" "nbformat>=5.9" "ipykernel>=6" \
-	  "jsonschema>=4.0" $(QUIET_PIP)
+	  "jsonschema>=4.0" ruff clang-format $(QUIET_PIP)
 	@touch $@
 
 $(STAMPS)/installed: $(STAMPS)/deps $(PACKAGE_SOURCES)
@@ -129,6 +129,22 @@ test-noreach: $(STAMPS)/apt $(STAMPS)/deps
 	cd build/noreach && ../../$(VENV)/bin/ctest --output-on-failure
 
 test: test-cpp test-noreach test-sanitize test-python
+
+# Style: ruff (lint and format, pyproject.toml) on the Python code and notebooks, clang-format
+# (.clang-format) on the C++; nothing is changed, a difference fails. `make format` applies them.
+LINT_PY := python tests benchmarks notebooks
+LINT_CXX = $(shell git ls-files 'cpp/*.cpp' 'cpp/*.hpp' 'bindings/*.cpp' 'tests/cpp/*.cpp' 'tests/cpp/*.hpp' \
+                    'tests/fuzz/*.cpp' 'benchmarks/*.cpp')
+
+lint: $(STAMPS)/deps
+	$(VENV)/bin/ruff check $(LINT_PY)
+	$(VENV)/bin/ruff format --check $(LINT_PY)
+	$(VENV)/bin/clang-format --dry-run --Werror $(LINT_CXX)
+
+format: $(STAMPS)/deps
+	$(VENV)/bin/ruff check --fix $(LINT_PY)
+	$(VENV)/bin/ruff format $(LINT_PY)
+	$(VENV)/bin/clang-format -i $(LINT_CXX)
 
 bench: setup
 	$(PY) benchmarks/bench_label.py

@@ -99,14 +99,13 @@ int main(int argc, char** argv) {
         const auto start = std::chrono::steady_clock::now();
         const auto labels = keypose::label_demos(demos, &workflow, config, threads);
         const auto stop = std::chrono::steady_clock::now();
-        per_demo_us.push_back(std::chrono::duration<double, std::micro>(stop - start).count() /
-                              count);
+        per_demo_us.push_back(std::chrono::duration<double, std::micro>(stop - start).count() / count);
         if (labels.size() != demos.size()) return 1;
       }
       const Stats s = stats(per_demo_us);
       std::printf("  %-7s threads=%-4s per demo: mean %.2f us, stdev %.2f us, worst %.2f us\n",
-                  rules == keypose::Rules::Authors ? "authors" : "keypose",
-                  threads == 1 ? "1" : "all", s.mean, s.stdev, s.worst);
+                  rules == keypose::Rules::Authors ? "authors" : "keypose", threads == 1 ? "1" : "all",
+                  s.mean, s.stdev, s.worst);
     }
   }
   return 0;

@@ -19,6 +19,7 @@ leaves out the time slices other processes take on a shared machine).
 Prints a markdown table for benchmarks/README.md. Times are wall-clock on this machine; the
 ratio is the figure to compare across machines.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -61,10 +62,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--demos", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--authors", type=Path, default=None,
-                        help="a checkout of CQU-finnalweapon/Keyframe_detection")
-    parser.add_argument("--dataset", type=Path, default=None,
-                        help="also time `keypose label` on this robomimic file")
+    parser.add_argument("--authors", type=Path, default=None, help="a checkout of CQU-finnalweapon/Keyframe_detection")
+    parser.add_argument("--dataset", type=Path, default=None, help="also time `keypose label` on this robomimic file")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as folder:
@@ -78,8 +77,7 @@ def main() -> int:
 
         def run_oracle():
             for demo in demos:
-                oracle.oracle_label_demo(demo, config.to_dict(), events,
-                                         workflow.reference_length)
+                oracle.oracle_label_demo(demo, config.to_dict(), events, workflow.reference_length)
 
         def run_core():
             keypose.label_arrays(demos, config=config, workflow=workflow, threads=1)
@@ -109,39 +107,58 @@ def main() -> int:
         authors_rows = authors_comparison(args.authors, demos, args.repeats) if args.authors else []
         cli_runs = [(dataset, "square", "synthetic")]
         if args.dataset:
-            cli_runs.append((args.dataset, "square" if "square" in args.dataset.name else "can",
-                             args.dataset.name))
+            cli_runs.append((args.dataset, "square" if "square" in args.dataset.name else "can", args.dataset.name))
         cli_times = {}
         for source, task, label in cli_runs:
             cli_times[label] = []
             for _ in range(args.repeats):
                 out = Path(folder) / "labels.hdf5"
                 start = time.perf_counter()
-                subprocess.run([sys.executable, "-m", "keypose.cli", "label", str(source),
-                                "--task", task, "-o", str(out), "--quiet"],
-                               check=True, stdout=subprocess.DEVNULL)
+                subprocess.run(
+                    [
+                        sys.executable,
+                        "-m",
+                        "keypose.cli",
+                        "label",
+                        str(source),
+                        "--task",
+                        task,
+                        "-o",
+                        str(out),
+                        "--quiet",
+                    ],
+                    check=True,
+                    stdout=subprocess.DEVNULL,
+                )
                 cli_times[label].append(time.perf_counter() - start)
 
-    print(f"machine: {platform.machine()}, {platform.processor() or 'cpu'}, "
-          f"python {platform.python_version()}, numpy {np.__version__}")
-    print(f"{len(demos)} synthetic demos, {min(frames)}-{max(frames)} frames "
-          f"(mean {statistics.fmean(frames):.0f}), square preset and shipped workflow, "
-          f"{args.repeats} rounds\n")
+    print(
+        f"machine: {platform.machine()}, {platform.processor() or 'cpu'}, "
+        f"python {platform.python_version()}, numpy {np.__version__}"
+    )
+    print(
+        f"{len(demos)} synthetic demos, {min(frames)}-{max(frames)} frames "
+        f"(mean {statistics.fmean(frames):.0f}), square preset and shipped workflow, "
+        f"{args.repeats} rounds\n"
+    )
     print("| what | wall time per demo (mean ± stdev, worst) | thread CPU time per demo |")
     print("|---|---|---|")
     print(f"| numpy/scipy oracle, 1 thread | {describe(oracle_wall)} | {describe(oracle_cpu)} |")
-    print(f"| C++ core via keypose.label_arrays, 1 thread | {describe(core_wall)} | "
-          f"{describe(core_cpu)} |")
+    print(f"| C++ core via keypose.label_arrays, 1 thread | {describe(core_wall)} | {describe(core_cpu)} |")
     print(f"| C++ core, then every array copied to numpy | {describe(all_arrays_wall)} | |")
-    print(f"| **ratio oracle / C++** (median of the rounds) | **{describe_ratios(wall_ratios)}** | "
-          f"**{describe_ratios(cpu_ratios)}** |")
+    print(
+        f"| **ratio oracle / C++** (median of the rounds) | **{describe_ratios(wall_ratios)}** | "
+        f"**{describe_ratios(cpu_ratios)}** |"
+    )
     for row in authors_rows:
         print(row)
     for label, times in cli_times.items():
-        print(f"\n`keypose label` on the {label} file ({args.demos if label == 'synthetic' else ''}"
-              f"{'' if label == 'synthetic' else 'robomimic'} demos), process start and HDF5 I/O "
-              f"included: {statistics.fmean(times):.2f} s mean, {max(times):.2f} s worst over "
-              f"{len(times)} runs")
+        print(
+            f"\n`keypose label` on the {label} file ({args.demos if label == 'synthetic' else ''}"
+            f"{'' if label == 'synthetic' else 'robomimic'} demos), process start and HDF5 I/O "
+            f"included: {statistics.fmean(times):.2f} s mean, {max(times):.2f} s worst over "
+            f"{len(times)} runs"
+        )
     return 0
 
 
@@ -154,17 +171,19 @@ def authors_comparison(checkout: Path, demos: list[dict], repeats: int) -> list[
     from src.event_corrector_v3 import correct_events_v3
     from src.trajectory_segmentation_v3 import segment_trajectory_v3
 
-    inputs = [(np.concatenate([d["eef_pos"], d["eef_quat"], d["gripper_qpos"]], axis=1),
-               d["gripper_command"]) for d in demos]
+    inputs = [
+        (np.concatenate([d["eef_pos"], d["eef_quat"], d["gripper_qpos"]], axis=1), d["gripper_command"]) for d in demos
+    ]
 
     def run_authors():
         with contextlib.redirect_stdout(io.StringIO()):
             for trajectory, command in inputs:
                 timelines = segment_trajectory_v3(trajectory, command, task="square")
-                events = [{"type": "grasp" if iv.label == "closing" else "release",
-                           "frame_idx": iv.start - 1} for iv in timelines["gripper"]]
-                correct_events_v3(events, timelines, trajectory[:, :3], trajectory[:, 3:7],
-                                  task="square")
+                events = [
+                    {"type": "grasp" if iv.label == "closing" else "release", "frame_idx": iv.start - 1}
+                    for iv in timelines["gripper"]
+                ]
+                correct_events_v3(events, timelines, trajectory[:, :3], trajectory[:, 3:7], task="square")
 
     config = keypose.preset("square", rules="authors")
     core_config = config.to_dict()
@@ -186,15 +205,13 @@ def authors_comparison(checkout: Path, demos: list[dict], repeats: int) -> list[
         core.append(best_core)
         api_ratios.append(wall / best_api)
         core_ratios.append(wall / best_core)
-    return [f"| the authors' labeller (their code, auto mode), 1 thread | {describe(authors)} | |",
-            f"| reference mode via `keypose.label_arrays` (same labels), 1 thread | "
-            f"{describe(api)} | |",
-            f"| reference mode, the core's call alone (`_core.label_demos`), 1 thread | "
-            f"{describe(core)} | |",
-            f"| **ratio authors / `label_arrays`** (median of the rounds) | "
-            f"**{describe_ratios(api_ratios)}** | |",
-            f"| **ratio authors / core call** (median of the rounds) | "
-            f"**{describe_ratios(core_ratios)}** | |"]
+    return [
+        f"| the authors' labeller (their code, auto mode), 1 thread | {describe(authors)} | |",
+        f"| reference mode via `keypose.label_arrays` (same labels), 1 thread | {describe(api)} | |",
+        f"| reference mode, the core's call alone (`_core.label_demos`), 1 thread | {describe(core)} | |",
+        f"| **ratio authors / `label_arrays`** (median of the rounds) | **{describe_ratios(api_ratios)}** | |",
+        f"| **ratio authors / core call** (median of the rounds) | **{describe_ratios(core_ratios)}** | |",
+    ]
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ medians are reported with GFLOP/s against the FMA peak of one core measured in t
 
 Models have random weights (speed does not depend on the values).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -50,8 +51,12 @@ def random_policy(folder: Path, preset: str) -> Path:
         low = rng.uniform(-1, 0, d)
         return MinMax(low, low + 1.0, 1e-4).to_dict()
 
-    return export_policy(model, folder / f"{preset}.kpw", {"observation": mm(23), "action": mm(10), "keypose": mm(11)},
-                         {"note": "benchmark, random weights"})
+    return export_policy(
+        model,
+        folder / f"{preset}.kpw",
+        {"observation": mm(23), "action": mm(10), "keypose": mm(11)},
+        {"note": "benchmark, random weights"},
+    )
 
 
 def main() -> int:
@@ -100,11 +105,16 @@ def main() -> int:
                     walls[name] += timed(fn, args.round_seconds)[0]
             median = {k: float(np.median(v)) for k, v in walls.items()}
             flops = {k: engine.flops_per_step() * (args.steps if "chunk" in k else 1) for k in contenders}
-            results[preset] = {"parameters": engine.parameters, "median_ms": {k: v * 1e3 for k, v in median.items()},
-                               "gflops": {k: flops[k] / median[k] * 1e-9 for k in contenders}}
-    print(f"machine: {cpu_name()}, {os.cpu_count()} cores, Python {platform.python_version()}, torch {torch.__version__}, "
-          f"engine kernels {_core.nn_simd_level()}, 1 thread each; FMA peak of one core {peak:.1f} GFLOP/s; "
-          f"load average before the run {load}; {args.rounds} alternating rounds, medians")
+            results[preset] = {
+                "parameters": engine.parameters,
+                "median_ms": {k: v * 1e3 for k, v in median.items()},
+                "gflops": {k: flops[k] / median[k] * 1e-9 for k in contenders},
+            }
+    print(
+        f"machine: {cpu_name()}, {os.cpu_count()} cores, Python {platform.python_version()}, torch {torch.__version__}, "
+        f"engine kernels {_core.nn_simd_level()}, 1 thread each; FMA peak of one core {peak:.1f} GFLOP/s; "
+        f"load average before the run {load}; {args.rounds} alternating rounds, medians"
+    )
     for preset, r in results.items():
         print(f"{preset} preset ({r['parameters'] / 1e6:.2f} M parameters, KP):")
         print(f"  {'contender':<28}{'median ms':>10}{'GFLOP/s':>9}{'% peak':>8}{'C++ speed-up':>14}")
@@ -119,8 +129,19 @@ def main() -> int:
         chunk = results["cpu"]["median_ms"][f"C++ chunk ({args.steps} DDIM)"]
         print(f"target: cpu-preset chunk <= 5 ms on one core: {'met' if chunk <= 5 else 'MISSED'} ({chunk:.2f} ms)")
     if args.json:
-        Path(args.json).write_text(json.dumps({"cpu": cpu_name(), "simd": _core.nn_simd_level(), "fma_peak_gflops": peak,
-                                               "torch": torch.__version__, "results": results}, indent=2) + "\n")
+        Path(args.json).write_text(
+            json.dumps(
+                {
+                    "cpu": cpu_name(),
+                    "simd": _core.nn_simd_level(),
+                    "fma_peak_gflops": peak,
+                    "torch": torch.__version__,
+                    "results": results,
+                },
+                indent=2,
+            )
+            + "\n"
+        )
     return 0
 
 

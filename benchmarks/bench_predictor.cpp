@@ -27,9 +27,12 @@ int main(int argc, char** argv) {
   bool reference = false;
   for (int i = 2; i < argc; ++i) {
     const std::string a = argv[i];
-    if (a == "--candidates" && i + 1 < argc) candidates = std::atoi(argv[++i]);
-    else if (a == "--seconds" && i + 1 < argc) seconds = std::atof(argv[++i]);
-    else if (a == "--reference") reference = true;
+    if (a == "--candidates" && i + 1 < argc)
+      candidates = std::atoi(argv[++i]);
+    else if (a == "--seconds" && i + 1 < argc)
+      seconds = std::atof(argv[++i]);
+    else if (a == "--reference")
+      reference = true;
     else {
       std::fprintf(stderr, "bench_predictor: unknown argument %s\n", a.c_str());
       return 2;
@@ -59,7 +62,8 @@ int main(int argc, char** argv) {
     const int H = p.architecture().hidden_dim;
     const double gemm = kernels::measure_linear_gflops(candidates, H, H, 0.5);
     std::printf("weights            %s (%lld parameters)\n", argv[1], static_cast<long long>(p.parameters()));
-    std::printf("kernels            %s%s\n", kernels::simd_level().c_str(), reference ? " (reference path)" : "");
+    std::printf("kernels            %s%s\n", kernels::simd_level().c_str(),
+                reference ? " (reference path)" : "");
     std::printf("call               %d candidates + confidences, 1 observation, 1 thread\n", candidates);
     std::printf("time               median %.1f us, p10 %.1f us over %zu calls\n", median * 1e6, p10 * 1e6,
                 times.size());

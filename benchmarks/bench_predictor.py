@@ -12,6 +12,7 @@ PyTorch's single-thread GEMM on a large product (the best this core does through
 Without --weights a default-size model (0.36 M parameters) with random weights is exported to a
 temporary file: speed does not depend on the weight values.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -54,7 +55,7 @@ def timed_mean(fn, min_seconds: float) -> float:
 def torch_gemm_gflops(n: int = 1024, seconds: float = 0.5) -> float:
     a, b = torch.randn(n, n), torch.randn(n, n)
     t = timed_mean(lambda: torch.mm(a, b), seconds)
-    return 2.0 * n ** 3 / t * 1e-9
+    return 2.0 * n**3 / t * 1e-9
 
 
 def main() -> int:
@@ -77,8 +78,13 @@ def main() -> int:
         rng = np.random.default_rng(0)
         low = rng.uniform(-1, 0, 23)
         kp_low = rng.uniform(-1, 0, 11)
-        weights = export_predictor(model, Path(tmp.name) / "random.kpw", MinMax(low, low + 1.0, 1e-4),
-                                   MinMax(kp_low, kp_low + 1.0), {"note": "benchmark, random weights"})
+        weights = export_predictor(
+            model,
+            Path(tmp.name) / "random.kpw",
+            MinMax(low, low + 1.0, 1e-4),
+            MinMax(kp_low, kp_low + 1.0),
+            {"note": "benchmark, random weights"},
+        )
     engine = Predictor(weights, threads=1)
     ref = TorchPredictor(weights)
     n = args.candidates
@@ -141,29 +147,53 @@ def main() -> int:
                 break
     except OSError:
         pass
-    print(f"machine: {cpu_name}, {os.cpu_count()} cores, {platform.python_version()}, torch {torch.__version__}, "
-          f"engine kernels {_core.nn_simd_level()}, 1 thread each")
-    print(f"call: 1 observation -> {n} candidates + confidences + stage ({flops / 1e6:.2f} MFLOP, "
-          f"{engine.parameters} parameters); {args.rounds} alternating rounds; per-call wall-clock median "
-          f"and 5th percentile, thread CPU time per call; GFLOP/s and ratios from the medians; load "
-          f"average before the run {load}")
+    print(
+        f"machine: {cpu_name}, {os.cpu_count()} cores, {platform.python_version()}, torch {torch.__version__}, "
+        f"engine kernels {_core.nn_simd_level()}, 1 thread each"
+    )
+    print(
+        f"call: 1 observation -> {n} candidates + confidences + stage ({flops / 1e6:.2f} MFLOP, "
+        f"{engine.parameters} parameters); {args.rounds} alternating rounds; per-call wall-clock median "
+        f"and 5th percentile, thread CPU time per call; GFLOP/s and ratios from the medians; load "
+        f"average before the run {load}"
+    )
     print(f"  {'contender':<34}{'median us':>10}{'p5 us':>8}{'CPU us':>8}{'GFLOP/s':>9}{'vs PyTorch':>12}")
     for name, t in median.items():
-        print(f"  {name:<34}{t * 1e6:>10.1f}{best[name] * 1e6:>8.1f}{cpu_per_call[name] * 1e6:>8.1f}"
-              f"{flops / t * 1e-9:>9.1f}{pt / t:>11.2f}x")
-    print(f"peak of one core: FMA loop {peak:.1f} GFLOP/s; engine linear kernel ({n}x{hidden})x({hidden}x{hidden}) "
-          f"{linear:.1f} GFLOP/s; PyTorch GEMM 1024^3 {blas:.1f} GFLOP/s")
-    print(f"the C++ call reaches {flops / cpp * 1e-9:.1f} GFLOP/s = {100 * flops / cpp * 1e-9 / peak:.0f} % of "
-          f"the FMA peak; target <= 1000 us: {'met' if cpp <= 1e-3 else 'MISSED'} ({cpp * 1e6:.0f} us); "
-          f">= 2x PyTorch: {'met' if pt / cpp >= 2 else 'MISSED'} ({pt / cpp:.1f}x)")
+        print(
+            f"  {name:<34}{t * 1e6:>10.1f}{best[name] * 1e6:>8.1f}{cpu_per_call[name] * 1e6:>8.1f}"
+            f"{flops / t * 1e-9:>9.1f}{pt / t:>11.2f}x"
+        )
+    print(
+        f"peak of one core: FMA loop {peak:.1f} GFLOP/s; engine linear kernel ({n}x{hidden})x({hidden}x{hidden}) "
+        f"{linear:.1f} GFLOP/s; PyTorch GEMM 1024^3 {blas:.1f} GFLOP/s"
+    )
+    print(
+        f"the C++ call reaches {flops / cpp * 1e-9:.1f} GFLOP/s = {100 * flops / cpp * 1e-9 / peak:.0f} % of "
+        f"the FMA peak; target <= 1000 us: {'met' if cpp <= 1e-3 else 'MISSED'} ({cpp * 1e6:.0f} us); "
+        f">= 2x PyTorch: {'met' if pt / cpp >= 2 else 'MISSED'} ({pt / cpp:.1f}x)"
+    )
     if args.json:
-        Path(args.json).write_text(json.dumps({
-            "cpu": cpu_name, "cores": os.cpu_count(), "torch": torch.__version__, "simd": _core.nn_simd_level(),
-            "candidates": n, "mflop_per_call": flops / 1e6, "parameters": engine.parameters,
-            "median_us": {k: v * 1e6 for k, v in median.items()},
-            "p5_us": {k: v * 1e6 for k, v in best.items()},
-            "cpu_us_per_call": {k: v * 1e6 for k, v in cpu_per_call.items()}, "fma_peak_gflops": peak,
-            "linear_kernel_gflops": linear, "torch_gemm_gflops": blas}, indent=2) + "\n")
+        Path(args.json).write_text(
+            json.dumps(
+                {
+                    "cpu": cpu_name,
+                    "cores": os.cpu_count(),
+                    "torch": torch.__version__,
+                    "simd": _core.nn_simd_level(),
+                    "candidates": n,
+                    "mflop_per_call": flops / 1e6,
+                    "parameters": engine.parameters,
+                    "median_us": {k: v * 1e6 for k, v in median.items()},
+                    "p5_us": {k: v * 1e6 for k, v in best.items()},
+                    "cpu_us_per_call": {k: v * 1e6 for k, v in cpu_per_call.items()},
+                    "fma_peak_gflops": peak,
+                    "linear_kernel_gflops": linear,
+                    "torch_gemm_gflops": blas,
+                },
+                indent=2,
+            )
+            + "\n"
+        )
     if tmp is not None:
         tmp.cleanup()
     return 0

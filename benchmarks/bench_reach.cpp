@@ -55,8 +55,8 @@ int query_bench(int argc, char** argv) {
   std::normal_distribution<double> normal;
   for (std::size_t i = 0; i < n; ++i) {
     for (int a = 0; a < 3; ++a) {
-      pos[3 * i + a] = std::uniform_real_distribution<double>(
-          h.origin[a], h.origin[a] + h.dims[a] * h.resolution)(rng);
+      pos[3 * i + a] =
+          std::uniform_real_distribution<double>(h.origin[a], h.origin[a] + h.dims[a] * h.resolution)(rng);
     }
     double s = 0;
     for (int a = 0; a < 4; ++a) {
@@ -86,10 +86,11 @@ int query_bench(int argc, char** argv) {
       count = 0;
       for (auto v : ok) count += v;
     }
-    std::printf("%-13s %8.2f M poses/s per CPU second (%.1f ns/pose); wall %.2f M/s; best of 5;"
-                " %.3f reachable\n",
-                mode == 0 ? "lookup" : "interpolated", n / best_cpu / 1e6, best_cpu / n * 1e9,
-                n / best / 1e6, double(count) / n);
+    std::printf(
+        "%-13s %8.2f M poses/s per CPU second (%.1f ns/pose); wall %.2f M/s; best of 5;"
+        " %.3f reachable\n",
+        mode == 0 ? "lookup" : "interpolated", n / best_cpu / 1e6, best_cpu / n * 1e9, n / best / 1e6,
+        double(count) / n);
   }
   return 0;
 }
@@ -108,9 +109,9 @@ int build_bench(const char* mjcf) {
   const double s = seconds_since(t);
   std::size_t reached = 0;
   for (auto v : map.cells()) reached += v > 0;
-  std::printf("%s (%s): %d threads, %zu cells, %.1f %% reachable, %.1f s\n",
-              robot.info().robot.c_str(), robot.info().task.c_str(), omp_get_max_threads(),
-              static_cast<std::size_t>(map.size()), 100.0 * reached / map.size(), s);
+  std::printf("%s (%s): %d threads, %zu cells, %.1f %% reachable, %.1f s\n", robot.info().robot.c_str(),
+              robot.info().task.c_str(), omp_get_max_threads(), static_cast<std::size_t>(map.size()),
+              100.0 * reached / map.size(), s);
   for (const auto& p : phases) {
     std::printf("  %-12s %10llu items  %9llu reached  %6.1f s\n", p.name.c_str(),
                 static_cast<unsigned long long>(p.work), static_cast<unsigned long long>(p.reached),
@@ -146,10 +147,11 @@ int model_bench(const char* mjcf) {
   t = Clock::now();
   for (int i = 0; i < 500; ++i) hits += r.in_collision_reference(&qs[std::size_t(i) * r.dof()]);
   const double ref = seconds_since(t) / 500;
-  std::printf("%s: FK %.3f us, FK+Jacobian %.3f us, FCL collision %.2f us (%.0f %% of random "
-              "configurations collide), mj_collision %.1f us  [%g]\n",
-              r.info().robot.c_str(), fk * 1e6, fkj * 1e6, coll * 1e6, 100.0 * hits / (m + 500),
-              ref * 1e6, sink > 0 ? 0.0 : 1.0);
+  std::printf(
+      "%s: FK %.3f us, FK+Jacobian %.3f us, FCL collision %.2f us (%.0f %% of random "
+      "configurations collide), mj_collision %.1f us  [%g]\n",
+      r.info().robot.c_str(), fk * 1e6, fkj * 1e6, coll * 1e6, 100.0 * hits / (m + 500), ref * 1e6,
+      sink > 0 ? 0.0 : 1.0);
   return 0;
 }
 

@@ -21,6 +21,7 @@ after the projection of ``kp+reach+project`` (a tilt, turn or shift of the pose)
 answered without IK), alternating, on 24 perturbed keyposes per call, counts what each screen
 answers and checks that the answers are the same.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,18 +48,32 @@ def cmd_build(args) -> dict:
         for robot in args.robots:
             model = reach.RobotModel.from_robot(robot, task, gripper=args.gripper)
             wall, cpu = time.perf_counter(), cpu_seconds()
-            m = reach.build(model=model, threads=args.threads, progress=False,
-                            output=os.path.join(args.out, f"{robot}_{task}.kpreach"))
+            m = reach.build(
+                model=model,
+                threads=args.threads,
+                progress=False,
+                output=os.path.join(args.out, f"{robot}_{task}.kpreach"),
+            )
             wall, cpu = time.perf_counter() - wall, cpu_seconds() - cpu
             info = m.info()
             load = os.getloadavg()[0]
-            row = {"robot": robot, "task": task, "wall_s": wall, "cpu_s": cpu,
-                   "load_avg_1min": load, "cells": info["cells"],
-                   "reachable_share": info["reachable_share"], "phases": m.phases}
+            row = {
+                "robot": robot,
+                "task": task,
+                "wall_s": wall,
+                "cpu_s": cpu,
+                "load_avg_1min": load,
+                "cells": info["cells"],
+                "reachable_share": info["reachable_share"],
+                "phases": m.phases,
+            }
             results.append(row)
-            print(f"{robot:8s} {task:7s} build {wall:6.1f} s wall, {cpu:6.1f} s CPU "
-                  f"(load {load:.1f}); {info['cells']} cells, "
-                  f"{100 * info['reachable_share']:.1f} % reachable", flush=True)
+            print(
+                f"{robot:8s} {task:7s} build {wall:6.1f} s wall, {cpu:6.1f} s CPU "
+                f"(load {load:.1f}); {info['cells']} cells, "
+                f"{100 * info['reachable_share']:.1f} % reachable",
+                flush=True,
+            )
     return {"build": results}
 
 
@@ -87,18 +102,18 @@ def cmd_query(args) -> dict:
             m.query(pos, quat, **options)
             best_cpu = min(best_cpu, time.thread_time() - cpu)
             best = min(best, time.perf_counter() - start)
-        out[name] = {"poses_per_cpu_second": args.poses / best_cpu,
-                     "poses_per_wall_second": args.poses / best}
-        print(f"{name:13s} {args.poses / best_cpu / 1e6:7.2f} M poses per CPU second from Python "
-              f"({best_cpu / args.poses * 1e9:.1f} ns/pose; wall {args.poses / best / 1e6:.2f} "
-              f"M/s; {args.poses} poses, best of 5)")
+        out[name] = {"poses_per_cpu_second": args.poses / best_cpu, "poses_per_wall_second": args.poses / best}
+        print(
+            f"{name:13s} {args.poses / best_cpu / 1e6:7.2f} M poses per CPU second from Python "
+            f"({best_cpu / args.poses * 1e9:.1f} ns/pose; wall {args.poses / best / 1e6:.2f} "
+            f"M/s; {args.poses} poses, best of 5)"
+        )
     # The transfer loop's call: 24 candidates.
     start = time.perf_counter()
     for _ in range(2000):
         m.query(pos[:24], quat[:24], interpolate=True)
     out["24_interpolated_us"] = (time.perf_counter() - start) / 2000 * 1e6
-    print(f"24 poses interpolated: {out['24_interpolated_us']:.1f} us per call (Python overhead "
-          f"included)")
+    print(f"24 poses interpolated: {out['24_interpolated_us']:.1f} us per call (Python overhead included)")
     if args.demos:
         # The exact rule where the transfer asks it: 24 perturbed keyposes per call (the
         # predictor's candidates), on one thread, CPU time of this thread.
@@ -107,14 +122,16 @@ def cmd_query(args) -> dict:
         m.model  # load the arm before timing (the first exact query would)
         cpu = time.thread_time()
         for i in range(calls):
-            m.query(p[24 * i:24 * i + 24], q[24 * i:24 * i + 24])
+            m.query(p[24 * i : 24 * i + 24], q[24 * i : 24 * i + 24])
         out["24_exact_us"] = (time.thread_time() - cpu) / calls * 1e6
         cpu = time.thread_time()
         for i in range(calls):
-            m.query(p[24 * i:24 * i + 24], q[24 * i:24 * i + 24], rule="any")
+            m.query(p[24 * i : 24 * i + 24], q[24 * i : 24 * i + 24], rule="any")
         out["24_lookup_us"] = (time.thread_time() - cpu) / calls * 1e6
-        print(f"24 perturbed keyposes: exact {out['24_exact_us']:.0f} us, lookup "
-              f"{out['24_lookup_us']:.1f} us per call (CPU time, {calls} calls)")
+        print(
+            f"24 perturbed keyposes: exact {out['24_exact_us']:.0f} us, lookup "
+            f"{out['24_lookup_us']:.1f} us per call (CPU time, {calls} calls)"
+        )
     return {"query": out}
 
 
@@ -123,9 +140,15 @@ def cmd_accuracy(args) -> dict:
     model = reach.RobotModel(args.mjcf) if args.mjcf else None
     reports = []
     for orientations in args.orientations:
-        r = reach.evaluate(m, model, poses=args.poses, seed=args.seed,
-                           orientations=orientations, restarts=args.restarts,
-                           progress=not args.quiet)
+        r = reach.evaluate(
+            m,
+            model,
+            poses=args.poses,
+            seed=args.seed,
+            orientations=orientations,
+            restarts=args.restarts,
+            progress=not args.quiet,
+        )
         reports.append(r)
         print(reach.evaluation_text(f"random ({orientations})", r), flush=True)
     return {"accuracy": reports}
@@ -141,8 +164,10 @@ def cmd_demos(args) -> dict:
             all_pos.append(f["data"][name]["obs/robot0_eef_pos"][()])
             all_quat.append(f["data"][name]["obs/robot0_eef_quat_site"][()])
     out = {}
-    for label, (p, q) in (("keyposes", reach.event_poses(args.demos)),
-                          ("all frames", (np.concatenate(all_pos), np.concatenate(all_quat)))):
+    for label, (p, q) in (
+        ("keyposes", reach.event_poses(args.demos)),
+        ("all frames", (np.concatenate(all_pos), np.concatenate(all_quat))),
+    ):
         lo, hi = m.bounds
         inside = np.all((p >= lo) & (p < hi), axis=1)
         row = {"poses": int(len(p)), "inside_map": int(inside.sum())}
@@ -150,9 +175,10 @@ def cmd_demos(args) -> dict:
             ok, _ = m.query(p[inside], q[inside], **options)
             row[name] = float(ok.mean()) if len(ok) else float("nan")
         out[label] = row
-        print(f"{m.robot} {m.task} {label}: {row['inside_map']} of {row['poses']} poses inside "
-              f"the map; reachable: " + ", ".join(f"{name} {100 * row[name]:.2f} %"
-                                                 for name in reach.QUERY_MODES))
+        print(
+            f"{m.robot} {m.task} {label}: {row['inside_map']} of {row['poses']} poses inside "
+            f"the map; reachable: " + ", ".join(f"{name} {100 * row[name]:.2f} %" for name in reach.QUERY_MODES)
+        )
     return {"demos": out}
 
 
@@ -169,9 +195,11 @@ def cmd_resolution(args) -> dict:
         snapped = model.ground_truth(snap_pos, snap_quat, restarts=args.restarts, seed=1)
         c = reach.confusion(truth, snapped)
         rows.append({"resolution": res, "orientation_n": n, **c})
-        print(f"res {res:.4f} m, n {n:2d} ({4 * n ** 3:5d} bins): a perfect lookup map scores "
-              f"acc {100 * c['accuracy']:.2f} %, fpr {100 * c['false_positive_rate']:.2f} %",
-              flush=True)
+        print(
+            f"res {res:.4f} m, n {n:2d} ({4 * n**3:5d} bins): a perfect lookup map scores "
+            f"acc {100 * c['accuracy']:.2f} %, fpr {100 * c['false_positive_rate']:.2f} %",
+            flush=True,
+        )
     return {"resolution": rows}
 
 
@@ -210,20 +238,30 @@ def cmd_modes(args) -> dict:
         projected[i] = m.query(pos[i] + shift, trial_q)[0].any()
     out = []
     print(f"{m.robot} {m.task}: {len(pos)} event poses of {args.demos}")
-    print("| insertion mode | event | poses | reachable | without collisions | distance from base (m) | after projection |")
+    print(
+        "| insertion mode | event | poses | reachable | without collisions | distance from base (m) | after projection |"
+    )
     print("|---|---|---|---|---|---|---|")
     for mode in sorted(set(modes)):
         for event in ("grasp", "detach", "interact", "release", "land"):
             sel = (modes == mode) & (events == event)
             if not sel.any():
                 continue
-            row = {"mode": int(mode), "event": event, "poses": int(sel.sum()),
-                   "reachable": float(truth[sel].mean()), "without_collisions": float(free[sel].mean()),
-                   "distance_median": float(np.median(distance[sel])), "projected": float(projected[sel].mean())}
+            row = {
+                "mode": int(mode),
+                "event": event,
+                "poses": int(sel.sum()),
+                "reachable": float(truth[sel].mean()),
+                "without_collisions": float(free[sel].mean()),
+                "distance_median": float(np.median(distance[sel])),
+                "projected": float(projected[sel].mean()),
+            }
             out.append(row)
-            print(f"| {mode} | {event} | {row['poses']} | {100 * row['reachable']:.0f} % | "
-                  f"{100 * row['without_collisions']:.0f} % | {row['distance_median']:.2f} | "
-                  f"{100 * row['projected']:.0f} % |")
+            print(
+                f"| {mode} | {event} | {row['poses']} | {100 * row['reachable']:.0f} % | "
+                f"{100 * row['without_collisions']:.0f} % | {row['distance_median']:.2f} | "
+                f"{100 * row['projected']:.0f} % |"
+            )
     return {"modes": out}
 
 
@@ -237,29 +275,40 @@ def cmd_screens(args) -> dict:
     for _ in range(args.rounds):
         for screens in (False, True):
             cpu = time.thread_time()
-            got = [m.query(pos[24 * i:24 * i + 24], quat[24 * i:24 * i + 24], blocked_check=screens,
-                           reach_check=screens)[0] for i in range(calls)]
+            got = [
+                m.query(
+                    pos[24 * i : 24 * i + 24], quat[24 * i : 24 * i + 24], blocked_check=screens, reach_check=screens
+                )[0]
+                for i in range(calls)
+            ]
             times[screens].append((time.thread_time() - cpu) / calls * 1e6)
             answers[screens] = np.concatenate(got)
-    far, blocked = m.model.screen(pos[:24 * calls], quat[:24 * calls])
+    far, blocked = m.model.screen(pos[: 24 * calls], quat[: 24 * calls])
     reachable = answers[True]
-    out = {"poses": int(24 * calls), "unreachable": int((~reachable).sum()), "out_of_reach": int(far.sum()),
-           "blocked": int(blocked.sum()), "either": int((far | blocked).sum()),
-           "screened_but_reachable": int(((far | blocked) & reachable).sum()),
-           "same_answers": bool(np.array_equal(answers[True], answers[False])),
-           "us_per_24_without": float(np.median(times[False])), "us_per_24_with": float(np.median(times[True])),
-           "ratio": float(np.median(np.array(times[False]) / np.array(times[True])))}
-    print(f"{args.map}: {out['poses']} perturbed keyposes, {out['unreachable']} unreachable; screened "
-          f"{out['either']} (out of reach {out['out_of_reach']}, blocked {out['blocked']}), "
-          f"{out['screened_but_reachable']} of them reachable; same answers: {out['same_answers']}; "
-          f"24 per call {out['us_per_24_without']:.0f} us without, {out['us_per_24_with']:.0f} us with "
-          f"(ratio {out['ratio']:.2f}; CPU time, one thread)")
+    out = {
+        "poses": int(24 * calls),
+        "unreachable": int((~reachable).sum()),
+        "out_of_reach": int(far.sum()),
+        "blocked": int(blocked.sum()),
+        "either": int((far | blocked).sum()),
+        "screened_but_reachable": int(((far | blocked) & reachable).sum()),
+        "same_answers": bool(np.array_equal(answers[True], answers[False])),
+        "us_per_24_without": float(np.median(times[False])),
+        "us_per_24_with": float(np.median(times[True])),
+        "ratio": float(np.median(np.array(times[False]) / np.array(times[True]))),
+    }
+    print(
+        f"{args.map}: {out['poses']} perturbed keyposes, {out['unreachable']} unreachable; screened "
+        f"{out['either']} (out of reach {out['out_of_reach']}, blocked {out['blocked']}), "
+        f"{out['screened_but_reachable']} of them reachable; same answers: {out['same_answers']}; "
+        f"24 per call {out['us_per_24_without']:.0f} us without, {out['us_per_24_with']:.0f} us with "
+        f"(ratio {out['ratio']:.2f}; CPU time, one thread)"
+    )
     return {"screens": out}
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build")
     b.add_argument("--robots", nargs="+", default=list(reach.ROBOTS))
@@ -299,9 +348,15 @@ def main(argv=None) -> int:
     for p in (b, q, a, d, r, mo, sc):
         p.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args(argv)
-    result = {"build": cmd_build, "query": cmd_query, "accuracy": cmd_accuracy,
-              "demos": cmd_demos, "resolution": cmd_resolution, "modes": cmd_modes,
-              "screens": cmd_screens}[args.command](args)
+    result = {
+        "build": cmd_build,
+        "query": cmd_query,
+        "accuracy": cmd_accuracy,
+        "demos": cmd_demos,
+        "resolution": cmd_resolution,
+        "modes": cmd_modes,
+        "screens": cmd_screens,
+    }[args.command](args)
     if args.json:
         with open(args.json, "w") as handle:
             json.dump(result, handle, indent=2, sort_keys=True)

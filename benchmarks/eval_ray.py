@@ -8,6 +8,7 @@ minutes to start on a loaded 2-core machine.
 
     python benchmarks/eval_ray.py --policy can_dp.kpw [--episodes 4] [--max-steps 40]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,12 +36,17 @@ def main() -> int:
             t0 = time.perf_counter()
             evaluate(spec, args.episodes, out, workers=args.workers, backend=backend, progress=False)
             seconds[backend] = time.perf_counter() - t0
-            rows[backend] = sorted((json.loads(line) for line in out.read_text().splitlines()),
-                                   key=lambda r: r["episode"])
-    same = all((a["env_seed"], a["success"], a["steps"]) == (b["env_seed"], b["success"], b["steps"])
-               for a, b in zip(rows["ray"], rows["local"]))
-    print(f"{args.episodes} episodes of {args.max_steps} steps, {args.workers} workers: ray {seconds['ray']:.1f} s, "
-          f"local processes {seconds['local']:.1f} s; same episodes and outcomes: {same}")
+            rows[backend] = sorted(
+                (json.loads(line) for line in out.read_text().splitlines()), key=lambda r: r["episode"]
+            )
+    same = all(
+        (a["env_seed"], a["success"], a["steps"]) == (b["env_seed"], b["success"], b["steps"])
+        for a, b in zip(rows["ray"], rows["local"])
+    )
+    print(
+        f"{args.episodes} episodes of {args.max_steps} steps, {args.workers} workers: ray {seconds['ray']:.1f} s, "
+        f"local processes {seconds['local']:.1f} s; same episodes and outcomes: {same}"
+    )
     return 0 if same else 1
 
 

@@ -12,6 +12,7 @@ than 5 cm farther, and the median distance between the two.
     python benchmarks/filter_choice.py --labels runs/transfer/data/can_labels.hdf5 \\
         --predictor runs/transfer/predictor/can.kpw --maps runs/transfer/reach --task can [--stride 4]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -62,8 +63,10 @@ def main() -> int:
     top = np.argmax(cand.confidence, axis=1)
     rows = np.arange(len(top))
     print(f"{args.task}: {len(names)} held-out demos, {len(obs)} states (every {args.stride}th), 24 candidates\n")
-    print("| robot | stage | states | label reachable | top reachable | fallback | choice != top "
-          "| top error (cm / deg) | choice error (cm / deg) | closer / > 5 cm farther | choice to top (cm) |")
+    print(
+        "| robot | stage | states | label reachable | top reachable | fallback | choice != top "
+        "| top error (cm / deg) | choice error (cm / deg) | closer / > 5 cm farther | choice to top (cm) |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for robot in args.robots.split(","):
         reach_map = ReachMap.load(Path(args.maps) / f"{robot}_{args.task}.kpreach")
@@ -83,9 +86,11 @@ def main() -> int:
             closer = int((c & (choice_err[0] < top_err[0])).sum())
             farther = int((c & (choice_err[0] > top_err[0] + 5.0)).sum())
             dist = f"{np.median(apart[c]):.1f}" if c.any() else "-"
-            print(f"| {robot} | {s} | {m.sum()} | {100 * label_reachable[m].mean():.0f} % "
-                  f"| {100 * result.reachable[rows, top][m].mean():.0f} % | {100 * result.fallback[m].mean():.0f} % "
-                  f"| {100 * c.sum() / m.sum():.0f} % | {te} | {ce} | {closer} / {farther} | {dist} |")
+            print(
+                f"| {robot} | {s} | {m.sum()} | {100 * label_reachable[m].mean():.0f} % "
+                f"| {100 * result.reachable[rows, top][m].mean():.0f} % | {100 * result.fallback[m].mean():.0f} % "
+                f"| {100 * c.sum() / m.sum():.0f} % | {te} | {ce} | {closer} / {farther} | {dist} |"
+            )
     return 0
 
 

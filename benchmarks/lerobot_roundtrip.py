@@ -16,6 +16,7 @@
 Steps 2 and 4 run in lerobot's environment (this script's ``write`` and ``check`` commands),
 which cannot be keypose's: lerobot pins torch < 2.11 and takes numpy 2 (benchmarks/lerobot_env.sh).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,7 +32,7 @@ import numpy as np
 
 REPO_ID = "keypose/roundtrip"
 TASK_TEXT = {"can": "pick the can and place it in its bin", "square": "put the square nut on its peg"}
-OBS_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "robot0_joint_pos", "object")
+ROUNDTRIP_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "robot0_joint_pos", "object")
 VIDEO_KEY = "observation.images.tag"
 TAG_SIDE = 64
 
@@ -57,6 +58,7 @@ def read_tag(pixels: np.ndarray) -> int:
 
 # --------------------------------------------------------------------------- lerobot's side
 
+
 def write(robomimic: Path, root: Path, task: str, video: bool, vcodec: str) -> None:
     """lerobot's own writer: the demos of a robomimic file as a LeRobot dataset."""
     import h5py
@@ -67,17 +69,21 @@ def write(robomimic: Path, root: Path, task: str, video: bool, vcodec: str) -> N
         demos = []
         for name in names:
             g = f["data"][name]
-            demo = {f"observation.{k}": g["obs"][k][()].astype(np.float32) for k in OBS_KEYS}
+            demo = {f"observation.{k}": g["obs"][k][()].astype(np.float32) for k in ROUNDTRIP_KEYS}
             demo["action"] = g["actions"][()].astype(np.float32)
             demo["action_abs10"] = g["actions_abs10"][()].astype(np.float32)
             demos.append(demo)
     features = {k: {"dtype": "float32", "shape": (v.shape[1],), "names": None} for k, v in demos[0].items()}
     if video:
-        features[VIDEO_KEY] = {"dtype": "video", "shape": (TAG_SIDE, TAG_SIDE, 3),
-                               "names": ["height", "width", "channels"]}
+        features[VIDEO_KEY] = {
+            "dtype": "video",
+            "shape": (TAG_SIDE, TAG_SIDE, 3),
+            "names": ["height", "width", "channels"],
+        }
     extra = {"vcodec": vcodec} if video and CODEBASE_VERSION == "v3.0" else {}
-    dataset = LeRobotDataset.create(repo_id=REPO_ID, fps=20, root=root, features=features,
-                                    robot_type="panda", use_videos=video, **extra)
+    dataset = LeRobotDataset.create(
+        repo_id=REPO_ID, fps=20, root=root, features=features, robot_type="panda", use_videos=video, **extra
+    )
     for episode, demo in enumerate(demos):
         length = len(demo["action"])
         images = tag_frames(frame_tag(episode, np.arange(length))) if video else None
@@ -112,8 +118,16 @@ def check(copy: Path, expected: Path) -> None:
             if not np.allclose(got, ref, atol=0, equal_nan=True):
                 mismatches[key] += 1
     stats = dataset.meta.stats or {}
-    print(json.dumps({"items": len(dataset), "features": features, "mismatches": mismatches,
-                      "stats": sorted(k for k in stats if k.startswith("keypose."))}))
+    print(
+        json.dumps(
+            {
+                "items": len(dataset),
+                "features": features,
+                "mismatches": mismatches,
+                "stats": sorted(k for k in stats if k.startswith("keypose.")),
+            }
+        )
+    )
 
 
 def backends(root: Path, task: str) -> None:
@@ -123,16 +137,29 @@ def backends(root: Path, task: str) -> None:
     from keypose.lerobot import LeRobotFolder
 
     with LeRobotFolder(root, backend="lerobot") as a, LeRobotFolder(root, backend="pyarrow") as b:
-        same = sum(all(np.array_equal(x, y) if x is not None else y is None
-                       for x, y in zip(a.read_demo(n).values(), b.read_demo(n).values()))
-                   for n in a.demo_names)
+        same = sum(
+            all(
+                np.array_equal(x, y) if x is not None else y is None
+                for x, y in zip(a.read_demo(n).values(), b.read_demo(n).values())
+            )
+            for n in a.demo_names
+        )
         total = len(a.demo_names)
     result = keypose.label(root, task=task, progress=False)
-    print(json.dumps({"numpy": np.__version__, "episodes": total, "same_arrays": same,
-                      "labelled_ok": len(result) - len(result.flagged)}))
+    print(
+        json.dumps(
+            {
+                "numpy": np.__version__,
+                "episodes": total,
+                "same_arrays": same,
+                "labelled_ok": len(result) - len(result.flagged),
+            }
+        )
+    )
 
 
 # --------------------------------------------------------------------------- keypose's side
+
 
 def _run_lerobot(python: str, *args) -> dict:
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_CACHE": str(Path(args[-1]).parent / ".hf_cache")}
@@ -216,8 +243,11 @@ def drive(args) -> None:
             index = ds.episode_index(episode)
         shown = demo_images(video_root, episode, fps=2.0, size=TAG_SIDE, progress=False)
         tags = [read_tag(np.asarray(image.convert("RGB"))) for image in shown.images]
-        row["video_frames"] = {"episode": episode, "frames": len(tags),
-                               "right": int((np.array(tags) == frame_tag(index, shown.sampled.frames)).sum())}
+        row["video_frames"] = {
+            "episode": episode,
+            "frames": len(tags),
+            "right": int((np.array(tags) == frame_tag(index, shown.sampled.frames)).sum()),
+        }
         report[task] = row
         print(json.dumps({task: row}, indent=1), flush=True)
     (work / "report.json").write_text(json.dumps(report, indent=1))
@@ -238,9 +268,12 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=2026)
     p.add_argument("--vcodec", default="h264", help="lerobot's video codec (v3.0 writer)")
     p.add_argument("--work", default="runs/lerobot_roundtrip")
-    p.add_argument("--keypose-beside-lerobot", action="store_true",
-                   help="keypose is installed in lerobot's environment too (make wheel; pip install "
-                        "--no-deps dist/keypose-*.whl): compare its two readers there")
+    p.add_argument(
+        "--keypose-beside-lerobot",
+        action="store_true",
+        help="keypose is installed in lerobot's environment too (make wheel; pip install "
+        "--no-deps dist/keypose-*.whl): compare its two readers there",
+    )
     drive(p.parse_args())
 
 

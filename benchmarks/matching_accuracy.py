@@ -16,6 +16,7 @@ one demo analysed, the workflow applied to all. Modes: the authors' labeller exa
 (``AUTHORS_REFERENCE``), aligned (the default) and aligned with cues switched off (ablations).
 Prints a Markdown table.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -53,17 +54,23 @@ def reference_workflow(spec: str, task: str) -> Workflow:
     with h5py.File(path, "r") as f:
         attrs = f["data"][demo].attrs
         n = int(attrs["num_samples"])
-        gt = {k: [int(v) for v in np.atleast_1d(attrs[f"gt_{k}"])] for k in
-              ("grasp", "detach", "interact", "release", "land")}
+        gt = {
+            k: [int(v) for v in np.atleast_1d(attrs[f"gt_{k}"])]
+            for k in ("grasp", "detach", "interact", "release", "land")
+        }
     thing = "nut" if task == "square" else "can"
     target = "peg" if task == "square" else "bin"
     first = [[["robot", thing], "grasp", gt["grasp"][0]], [[thing, "table"], "detach", gt["detach"][0]]]
-    second = ([[[thing, target], "interact", gt["interact"][0]]] if gt["interact"] else [])
+    second = [[[thing, target], "interact", gt["interact"][0]]] if gt["interact"] else []
     second.append([["robot", thing], "release", gt["release"][-1]])
-    document = {"meta": {"task": task, "reference_length": n},
-                "subtask1": {"interaction": {"connections": first}},
-                "subtask2": {"interaction": {"connections": second},
-                             "result": {"connections": [[[thing, target], "land", gt["land"][-1]]]}}}
+    document = {
+        "meta": {"task": task, "reference_length": n},
+        "subtask1": {"interaction": {"connections": first}},
+        "subtask2": {
+            "interaction": {"connections": second},
+            "result": {"connections": [[[thing, target], "land", gt["land"][-1]]]},
+        },
+    }
     return Workflow.from_document(document, where=spec)
 
 
@@ -93,14 +100,14 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("datasets", nargs="+", type=Path)
     parser.add_argument("--task", default="square", choices=("square", "can"))
-    parser.add_argument("--reference", default=None, metavar="FILE:DEMO",
-                        help="also use the ground-truth workflow of this demo")
+    parser.add_argument(
+        "--reference", default=None, metavar="FILE:DEMO", help="also use the ground-truth workflow of this demo"
+    )
     parser.add_argument("--tolerance", type=int, default=3)
     args = parser.parse_args(argv)
     workflows = {"shipped": keypose.shipped_workflow(args.task)}
     if args.reference:
-        workflows[f"ground truth of {args.reference.split('/')[-1]}"] = reference_workflow(
-            args.reference, args.task)
+        workflows[f"ground truth of {args.reference.split('/')[-1]}"] = reference_workflow(args.reference, args.task)
     print("| dataset | workflow | mode | correct | grasp ok | release ok | flagged | noted |")
     print("|---|---|---|---|---|---|---|---|")
     for dataset in args.datasets:
@@ -108,13 +115,14 @@ def main(argv=None) -> int:
         for wname, workflow in workflows.items():
             for mode, overrides in MODES.items():
                 config = keypose.preset(args.task, **overrides)
-                result = keypose.label(dataset, task=args.task, workflow=workflow, config=config,
-                                       progress=False)
+                result = keypose.label(dataset, task=args.task, workflow=workflow, config=config, progress=False)
                 c = score(result, answers, args.tolerance)
                 n = c["demos"]
-                print(f"| {dataset.name} ({n}) | {wname} | {mode} | "
-                      f"{c['correct']}/{n} = {c['correct'] / n:.2f} | {c['grasp']}/{n} | "
-                      f"{c['release']}/{n} | {c['flagged']} | {c['noted']} |")
+                print(
+                    f"| {dataset.name} ({n}) | {wname} | {mode} | "
+                    f"{c['correct']}/{n} = {c['correct'] / n:.2f} | {c['grasp']}/{n} | "
+                    f"{c['release']}/{n} | {c['flagged']} | {c['noted']} |"
+                )
     sys.stdout.flush()
     return 0
 

@@ -101,10 +101,13 @@ struct DictReader {
     return dict[key];
   }
   template <typename T>
-  void operator()(const char* key, T& field) { field = at(key).cast<T>(); }
+  void operator()(const char* key, T& field) {
+    field = at(key).cast<T>();
+  }
   void operator()(const char* key, std::array<double, 3>& field) {
     const auto values = at(key).cast<std::vector<double>>();
-    if (values.size() != 3) throw py::value_error(std::string("label config: ") + key + " must have 3 values");
+    if (values.size() != 3)
+      throw py::value_error(std::string("label config: ") + key + " must have 3 values");
     field = {values[0], values[1], values[2]};
   }
   template <typename Enum>
@@ -122,7 +125,8 @@ struct DictReader {
   void finish() const {
     for (const auto& item : dict) {
       const std::string key = py::str(item.first);
-      if (!seen.count(key) && key != "preset") throw py::key_error("label config: unknown parameter '" + key + "'");
+      if (!seen.count(key) && key != "preset")
+        throw py::key_error("label config: unknown parameter '" + key + "'");
     }
   }
 };
@@ -131,7 +135,9 @@ struct DictReader {
 struct DictWriter {
   py::dict& dict;
   template <typename T>
-  void operator()(const char* key, const T& field) { dict[key] = field; }
+  void operator()(const char* key, const T& field) {
+    dict[key] = field;
+  }
   void operator()(const char* key, const std::array<double, 3>& field) {
     dict[key] = py::make_tuple(field[0], field[1], field[2]);
   }
@@ -180,9 +186,10 @@ py::tuple intervals_to_numpy(const std::vector<keypose::MotionInterval>& interva
 
 const std::vector<std::string>& motion_array_names() {
   static const std::vector<std::string> names = {
-      "smoothed", "velocity", "averaged_velocity", "axis_labels", "boundaries", "segments",
-      "segment_signatures", "phases", "phase_signatures", "timeline", "timeline_signatures",
-      "timeline_phase", "timeline_speed", "moving", "onset_speed"};
+      "smoothed",         "velocity", "averaged_velocity",   "axis_labels",
+      "boundaries",       "segments", "segment_signatures",  "phases",
+      "phase_signatures", "timeline", "timeline_signatures", "timeline_phase",
+      "timeline_speed",   "moving",   "onset_speed"};
   return names;
 }
 
@@ -209,9 +216,8 @@ py::object motion_array(const keypose::MotionTimeline& motion, const std::string
 }
 
 const std::vector<std::string>& gripper_array_names() {
-  static const std::vector<std::string> names = {
-      "gripper_width", "gripper_frame_labels", "gripper_intervals", "gripper_kinds",
-      "gripper_sentinel", "final_closed"};
+  static const std::vector<std::string> names = {"gripper_width", "gripper_frame_labels", "gripper_intervals",
+                                                 "gripper_kinds", "gripper_sentinel",     "final_closed"};
   return names;
 }
 

@@ -6,6 +6,7 @@
 using namespace keypose_bindings;
 
 void register_keypose(py::module_& m) {
+  m.attr("KEYPOSE_DIM") = keypose::kKeyposeDim;  // position (3), 6-D rotation (6), fingers (2)
   m.def(
       "quats_to_r6d",
       [](const Array& quats) {
@@ -46,8 +47,8 @@ void register_keypose(py::module_& m) {
       [](const Array& keyposes, double min_range) {
         require_matrix(keyposes, keypose::kKeyposeDim, "keyposes");
         if (keyposes.shape(0) < 1) throw py::value_error("keyposes is empty: nothing to fit");
-        const keypose::KeyposeMatrix k =
-            Eigen::Map<const keypose::KeyposeMatrix>(keyposes.data(), keyposes.shape(0), keypose::kKeyposeDim);
+        const keypose::KeyposeMatrix k = Eigen::Map<const keypose::KeyposeMatrix>(
+            keyposes.data(), keyposes.shape(0), keypose::kKeyposeDim);
         const keypose::MinMax n = keypose::fit_normaliser(k, min_range);
         py::array_t<double> low({1, keypose::kKeyposeDim}), high({1, keypose::kKeyposeDim});
         std::copy(n.low.begin(), n.low.end(), low.mutable_data());

@@ -55,9 +55,9 @@ keypose::DemoInput demo_from_dict(const py::dict& demo, const std::string& where
 }
 
 const std::vector<std::string>& keypose_array_names() {
-  static const std::vector<std::string> names = {
-      "keyposes", "keypose_events", "keypose_quat", "keypose_joint_pos", "stage", "prev_keypose",
-      "next_keypose"};
+  static const std::vector<std::string> names = {"keyposes",          "keypose_events", "keypose_quat",
+                                                 "keypose_joint_pos", "stage",          "prev_keypose",
+                                                 "next_keypose"};
   return names;
 }
 
@@ -74,8 +74,8 @@ py::object keypose_array(const keypose::DemoLabels& labels, const std::string& n
 }
 
 const std::vector<std::string>& event_array_names() {
-  static const std::vector<std::string> names = {
-      "event_types", "event_subtasks", "event_frames", "event_source_frames", "event_matched"};
+  static const std::vector<std::string> names = {"event_types", "event_subtasks", "event_frames",
+                                                 "event_source_frames", "event_matched"};
   return names;
 }
 
@@ -86,10 +86,12 @@ py::object event_array(const std::vector<keypose::Event>& events, const std::str
     for (const keypose::Event& e : events) values.push_back(static_cast<T>(field(e)));
     return vector_to_numpy<T>(values);
   };
-  if (name == "event_types") return column([](const auto& e) { return static_cast<int>(e.type); }, std::int8_t{});
+  if (name == "event_types")
+    return column([](const auto& e) { return static_cast<int>(e.type); }, std::int8_t{});
   if (name == "event_subtasks") return column([](const auto& e) { return e.subtask; }, std::int64_t{});
   if (name == "event_frames") return column([](const auto& e) { return e.frame; }, std::int64_t{});
-  if (name == "event_source_frames") return column([](const auto& e) { return e.source_frame; }, std::int64_t{});
+  if (name == "event_source_frames")
+    return column([](const auto& e) { return e.source_frame; }, std::int64_t{});
   if (name == "event_matched") return column([](const auto& e) { return e.matched; }, bool{});
   throw py::key_error("no event array '" + name + "'");
 }
@@ -97,8 +99,8 @@ py::object event_array(const std::vector<keypose::Event>& events, const std::str
 // Every array name of a labelled demo, in a stable order.
 std::vector<std::string> demo_array_names() {
   std::vector<std::string> names;
-  for (const auto* list : {&motion_array_names(), &gripper_array_names(), &event_array_names(),
-                           &keypose_array_names()}) {
+  for (const auto* list :
+       {&motion_array_names(), &gripper_array_names(), &event_array_names(), &keypose_array_names()}) {
     names.insert(names.end(), list->begin(), list->end());
   }
   return names;
@@ -125,18 +127,20 @@ void register_label(py::module_& m) {
       m, "LabelledDemo", "Labels of one demo held by the core; arrays are copied on request.")
       .def_property_readonly("labelled", [](const keypose::DemoLabels& l) { return l.labelled; })
       .def_property_readonly("problems", [](const keypose::DemoLabels& l) { return l.problems; })
-      .def_property_readonly("notes", [](const keypose::DemoLabels& l) { return l.notes; },
-                             "what the alignment skipped (extra gripper intervals); not flags")
-      .def_property_readonly("events",
-                             [](const keypose::DemoLabels& l) {
-                               py::list out;
-                               for (const keypose::Event& e : l.events) {
-                                 out.append(py::make_tuple(static_cast<int>(e.type), e.subtask,
-                                                           e.frame, e.source_frame, e.matched));
-                               }
-                               return out;
-                             },
-                             "(primitive code, subtask, frame, source frame, matched) per event")
+      .def_property_readonly(
+          "notes", [](const keypose::DemoLabels& l) { return l.notes; },
+          "what the alignment skipped (extra gripper intervals); not flags")
+      .def_property_readonly(
+          "events",
+          [](const keypose::DemoLabels& l) {
+            py::list out;
+            for (const keypose::Event& e : l.events) {
+              out.append(
+                  py::make_tuple(static_cast<int>(e.type), e.subtask, e.frame, e.source_frame, e.matched));
+            }
+            return out;
+          },
+          "(primitive code, subtask, frame, source frame, matched) per event")
       .def("array_names",
            [](const keypose::DemoLabels& l) {
              return l.labelled ? demo_array_names() : std::vector<std::string>{};
@@ -144,7 +148,8 @@ void register_label(py::module_& m) {
       .def("array", &demo_array, py::arg("name"));
 
   py::list primitives;
-  for (int p = 0; p < keypose::kPrimitiveCount; ++p) primitives.append(keypose::primitive_name(static_cast<keypose::Primitive>(p)));
+  for (int p = 0; p < keypose::kPrimitiveCount; ++p)
+    primitives.append(keypose::primitive_name(static_cast<keypose::Primitive>(p)));
   m.attr("PRIMITIVES") = py::tuple(primitives);
   m.def("label_config_defaults", &label_config_defaults,
         "Defaults of every labelling parameter, by keypose.LabelConfig's field names (the C++ structs').");
@@ -164,8 +169,8 @@ void register_label(py::module_& m) {
           if (!py::isinstance<py::dict>(demos[i])) {
             throw py::type_error("demos[" + std::to_string(i) + "] must be a dict of arrays");
           }
-          inputs.push_back(demo_from_dict(demos[i].cast<py::dict>(),
-                                          "demos[" + std::to_string(i) + "]", owners));
+          inputs.push_back(
+              demo_from_dict(demos[i].cast<py::dict>(), "demos[" + std::to_string(i) + "]", owners));
         }
         std::optional<keypose::Workflow> workflow;
         if (workflow_events) {

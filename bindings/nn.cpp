@@ -1,6 +1,6 @@
 // Bindings of the inference engine (keypose/nn.hpp): the weight-file reader, the keypose
-// predictor, the diffusion policies with their noise schedule, and the kernel micro-benchmarks. Shapes are checked here; the work runs without
-// the GIL.
+// predictor, the diffusion policies with their noise schedule, and the kernel micro-benchmarks. Shapes are
+// checked here; the work runs without the GIL.
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
@@ -27,7 +27,8 @@ std::string shape_of(const py::array& a) {
 py::array_t<float> to_numpy(const knn::Tensor& t) {
   std::vector<py::ssize_t> shape(t.shape().begin(), t.shape().end());
   py::array_t<float> out(shape);
-  if (t.numel() > 0) std::memcpy(out.mutable_data(), t.data(), sizeof(float) * static_cast<std::size_t>(t.numel()));
+  if (t.numel() > 0)
+    std::memcpy(out.mutable_data(), t.data(), sizeof(float) * static_cast<std::size_t>(t.numel()));
   return out;
 }
 
@@ -49,11 +50,14 @@ void require_noise(const knn::KeyposePredictor& p, const F32& a, py::ssize_t bat
 //! Throws ValueError naming `what` unless `a` has exactly `shape` (-1: any extent).
 void require_shape(const py::array& a, const std::vector<py::ssize_t>& shape, const std::string& what) {
   bool ok = a.ndim() == static_cast<py::ssize_t>(shape.size());
-  for (std::size_t d = 0; ok && d < shape.size(); ++d) ok = shape[d] < 0 || a.shape(static_cast<py::ssize_t>(d)) == shape[d];
+  for (std::size_t d = 0; ok && d < shape.size(); ++d)
+    ok = shape[d] < 0 || a.shape(static_cast<py::ssize_t>(d)) == shape[d];
   if (!ok) {
     std::string want = "(";
-    for (std::size_t d = 0; d < shape.size(); ++d) want += (d ? ", " : "") + (shape[d] < 0 ? std::string("N") : std::to_string(shape[d]));
-    throw py::value_error(what + " must have shape " + want + (shape.size() == 1 ? ",)" : ")") + ", got " + shape_of(a));
+    for (std::size_t d = 0; d < shape.size(); ++d)
+      want += (d ? ", " : "") + (shape[d] < 0 ? std::string("N") : std::to_string(shape[d]));
+    throw py::value_error(what + " must have shape " + want + (shape.size() == 1 ? ",)" : ")") + ", got " +
+                          shape_of(a));
   }
 }
 
@@ -72,7 +76,8 @@ py::dict chunk_dict(const knn::PolicyChunk& c, const knn::PolicyArchitecture& a)
 }
 
 //! The raw observation history (B, To, obs_dim) and, for KP, keyposes (B, To, keypose_dim).
-const double* policy_inputs(const knn::DiffusionPolicy& p, const F64& obs, const py::object& keypose, F64& kp_holder) {
+const double* policy_inputs(const knn::DiffusionPolicy& p, const F64& obs, const py::object& keypose,
+                            F64& kp_holder) {
   const auto& a = p.architecture();
   require_shape(obs, {-1, a.n_obs_steps, a.obs_dim}, "obs");
   if (obs.shape(0) < 1) throw py::value_error("obs holds no observation history");
@@ -126,9 +131,11 @@ void register_nn(py::module_& m) {
            py::arg("path"))
       .def(
           "sample",
-          [](const knn::KeyposePredictor& p, const F64& obs, int candidates, std::uint64_t seed, bool reference) {
+          [](const knn::KeyposePredictor& p, const F64& obs, int candidates, std::uint64_t seed,
+             bool reference) {
             require_obs(p, obs);
-            if (candidates < 1) throw py::value_error("candidates must be at least 1, got " + std::to_string(candidates));
+            if (candidates < 1)
+              throw py::value_error("candidates must be at least 1, got " + std::to_string(candidates));
             knn::Prediction r;
             {
               py::gil_scoped_release release;
@@ -147,8 +154,8 @@ void register_nn(py::module_& m) {
             knn::Prediction r;
             {
               py::gil_scoped_release release;
-              r = p.sample_with_noise(obs.data(), static_cast<int>(obs.shape(0)), static_cast<int>(z.shape(1)), z.data(),
-                                      eps.data(), reference);
+              r = p.sample_with_noise(obs.data(), static_cast<int>(obs.shape(0)),
+                                      static_cast<int>(z.shape(1)), z.data(), eps.data(), reference);
             }
             return prediction_dict(r);
           },
@@ -161,8 +168,8 @@ void register_nn(py::module_& m) {
             knn::Tensor r;
             {
               py::gil_scoped_release release;
-              r = p.denoise(obs.data(), static_cast<int>(obs.shape(0)), x.data(), static_cast<int>(x.shape(1)), sigma,
-                            reference);
+              r = p.denoise(obs.data(), static_cast<int>(obs.shape(0)), x.data(),
+                            static_cast<int>(x.shape(1)), sigma, reference);
             }
             return to_numpy(r);
           },
@@ -185,15 +192,19 @@ void register_nn(py::module_& m) {
       .def_property_readonly("header", &knn::KeyposePredictor::header_json)
       .def_property_readonly("source", &knn::KeyposePredictor::source)
       .def_property_readonly("parameters", &knn::KeyposePredictor::parameters)
-      .def_property_readonly("num_stages", [](const knn::KeyposePredictor& p) { return p.architecture().num_stages; })
-      .def_property_readonly("obs_dim", [](const knn::KeyposePredictor& p) { return p.architecture().obs_dim; })
-      .def_property_readonly("keypose_dim", [](const knn::KeyposePredictor& p) { return p.architecture().keypose_dim; })
+      .def_property_readonly("num_stages",
+                             [](const knn::KeyposePredictor& p) { return p.architecture().num_stages; })
+      .def_property_readonly("obs_dim",
+                             [](const knn::KeyposePredictor& p) { return p.architecture().obs_dim; })
+      .def_property_readonly("keypose_dim",
+                             [](const knn::KeyposePredictor& p) { return p.architecture().keypose_dim; })
       .def_property_readonly("confidence_sigma",
                              [](const knn::KeyposePredictor& p) { return p.consistency().confidence_sigma; });
 
-  py::class_<knn::NoiseSchedule>(m, "NoiseSchedule", "The DDPM noise schedule with the DDPM and DDIM reverse steps.")
-      .def(py::init([](int num_train_timesteps, double beta_start, double beta_end, const std::string& beta_schedule,
-                       bool clip_sample, double clip_sample_range) {
+  py::class_<knn::NoiseSchedule>(m, "NoiseSchedule",
+                                 "The DDPM noise schedule with the DDPM and DDIM reverse steps.")
+      .def(py::init([](int num_train_timesteps, double beta_start, double beta_end,
+                       const std::string& beta_schedule, bool clip_sample, double clip_sample_range) {
              knn::NoiseSchedule s;
              s.num_train_timesteps = num_train_timesteps;
              s.beta_start = beta_start;
@@ -214,7 +225,8 @@ void register_nn(py::module_& m) {
       .def_property_readonly("alphas_cumprod",
                              [](const knn::NoiseSchedule& s) {
                                py::array_t<float> a(static_cast<py::ssize_t>(s.alphas_cumprod.size()));
-                               std::memcpy(a.mutable_data(), s.alphas_cumprod.data(), sizeof(float) * s.alphas_cumprod.size());
+                               std::memcpy(a.mutable_data(), s.alphas_cumprod.data(),
+                                           sizeof(float) * s.alphas_cumprod.size());
                                return a;
                              })
       .def(
@@ -229,15 +241,17 @@ void register_nn(py::module_& m) {
           py::arg("steps"))
       .def(
           "step",
-          [](const knn::NoiseSchedule& s, const std::string& sampler, const F32& eps, int t, int prev_t, const F32& sample,
-             const py::object& noise) {
+          [](const knn::NoiseSchedule& s, const std::string& sampler, const F32& eps, int t, int prev_t,
+             const F32& sample, const py::object& noise) {
             if (eps.size() != sample.size() || eps.ndim() != sample.ndim()) {
-              throw py::value_error("eps and sample must have the same shape, got " + shape_of(eps) + " and " + shape_of(sample));
+              throw py::value_error("eps and sample must have the same shape, got " + shape_of(eps) +
+                                    " and " + shape_of(sample));
             }
             F32 nz;
             if (!noise.is_none()) {
               nz = F32::ensure(noise);
-              if (!nz || nz.size() != sample.size()) throw py::value_error("noise must have the shape of sample");
+              if (!nz || nz.size() != sample.size())
+                throw py::value_error("noise must have the shape of sample");
             }
             std::vector<py::ssize_t> shape(sample.shape(), sample.shape() + sample.ndim());
             py::array_t<float> out(shape);
@@ -251,7 +265,8 @@ void register_nn(py::module_& m) {
             }
             return out;
           },
-          py::arg("sampler"), py::arg("eps"), py::arg("t"), py::arg("prev_t"), py::arg("sample"), py::arg("noise") = py::none(),
+          py::arg("sampler"), py::arg("eps"), py::arg("t"), py::arg("prev_t"), py::arg("sample"),
+          py::arg("noise") = py::none(),
           "One reverse step (diffusers' DDPMScheduler / DDIMScheduler.step with epsilon prediction).");
 
   py::class_<knn::DiffusionPolicy>(m, "DiffusionPolicy", "A DP or KP diffusion policy in C++.")
@@ -262,8 +277,8 @@ void register_nn(py::module_& m) {
            py::arg("path"))
       .def(
           "sample",
-          [](const knn::DiffusionPolicy& p, const F64& obs, const py::object& keypose, const std::string& sampler, int steps,
-             std::uint64_t seed, bool reference) {
+          [](const knn::DiffusionPolicy& p, const F64& obs, const py::object& keypose,
+             const std::string& sampler, int steps, std::uint64_t seed, bool reference) {
             F64 kp;
             const double* k = policy_inputs(p, obs, keypose, kp);
             knn::PolicyChunk c;
@@ -280,8 +295,9 @@ void register_nn(py::module_& m) {
           py::arg("seed") = 0, py::arg("reference") = false)
       .def(
           "sample_with_noise",
-          [](const knn::DiffusionPolicy& p, const F64& obs, const py::object& keypose, const std::string& sampler, int steps,
-             const F32& noise, const py::object& step_noise, bool reference) {
+          [](const knn::DiffusionPolicy& p, const F64& obs, const py::object& keypose,
+             const std::string& sampler, int steps, const F32& noise, const py::object& step_noise,
+             bool reference) {
             F64 kp;
             const double* k = policy_inputs(p, obs, keypose, kp);
             const auto& a = p.architecture();
@@ -330,17 +346,25 @@ void register_nn(py::module_& m) {
       .def_property_readonly("header", &knn::DiffusionPolicy::header_json)
       .def_property_readonly("source", &knn::DiffusionPolicy::source)
       .def_property_readonly("parameters", &knn::DiffusionPolicy::parameters)
-      .def_property_readonly("kind", [](const knn::DiffusionPolicy& p) {
-        return std::string(p.architecture().keypose_conditioned ? "kp" : "dp");
-      })
-      .def_property_readonly("horizon", [](const knn::DiffusionPolicy& p) { return p.architecture().horizon; })
-      .def_property_readonly("n_obs_steps", [](const knn::DiffusionPolicy& p) { return p.architecture().n_obs_steps; })
-      .def_property_readonly("n_action_steps", [](const knn::DiffusionPolicy& p) { return p.architecture().n_action_steps; })
-      .def_property_readonly("action_dim", [](const knn::DiffusionPolicy& p) { return p.architecture().action_dim; })
-      .def_property_readonly("obs_dim", [](const knn::DiffusionPolicy& p) { return p.architecture().obs_dim; })
-      .def_property_readonly("keypose_dim", [](const knn::DiffusionPolicy& p) { return p.architecture().keypose_dim; });
+      .def_property_readonly("kind",
+                             [](const knn::DiffusionPolicy& p) {
+                               return std::string(p.architecture().keypose_conditioned ? "kp" : "dp");
+                             })
+      .def_property_readonly("horizon",
+                             [](const knn::DiffusionPolicy& p) { return p.architecture().horizon; })
+      .def_property_readonly("n_obs_steps",
+                             [](const knn::DiffusionPolicy& p) { return p.architecture().n_obs_steps; })
+      .def_property_readonly("n_action_steps",
+                             [](const knn::DiffusionPolicy& p) { return p.architecture().n_action_steps; })
+      .def_property_readonly("action_dim",
+                             [](const knn::DiffusionPolicy& p) { return p.architecture().action_dim; })
+      .def_property_readonly("obs_dim",
+                             [](const knn::DiffusionPolicy& p) { return p.architecture().obs_dim; })
+      .def_property_readonly("keypose_dim",
+                             [](const knn::DiffusionPolicy& p) { return p.architecture().keypose_dim; });
 
-  m.def("nn_simd_level", &knn::kernels::simd_level, "Instruction set of the engine's fast kernels on this CPU.");
+  m.def("nn_simd_level", &knn::kernels::simd_level,
+        "Instruction set of the engine's fast kernels on this CPU.");
   m.def(
       "nn_fma_peak_gflops",
       [](double seconds) {

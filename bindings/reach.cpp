@@ -27,24 +27,24 @@ py::ssize_t rows_of(const F64& a, py::ssize_t cols, const char* what) {
       shape += (i ? ", " : "") + std::to_string(a.shape(i));
     }
     shape += a.ndim() == 1 ? ",)" : ")";
-    throw py::value_error(std::string(what) + " must have shape (N, " + std::to_string(cols) +
-                          "), got " + shape);
+    throw py::value_error(std::string(what) + " must have shape (N, " + std::to_string(cols) + "), got " +
+                          shape);
   }
   return a.shape(0);
 }
 
 void same_rows(py::ssize_t a, py::ssize_t b, const char* what_a, const char* what_b) {
   if (a != b) {
-    throw py::value_error(std::string(what_a) + " has " + std::to_string(a) + " rows but " +
-                          what_b + " has " + std::to_string(b));
+    throw py::value_error(std::string(what_a) + " has " + std::to_string(a) + " rows but " + what_b +
+                          " has " + std::to_string(b));
   }
 }
 
 template <typename Array>
 void check_output(const Array& out, py::ssize_t n, const char* what) {
   if (out.ndim() != 1 || out.shape(0) != n) {
-    throw py::value_error(std::string(what) + " must be a contiguous 1-D array of " +
-                          std::to_string(n) + " elements");
+    throw py::value_error(std::string(what) + " must be a contiguous 1-D array of " + std::to_string(n) +
+                          " elements");
   }
   if (!out.writeable()) throw py::value_error(std::string(what) + " is read-only");
 }
@@ -57,8 +57,8 @@ kr::Progress wrap_progress(const py::object& callback) {
   };
 }
 
-kr::IkOptions ik_options(int max_iterations, double position_tolerance,
-                         double orientation_tolerance, bool check_collision) {
+kr::IkOptions ik_options(int max_iterations, double position_tolerance, double orientation_tolerance,
+                         bool check_collision) {
   kr::IkOptions o;
   if (max_iterations < 1) throw py::value_error("max_iterations must be >= 1");
   if (!(position_tolerance > 0) || !(orientation_tolerance > 0)) {
@@ -101,37 +101,35 @@ void register_reach(py::module_& m) {
   py::register_exception<kr::ReachError>(m, "ReachError", PyExc_ValueError);
 
   py::class_<kr::RobotModel, std::shared_ptr<kr::RobotModel>>(m, "ReachRobot")
-      .def(py::init([](const std::string& path, const std::string& site,
-                       const std::vector<std::string>& joints) {
-             kr::ModelSpec spec{site, joints};
-             py::gil_scoped_release release;
-             return std::make_shared<kr::RobotModel>(kr::RobotModel::load(path, spec));
-           }),
+      .def(py::init(
+               [](const std::string& path, const std::string& site, const std::vector<std::string>& joints) {
+                 kr::ModelSpec spec{site, joints};
+                 py::gil_scoped_release release;
+                 return std::make_shared<kr::RobotModel>(kr::RobotModel::load(path, spec));
+               }),
            py::arg("path"), py::arg("site") = "", py::arg("joints") = std::vector<std::string>{})
       .def_property_readonly("dof", &kr::RobotModel::dof)
       .def_property_readonly("lower", &kr::RobotModel::lower)
       .def_property_readonly("upper", &kr::RobotModel::upper)
-      .def_property_readonly("info",
-                             [](const kr::RobotModel& r) {
-                               const kr::ModelInfo& i = r.info();
-                               py::dict d;
-                               d["robot"] = i.robot;
-                               d["gripper"] = i.gripper;
-                               d["task"] = i.task;
-                               d["site"] = i.site;
-                               d["path"] = i.path;
-                               d["joints"] = i.joints;
-                               d["home"] = i.home;
-                               d["base_pose"] = i.has_base_pose
-                                                    ? py::cast(std::vector<double>(
-                                                          i.base_pose.begin(), i.base_pose.end()))
-                                                    : py::none();
-                               d["bounds"] = i.has_bounds
-                                                 ? py::cast(std::vector<double>(i.bounds.begin(),
-                                                                                i.bounds.end()))
-                                                 : py::none();
-                               return d;
-                             })
+      .def_property_readonly(
+          "info",
+          [](const kr::RobotModel& r) {
+            const kr::ModelInfo& i = r.info();
+            py::dict d;
+            d["robot"] = i.robot;
+            d["gripper"] = i.gripper;
+            d["task"] = i.task;
+            d["site"] = i.site;
+            d["path"] = i.path;
+            d["joints"] = i.joints;
+            d["home"] = i.home;
+            d["base_pose"] = i.has_base_pose
+                                 ? py::cast(std::vector<double>(i.base_pose.begin(), i.base_pose.end()))
+                                 : py::none();
+            d["bounds"] =
+                i.has_bounds ? py::cast(std::vector<double>(i.bounds.begin(), i.bounds.end())) : py::none();
+            return d;
+          })
       .def(
           "fk",
           [](const kr::RobotModel& r, const F64& q, bool reference) {
@@ -191,8 +189,8 @@ void register_reach(py::module_& m) {
             {
               py::gil_scoped_release release;
               for (py::ssize_t i = 0; i < n; ++i) {
-                o[i] = reference ? r.in_collision_reference(in + i * dof, depth)
-                                 : r.in_collision(in + i * dof);
+                o[i] =
+                    reference ? r.in_collision_reference(in + i * dof, depth) : r.in_collision(in + i * dof);
               }
             }
             return out;
@@ -200,9 +198,9 @@ void register_reach(py::module_& m) {
           py::arg("q"), py::arg("reference") = false, py::arg("depth") = 0.0)
       .def(
           "ik",
-          [](const kr::RobotModel& r, const F64& pos, const F64& quat, const py::object& seeds,
-             int restarts, std::uint64_t seed, int max_iterations, double position_tolerance,
-             double orientation_tolerance, bool check_collision) {
+          [](const kr::RobotModel& r, const F64& pos, const F64& quat, const py::object& seeds, int restarts,
+             std::uint64_t seed, int max_iterations, double position_tolerance, double orientation_tolerance,
+             bool check_collision) {
             const py::ssize_t n = rows_of(pos, 3, "pos");
             same_rows(n, rows_of(quat, 4, "quat"), "pos", "quat");
             F64 seed_array;
@@ -211,8 +209,7 @@ void register_reach(py::module_& m) {
               same_rows(n, rows_of(seed_array, r.dof(), "seeds"), "pos", "seeds");
             }
             const kr::IkOptions o =
-                ik_options(max_iterations, position_tolerance, orientation_tolerance,
-                           check_collision);
+                ik_options(max_iterations, position_tolerance, orientation_tolerance, check_collision);
             U8 ok(n);
             F64 q({n, py::ssize_t(r.dof())});
             const double* p = pos.data();
@@ -226,15 +223,14 @@ void register_reach(py::module_& m) {
             }
             return py::make_tuple(ok, q);
           },
-          py::arg("pos"), py::arg("quat"), py::arg("seeds") = py::none(),
-          py::arg("restarts") = 8, py::arg("seed") = 0, py::arg("max_iterations") = 100,
-          py::arg("position_tolerance") = 1e-3, py::arg("orientation_tolerance") = 0.01,
-          py::arg("check_collision") = true)
+          py::arg("pos"), py::arg("quat"), py::arg("seeds") = py::none(), py::arg("restarts") = 8,
+          py::arg("seed") = 0, py::arg("max_iterations") = 100, py::arg("position_tolerance") = 1e-3,
+          py::arg("orientation_tolerance") = 0.01, py::arg("check_collision") = true)
       .def(
           "ground_truth",
-          [](const kr::RobotModel& r, const F64& pos, const F64& quat, int restarts,
-             std::uint64_t seed, int max_iterations, double position_tolerance,
-             double orientation_tolerance, const py::object& progress) {
+          [](const kr::RobotModel& r, const F64& pos, const F64& quat, int restarts, std::uint64_t seed,
+             int max_iterations, double position_tolerance, double orientation_tolerance,
+             const py::object& progress) {
             const py::ssize_t n = rows_of(pos, 3, "pos");
             same_rows(n, rows_of(quat, 4, "quat"), "pos", "quat");
             if (restarts < 1) throw py::value_error("restarts must be >= 1");
@@ -271,24 +267,20 @@ void register_reach(py::module_& m) {
           },
           py::arg("path"))
       .def_property_readonly("header",
-                             [](const kr::ReachMap& map) {
-                               return header_dict(map.header(), map.grid());
-                             })
+                             [](const kr::ReachMap& map) { return header_dict(map.header(), map.grid()); })
       .def_property_readonly(
           "cells",
           [](const std::shared_ptr<kr::ReachMap>& map) {
             // A read-only view of the cell values that keeps the map alive; no copy.
-            py::array_t<std::uint8_t> view(
-                {static_cast<py::ssize_t>(map->size())}, {py::ssize_t(1)}, map->cells().data(),
-                py::cast(map));
-            py::detail::array_proxy(view.ptr())->flags &=
-                ~py::detail::npy_api::NPY_ARRAY_WRITEABLE_;
+            py::array_t<std::uint8_t> view({static_cast<py::ssize_t>(map->size())}, {py::ssize_t(1)},
+                                           map->cells().data(), py::cast(map));
+            py::detail::array_proxy(view.ptr())->flags &= ~py::detail::npy_api::NPY_ARRAY_WRITEABLE_;
             return view;
           })
       .def(
           "query",
-          [](const kr::ReachMap& map, const F64& pos, const F64& quat, U8 reachable, F32 score,
-             int min_value, const std::string& rule, bool interpolate, double threshold) {
+          [](const kr::ReachMap& map, const F64& pos, const F64& quat, U8 reachable, F32 score, int min_value,
+             const std::string& rule, bool interpolate, double threshold) {
             const py::ssize_t n = rows_of(pos, 3, "pos");
             same_rows(n, rows_of(quat, 4, "quat"), "pos", "quat");
             check_output(reachable, n, "reachable");
@@ -313,14 +305,14 @@ void register_reach(py::module_& m) {
               }
             }
           },
-          py::arg("pos"), py::arg("quat"), py::arg("reachable").noconvert(),
-          py::arg("score").noconvert(), py::arg("min_value") = 1, py::arg("rule") = "any", py::arg("interpolate") = false,
+          py::arg("pos"), py::arg("quat"), py::arg("reachable").noconvert(), py::arg("score").noconvert(),
+          py::arg("min_value") = 1, py::arg("rule") = "any", py::arg("interpolate") = false,
           py::arg("threshold") = 0.5)
       .def(
           "query_exact",
           [](const kr::ReachMap& map, const kr::RobotModel& robot, const F64& pos, const F64& quat,
-             U8 reachable, F32 score, int seeds, int max_iterations, double stall_ratio,
-             int colliding_seeds, bool blocked_check, bool reach_check, int threads) {
+             U8 reachable, F32 score, int seeds, int max_iterations, double stall_ratio, int colliding_seeds,
+             bool blocked_check, bool reach_check, int threads) {
             const py::ssize_t n = rows_of(pos, 3, "pos");
             same_rows(n, rows_of(quat, 4, "quat"), "pos", "quat");
             check_output(reachable, n, "reachable");
@@ -351,9 +343,8 @@ void register_reach(py::module_& m) {
             map.query_exact(robot, p, w, static_cast<std::size_t>(n), r, s, o);
           },
           py::arg("robot"), py::arg("pos"), py::arg("quat"), py::arg("reachable").noconvert(),
-          py::arg("score").noconvert(), py::arg("seeds"), py::arg("max_iterations"),
-          py::arg("stall_ratio"), py::arg("colliding_seeds"), py::arg("blocked_check"), py::arg("reach_check"),
-          py::arg("threads"))
+          py::arg("score").noconvert(), py::arg("seeds"), py::arg("max_iterations"), py::arg("stall_ratio"),
+          py::arg("colliding_seeds"), py::arg("blocked_check"), py::arg("reach_check"), py::arg("threads"))
       .def_static("build_defaults",
                   [] {
                     const kr::BuildOptions o;
@@ -404,9 +395,8 @@ void register_reach(py::module_& m) {
           py::arg("pos"), py::arg("quat"))
       .def(
           "cell_centres",
-          [](const kr::ReachMap& map, const py::array_t<std::int64_t, py::array::c_style |
-                                                                          py::array::forcecast>&
-                                          cells) {
+          [](const kr::ReachMap& map,
+             const py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>& cells) {
             if (cells.ndim() != 1) throw py::value_error("cells must be a 1-D array");
             const py::ssize_t n = cells.shape(0);
             F64 pos({n, py::ssize_t(3)});
@@ -460,22 +450,34 @@ void register_reach(py::module_& m) {
         for (auto item : options) {
           const std::string key = py::str(item.first);
           const py::handle v = item.second;
-          if (key == "resolution") o.resolution = v.cast<double>();
+          if (key == "resolution")
+            o.resolution = v.cast<double>();
           else if (key == "bounds") {
             const auto b = v.cast<std::vector<double>>();
             if (b.size() != 6) throw py::value_error("bounds must hold 6 numbers (lo xyz, hi xyz)");
             std::copy(b.begin(), b.end(), o.bounds.begin());
-          } else if (key == "orientation_n") o.orientation_n = v.cast<int>();
-          else if (key == "fk_samples") o.fk_samples = v.cast<std::uint64_t>();
-          else if (key == "ik_rounds") o.ik_rounds = v.cast<int>();
-          else if (key == "ik_seeds") o.ik_seeds = v.cast<int>();
-          else if (key == "ik_iterations") o.ik.max_iterations = v.cast<int>();
-          else if (key == "threads") o.threads = v.cast<int>();
-          else if (key == "any_point") o.any_point = v.cast<bool>();
-          else if (key == "ik_attempts") o.ik_attempts = v.cast<int>();
-          else if (key == "seed") o.seed = v.cast<std::uint64_t>();
-          else if (key == "notes") o.notes = v.cast<std::string>();
-          else throw py::value_error("reach_build: unknown option " + key);
+          } else if (key == "orientation_n")
+            o.orientation_n = v.cast<int>();
+          else if (key == "fk_samples")
+            o.fk_samples = v.cast<std::uint64_t>();
+          else if (key == "ik_rounds")
+            o.ik_rounds = v.cast<int>();
+          else if (key == "ik_seeds")
+            o.ik_seeds = v.cast<int>();
+          else if (key == "ik_iterations")
+            o.ik.max_iterations = v.cast<int>();
+          else if (key == "threads")
+            o.threads = v.cast<int>();
+          else if (key == "any_point")
+            o.any_point = v.cast<bool>();
+          else if (key == "ik_attempts")
+            o.ik_attempts = v.cast<int>();
+          else if (key == "seed")
+            o.seed = v.cast<std::uint64_t>();
+          else if (key == "notes")
+            o.notes = v.cast<std::string>();
+          else
+            throw py::value_error("reach_build: unknown option " + key);
         }
         const kr::Progress cb = wrap_progress(progress);
         std::vector<kr::BuildPhase> phases;

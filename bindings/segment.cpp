@@ -22,8 +22,8 @@ void register_segment(py::module_& m) {
       [](const Array& x, int window, int polyorder) {
         require_vector(x, "x");
         if (x.shape(0) < window) {
-          throw py::value_error("x has " + std::to_string(x.shape(0)) +
-                                " samples, fewer than the window " + std::to_string(window));
+          throw py::value_error("x has " + std::to_string(x.shape(0)) + " samples, fewer than the window " +
+                                std::to_string(window));
         }
         const keypose::SavgolFilter filter(window, polyorder);
         Array out(x.shape(0));
@@ -80,7 +80,8 @@ void register_segment(py::module_& m) {
       "combine_phases",
       [](const py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>& bounds,
          const LabelArray& signatures) {
-        if (bounds.ndim() != 2 || bounds.shape(1) != 2) throw py::value_error("bounds must have shape (S, 2)");
+        if (bounds.ndim() != 2 || bounds.shape(1) != 2)
+          throw py::value_error("bounds must have shape (S, 2)");
         if (signatures.ndim() != 2 || signatures.shape(1) != 3 || signatures.shape(0) != bounds.shape(0)) {
           throw py::value_error("signatures must have shape (S, 3), one row per bound");
         }

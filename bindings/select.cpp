@@ -35,8 +35,8 @@ void register_select(py::module_& m) {
         const py::ssize_t b = positions.shape(0), n = positions.shape(1);
         if (n < 1) throw py::value_error("positions holds no candidate");
         if (r6d.ndim() != 3 || r6d.shape(0) != b || r6d.shape(1) != n || r6d.shape(2) != 6) {
-          throw py::value_error("r6d must have shape (" + std::to_string(b) + ", " + std::to_string(n) + ", 6), got " +
-                                shape_of(r6d));
+          throw py::value_error("r6d must have shape (" + std::to_string(b) + ", " + std::to_string(n) +
+                                ", 6), got " + shape_of(r6d));
         }
         for (const auto& [arr, name] : {std::pair<const py::array*, const char*>{&confidence, "confidence"},
                                         {&reachable, "reachable"}}) {
@@ -57,8 +57,8 @@ void register_select(py::module_& m) {
                               n_modes.mutable_data(), score.mutable_data()};
         try {
           py::gil_scoped_release release;
-          ks::filter_candidates(positions.data(), r6d.data(), confidence.data(), reachable.data(), static_cast<int>(b),
-                                static_cast<int>(n), o, out);
+          ks::filter_candidates(positions.data(), r6d.data(), confidence.data(), reachable.data(),
+                                static_cast<int>(b), static_cast<int>(n), o, out);
         } catch (const std::invalid_argument& e) {
           throw py::value_error(e.what());
         }
@@ -70,7 +70,8 @@ void register_select(py::module_& m) {
         d["score"] = score;
         return d;
       },
-      py::arg("positions"), py::arg("r6d"), py::arg("confidence"), py::arg("reachable"), py::arg("max_modes") = 3,
-      py::arg("angle_threshold") = 0.3490658503988659, py::arg("distance_threshold") = 0.05, py::arg("threads") = 0,
+      py::arg("positions"), py::arg("r6d"), py::arg("confidence"), py::arg("reachable"),
+      py::arg("max_modes") = 3, py::arg("angle_threshold") = 0.3490658503988659,
+      py::arg("distance_threshold") = 0.05, py::arg("threads") = 0,
       "The propose-filter-generate filter over B states of N candidates (keypose/select.hpp).");
 }

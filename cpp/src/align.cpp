@@ -80,13 +80,12 @@ class Aligner {
   }
 
   // Problems in the order of section 3a: events given nothing, then timing conflicts.
-  void report(const Workflow& workflow, GripperAssignment& out,
-              std::vector<std::string>& problems) const {
+  void report(const Workflow& workflow, GripperAssignment& out, std::vector<std::string>& problems) const {
     for (int j = 0; j < m_; ++j) {
       if (chosen_[j] >= 0) continue;
-      problems.push_back(event_label(workflow, index_[j]) +
-                         (want_[j] == GripperMotion::Closing ? ": no closing interval fits it"
-                                                             : ": no opening interval fits it"));
+      problems.push_back(event_label(workflow, index_[j]) + (want_[j] == GripperMotion::Closing
+                                                                 ? ": no closing interval fits it"
+                                                                 : ": no opening interval fits it"));
     }
     const double limit = std::log(config_.max_stretch);
     int p = -1;
@@ -112,8 +111,7 @@ class Aligner {
       const GripperInterval& interval = gripper_.intervals[k];
       std::string note = std::string("extra ") +
                          (interval.kind == GripperMotion::Closing ? "closing" : "opening") + " [" +
-                         std::to_string(interval.start) + ", " + std::to_string(interval.end) +
-                         ") skipped";
+                         std::to_string(interval.start) + ", " + std::to_string(interval.end) + ") skipped";
       if (empty_[k]) note += " (closed on nothing)";
       if (interval.sentinel) note += " (sentinel)";
       out.notes.push_back(note);
@@ -123,8 +121,7 @@ class Aligner {
       const bool opened_fully =
           !width.empty() && width[std::max(interval.start - 1, 0)] >=
                                 *std::max_element(width.begin(), width.end()) - config_.empty_width;
-      if (interval.kind == GripperMotion::Closing && !empty_[k] && !interval.sentinel &&
-          opened_fully) {
+      if (interval.kind == GripperMotion::Closing && !empty_[k] && !interval.sentinel && opened_fully) {
         problems.push_back("more objects handled than the workflow describes: the closing [" +
                            std::to_string(interval.start) + ", " + std::to_string(interval.end) +
                            ") holds something and no grasp takes it");
@@ -160,8 +157,7 @@ class Aligner {
     double cost = -config_.skip_cost;
     if (want_[j] == GripperMotion::Closing && empty_[next]) cost += config_.empty_cost;
     const double weight = p < 0 ? config_.anchor_weight : 1.0;
-    cost += weight * stretch(gripper_.intervals[next].start - anchor_frame(k),
-                             source_[j] - anchor_source(p));
+    cost += weight * stretch(gripper_.intervals[next].start - anchor_frame(k), source_[j] - anchor_source(p));
     cost += disagreement(anchor_start(k), gripper_.intervals[next].start, closed_after(p));
     return cost;
   }
@@ -187,22 +183,21 @@ class Aligner {
 
   const GripperTimeline& gripper_;
   const AlignConfig& config_;
-  int last_;                            // T - 1
-  int m_ = 0, n_ = 0;                   // gripper events, intervals
-  std::vector<std::size_t> index_;      // workflow index of each gripper event
-  std::vector<GripperMotion> want_;     // interval kind each needs
-  std::vector<int> source_;             // source frame of each
-  std::vector<bool> empty_;             // per interval: a closing on nothing
-  std::vector<int> closed_before_;      // frames in [0, t) with the gripper closed, t = 0..T
+  int last_;                         // T - 1
+  int m_ = 0, n_ = 0;                // gripper events, intervals
+  std::vector<std::size_t> index_;   // workflow index of each gripper event
+  std::vector<GripperMotion> want_;  // interval kind each needs
+  std::vector<int> source_;          // source frame of each
+  std::vector<bool> empty_;          // per interval: a closing on nothing
+  std::vector<int> closed_before_;   // frames in [0, t) with the gripper closed, t = 0..T
   std::vector<double> memo_;
-  std::vector<int> chosen_;             // per gripper event: interval or -1
+  std::vector<int> chosen_;  // per gripper event: interval or -1
 };
 
 }  // namespace
 
-GripperAssignment align_gripper_events(const Workflow& workflow, const GripperTimeline& gripper,
-                                       int n, const AlignConfig& config,
-                                       std::vector<std::string>& problems) {
+GripperAssignment align_gripper_events(const Workflow& workflow, const GripperTimeline& gripper, int n,
+                                       const AlignConfig& config, std::vector<std::string>& problems) {
   Aligner aligner(workflow, gripper, std::max(n, 1), config);
   GripperAssignment out = aligner.solve(workflow.events.size());
   aligner.report(workflow, out, problems);

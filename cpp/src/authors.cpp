@@ -45,8 +45,7 @@ AxisLabels kept_runs(const AxisLabels& labels, int min_segment, std::set<int>& b
   return kept;
 }
 
-std::int8_t dominant_label(const AxisLabels& kept, int axis, int start, int end,
-                           double stable_fraction) {
+std::int8_t dominant_label(const AxisLabels& kept, int axis, int start, int end, double stable_fraction) {
   int zeros = 0, up = 0, down = 0;
   for (int t = start; t < end; ++t) {
     const int label = kept(t, axis);
@@ -61,8 +60,7 @@ std::int8_t dominant_label(const AxisLabels& kept, int axis, int start, int end,
 
 // Slow-motion sub-phases of one stable phase [p0, p1).
 std::vector<MotionInterval> slow_sub_phases(const Trajectory3& smoothed, int p0, int p1,
-                                            const Eigen::RowVector3d& range,
-                                            const SegmentConfig& config) {
+                                            const Eigen::RowVector3d& range, const SegmentConfig& config) {
   const int h = config.subtle_half_window;
   std::vector<MotionInterval> runs;
   for (int t = p0; t < p1; ++t) {
@@ -94,8 +92,8 @@ std::vector<MotionInterval> slow_sub_phases(const Trajectory3& smoothed, int p0,
   // Adjacent moving sub-phases combine unless an axis reverses; the later signs win.
   std::vector<MotionInterval> combined;
   for (const MotionInterval& run : kept) {
-    if (!combined.empty() && !is_stable(combined.back().signature) &&
-        !is_stable(run.signature) && !reverses(combined.back().signature, run.signature)) {
+    if (!combined.empty() && !is_stable(combined.back().signature) && !is_stable(run.signature) &&
+        !reverses(combined.back().signature, run.signature)) {
       combined.back().end = run.end;
       for (int axis = 0; axis < 3; ++axis) {
         if (run.signature[axis] != 0) combined.back().signature[axis] = run.signature[axis];
@@ -113,13 +111,11 @@ MotionTimeline segment_motion(const Trajectory3View& positions, const SegmentCon
   const int n = static_cast<int>(positions.rows());
   MotionTimeline m;
   const int window = smoothing_window(config.window, config.polyorder, n);
-  m.smoothed = window == 0 ? Trajectory3(positions)
-                            : smooth_positions(positions, window, config.polyorder);
+  m.smoothed = window == 0 ? Trajectory3(positions) : smooth_positions(positions, window, config.polyorder);
   m.velocity_interval = config.velocity_interval;
   m.average_width = config.window / 2;
   m.axis_labels = label_axes(
-      moving_average_same(velocities(m.smoothed, m.velocity_interval), m.average_width),
-      config.theta);
+      moving_average_same(velocities(m.smoothed, m.velocity_interval), m.average_width), config.theta);
   m.moving.assign(n, 0);  // no onset speed: the authors' rules do not read it
   if (n < 2) return m;
 
@@ -145,8 +141,7 @@ MotionTimeline segment_motion(const Trajectory3View& positions, const SegmentCon
   }
   m.phases = combine_phases(m.segments);
 
-  const Eigen::RowVector3d range =
-      m.smoothed.colwise().maxCoeff() - m.smoothed.colwise().minCoeff();
+  const Eigen::RowVector3d range = m.smoothed.colwise().maxCoeff() - m.smoothed.colwise().minCoeff();
   for (std::size_t p = 0; p < m.phases.size(); ++p) {
     const MotionInterval& phase = m.phases[p];
     std::vector<MotionInterval> pieces{phase};
@@ -167,7 +162,9 @@ MotionTimeline segment_motion(const Trajectory3View& positions, const SegmentCon
 
 namespace {
 
-Motion opposite(Motion m) { return m == Motion::Closing ? Motion::Opening : Motion::Closing; }
+Motion opposite(Motion m) {
+  return m == Motion::Closing ? Motion::Opening : Motion::Closing;
+}
 
 // From the first frame whose motion contradicts the command, the rest of that command run
 // (or, for a continuous set-point, only the contradicting frames) becomes none.
@@ -220,8 +217,7 @@ void fill_gaps(std::vector<Motion>& labels, int max_gap) {
 }
 
 // Real-robot option: a, short b, c of a's kind, contiguous within max_hiccup frames.
-std::vector<GripperInterval> merge_hiccups(const std::vector<GripperInterval>& in,
-                                           int max_hiccup) {
+std::vector<GripperInterval> merge_hiccups(const std::vector<GripperInterval>& in, int max_hiccup) {
   if (max_hiccup <= 0 || in.size() < 3) return in;
   std::vector<GripperInterval> out;
   std::size_t k = 0;
@@ -229,8 +225,8 @@ std::vector<GripperInterval> merge_hiccups(const std::vector<GripperInterval>& i
     if (k + 2 < in.size()) {
       const GripperInterval &a = in[k], &b = in[k + 1], &c = in[k + 2];
       const int gap_ab = b.start - a.end, gap_bc = c.start - b.end;
-      if (a.kind == c.kind && a.kind != b.kind && b.end - b.start <= max_hiccup &&
-          gap_ab >= 0 && gap_ab <= max_hiccup && gap_bc >= 0 && gap_bc <= max_hiccup) {
+      if (a.kind == c.kind && a.kind != b.kind && b.end - b.start <= max_hiccup && gap_ab >= 0 &&
+          gap_ab <= max_hiccup && gap_bc >= 0 && gap_bc <= max_hiccup) {
         out.push_back({a.start, c.end, a.kind, false});
         k += 3;
         continue;
@@ -267,9 +263,8 @@ std::vector<GripperInterval> merge_interrupted(const std::vector<GripperInterval
 
 }  // namespace
 
-GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
-                                 const std::vector<double>& command, const MotionTimeline& motion,
-                                 const GripperConfig& config) {
+GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos, const std::vector<double>& command,
+                                 const MotionTimeline& motion, const GripperConfig& config) {
   const int n = static_cast<int>(gripper_qpos.rows());
   GripperTimeline g;
   g.width.resize(n);
@@ -296,8 +291,8 @@ GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
   std::vector<GripperInterval> intervals = runs_of(labels);
   g.raw_intervals = static_cast<int>(intervals.size());
   // The sentinel: the opposite of the last interval (or, with none, of the final state).
-  const Motion last = !intervals.empty() ? intervals.back().kind
-                                         : (width_closed ? Motion::Closing : Motion::Opening);
+  const Motion last =
+      !intervals.empty() ? intervals.back().kind : (width_closed ? Motion::Closing : Motion::Opening);
   intervals.push_back({n - 1, n, opposite(last), true});
   if (config.merge_hiccups) intervals = merge_hiccups(intervals, config.hiccup_max_open);
   if (config.merge_idle_gaps) {
@@ -333,8 +328,7 @@ GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
   if (i == kept.size()) i = 0;  // no closing at all: openings stay
   g.dropped_leading = static_cast<int>(i);
   for (; i < kept.size(); ++i) {
-    if (kept[i].kind == Motion::Closing && i + 1 < kept.size() &&
-        kept[i + 1].kind == Motion::Opening &&
+    if (kept[i].kind == Motion::Closing && i + 1 < kept.size() && kept[i + 1].kind == Motion::Opening &&
         kept[i + 1].start - kept[i].end <= config.correction_window &&
         fast_frames(kept[i].end, kept[i + 1].start) < config.correction_min_moving) {
       ++g.dropped_corrections;
@@ -380,8 +374,7 @@ std::vector<Event> correct_events(const Workflow* workflow, const MotionTimeline
     // The k-th grasp takes the k-th closing, the k-th release the k-th opening.
     std::vector<int> closings, openings, matched_openings;
     for (std::size_t k = 0; k < gripper.intervals.size(); ++k) {
-      (gripper.intervals[k].kind == Motion::Closing ? closings : openings)
-          .push_back(static_cast<int>(k));
+      (gripper.intervals[k].kind == Motion::Closing ? closings : openings).push_back(static_cast<int>(k));
     }
     std::size_t next_closing = 0, next_opening = 0;
     for (std::size_t i = 0; i < events.size(); ++i) {
@@ -498,14 +491,12 @@ std::vector<Event> correct_events(const Workflow* workflow, const MotionTimeline
   return events;
 }
 
-std::vector<int> keypose_events(const Workflow* workflow, const std::vector<Event>& events,
-                                int num_frames) {
+std::vector<int> keypose_events(const Workflow* workflow, const std::vector<Event>& events, int num_frames) {
   std::vector<int> indices;
   for (std::size_t i = 0; i < events.size(); ++i) {
     const Event& e = events[i];
-    const bool chosen = workflow != nullptr
-                            ? workflow->events[i].authors_keypose
-                            : e.type == Primitive::Grasp || e.type == Primitive::Release;
+    const bool chosen = workflow != nullptr ? workflow->events[i].authors_keypose
+                                            : e.type == Primitive::Grasp || e.type == Primitive::Release;
     if (chosen && e.frame >= 0 && e.frame < num_frames) indices.push_back(static_cast<int>(i));
   }
   return indices;

@@ -9,11 +9,16 @@ namespace keypose {
 
 const char* primitive_name(Primitive p) {
   switch (p) {
-    case Primitive::Grasp: return "grasp";
-    case Primitive::Release: return "release";
-    case Primitive::Detach: return "detach";
-    case Primitive::Interact: return "interact";
-    case Primitive::Land: return "land";
+    case Primitive::Grasp:
+      return "grasp";
+    case Primitive::Release:
+      return "release";
+    case Primitive::Detach:
+      return "detach";
+    case Primitive::Interact:
+      return "interact";
+    case Primitive::Land:
+      return "land";
   }
   return "unknown";
 }
@@ -154,16 +159,14 @@ std::vector<int> ordinal_assignment(const Workflow& workflow, const GripperTimel
 
 std::vector<Event> match_events(const Workflow& workflow, const MotionTimeline& motion,
                                 const GripperTimeline& gripper, const EventConfig& config,
-                                std::vector<std::string>& problems,
-                                const ObjectTrack& object) {
+                                std::vector<std::string>& problems, const ObjectTrack& object) {
   const std::vector<int> interval_of = ordinal_assignment(workflow, gripper, problems);
   return resolve_events(workflow, motion, gripper, interval_of, config, problems, object);
 }
 
 std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline& motion,
-                                  const GripperTimeline& gripper,
-                                  const std::vector<int>& interval_of, const EventConfig& config,
-                                  std::vector<std::string>& problems,
+                                  const GripperTimeline& gripper, const std::vector<int>& interval_of,
+                                  const EventConfig& config, std::vector<std::string>& problems,
                                   const ObjectTrack& object) {
   const int n = static_cast<int>(motion.moving.size());
   const Trajectory3& object_pos = object.pos;
@@ -196,8 +199,8 @@ std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline
     if (k == kNone) continue;
     const GripperMotion want = type == Primitive::Grasp ? GripperMotion::Closing : GripperMotion::Opening;
     if (k < 0 || k >= static_cast<int>(gripper.intervals.size()) || gripper.intervals[k].kind != want) {
-      throw std::invalid_argument("resolve_events: event " + std::to_string(i) +
-                                  " given interval " + std::to_string(k) + " of the wrong kind");
+      throw std::invalid_argument("resolve_events: event " + std::to_string(i) + " given interval " +
+                                  std::to_string(k) + " of the wrong kind");
     }
     match(i, gripper.intervals[k].start);
   }
@@ -222,16 +225,16 @@ std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline
         continue;
       }
       const GripperInterval& closing = gripper.intervals[interval_of[latest_grasp]];
-      const int lift = with_object ? object_lift(object, events[latest_grasp].frame,
-                                                 next_release_frame(i), config)
-                                   : kNone;
+      const int lift = with_object
+                           ? object_lift(object, events[latest_grasp].frame, next_release_frame(i), config)
+                           : kNone;
       if (lift != kNone) {
         match(i, lift);
         continue;
       }
       const int end = std::min(closing.end, n - 1);
-      const int onset = config.detach_at_onset ? lift_onset(motion, end, next_release_frame(i), config)
-                                               : kNone;
+      const int onset =
+          config.detach_at_onset ? lift_onset(motion, end, next_release_frame(i), config) : kNone;
       if (onset != kNone) {
         match(i, onset);
         continue;
@@ -291,8 +294,7 @@ std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline
         }
       }
       const GripperInterval& opening = gripper.intervals[interval_of[latest_release]];
-      const int rest = with_object ? object_rest(object_pos, events[latest_release].frame, config)
-                                   : kNone;
+      const int rest = with_object ? object_rest(object_pos, events[latest_release].frame, config) : kNone;
       const int landed = rest != kNone ? rest : opening.end;
       match(i, std::max(0, std::min({landed, subtask_end, n - 1})));
     }

@@ -50,9 +50,8 @@ std::vector<GripperInterval> merge_hiccups(const std::vector<GripperInterval>& i
   std::vector<GripperInterval> out;
   for (std::size_t i = 0; i < in.size(); ++i) {
     if (!out.empty() && i + 1 < in.size() && out.back().kind == Motion::Closing &&
-        in[i].kind == Motion::Opening && in[i + 1].kind == Motion::Closing &&
-        out.back().end == in[i].start && in[i].end == in[i + 1].start &&
-        in[i].end - in[i].start <= max_open) {
+        in[i].kind == Motion::Opening && in[i + 1].kind == Motion::Closing && out.back().end == in[i].start &&
+        in[i].end == in[i + 1].start && in[i].end - in[i].start <= max_open) {
       out.back().end = in[i + 1].end;
       ++i;
       continue;
@@ -75,8 +74,7 @@ std::vector<GripperInterval> merge_idle_gaps(const std::vector<GripperInterval>&
         const double reference = width[last.end - 1];
         bool reversed = false;
         for (int t = last.end; t < interval.start && !reversed; ++t) {
-          const double against = last.kind == Motion::Closing ? width[t] - reference
-                                                              : reference - width[t];
+          const double against = last.kind == Motion::Closing ? width[t] - reference : reference - width[t];
           reversed = against > max_reversal;
         }
         if (!reversed) {
@@ -106,10 +104,8 @@ std::vector<GripperInterval> runs_of(const std::vector<GripperMotion>& labels) {
   return intervals;
 }
 
-GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
-                                 const std::vector<double>& command,
-                                 const std::vector<double>& speed,
-    const GripperConfig& config) {
+GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos, const std::vector<double>& command,
+                                 const std::vector<double>& speed, const GripperConfig& config) {
   const int n = static_cast<int>(gripper_qpos.rows());
   if (n < 1) throw std::invalid_argument("gripper_timeline: empty gripper trajectory");
   if (!command.empty() && static_cast<int>(command.size()) != n) {
@@ -195,8 +191,7 @@ GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
   // 6. Corrections: close then open soon after, with the arm nearly still between them.
   std::vector<GripperInterval> corrected;
   for (std::size_t i = 0; i < kept.size(); ++i) {
-    if (i + 1 < kept.size() && kept[i].kind == Motion::Closing &&
-        kept[i + 1].kind == Motion::Opening &&
+    if (i + 1 < kept.size() && kept[i].kind == Motion::Closing && kept[i + 1].kind == Motion::Opening &&
         kept[i + 1].start - kept[i].start < config.correction_window) {
       int moving = 0;
       for (int t = kept[i].end; t < kept[i + 1].start; ++t) moving += speed[t] > config.moving_speed;
@@ -212,9 +207,8 @@ GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
   // 7. Openings before the first closing, unless the binary command says the gripper starts
   // closed (a demo that begins holding the object releases it).
   const bool starts_closed = binary_command && command[0] > 0;
-  auto first_closing = std::find_if(corrected.begin(), corrected.end(), [](const auto& iv) {
-    return iv.kind == Motion::Closing;
-  });
+  auto first_closing = std::find_if(corrected.begin(), corrected.end(),
+                                    [](const auto& iv) { return iv.kind == Motion::Closing; });
   if (starts_closed) first_closing = corrected.begin();
   g.dropped_leading = static_cast<int>(first_closing - corrected.begin());
   g.intervals.assign(first_closing, corrected.end());
@@ -252,12 +246,10 @@ std::string no_interval_reason(const GripperTimeline& gripper) {
     reason += sep + std::to_string(count) + " " + (count == 1 ? one : many);
     sep = ", ";
   };
-  part(gripper.dropped_short, "closing shorter than min_closing",
-       "closings shorter than min_closing");
+  part(gripper.dropped_short, "closing shorter than min_closing", "closings shorter than min_closing");
   part(gripper.dropped_corrections, "close-open pair taken for a correction",
        "close-open pairs taken for corrections");
-  part(gripper.dropped_leading, "opening before the first closing",
-       "openings before the first closing");
+  part(gripper.dropped_leading, "opening before the first closing", "openings before the first closing");
   part(gripper.dropped_jitter, "interval of finger-width jitter in a command run",
        "intervals of finger-width jitter in command runs");
   return reason;

@@ -51,9 +51,8 @@ QuatMatrix r6d_to_quats(const R6dMatrix& r6d) {
   return out;
 }
 
-Eigen::Matrix<double, 1, kKeyposeDim> pose_vector(
-    const Trajectory3View& eef_pos, const QuatView& eef_quat, const GripperQposView& gripper_qpos,
-    Eigen::Index t) {
+Eigen::Matrix<double, 1, kKeyposeDim> pose_vector(const Trajectory3View& eef_pos, const QuatView& eef_quat,
+                                                  const GripperQposView& gripper_qpos, Eigen::Index t) {
   Eigen::Matrix<double, 1, kKeyposeDim> pose;
   pose << eef_pos.row(t), matrix_to_r6d(quat_to_matrix(eef_quat.row(t).transpose())).transpose(),
       gripper_qpos.row(t);
@@ -73,8 +72,8 @@ Keyposes extract_keyposes(const std::vector<int>& frames, const Trajectory3View&
     const int f = frames[i];
     if (f < 0 || f >= n || (i > 0 && f < frames[i - 1])) {
       throw std::invalid_argument("extract_keyposes: frames must be non-decreasing in [0, " +
-                                  std::to_string(n) + "), got " + std::to_string(f) +
-                                  " at index " + std::to_string(i));
+                                  std::to_string(n) + "), got " + std::to_string(f) + " at index " +
+                                  std::to_string(i));
     }
     out.poses.row(i) = pose_vector(eef_pos, eef_quat, gripper_qpos, f);
     out.quats.row(i) = eef_quat.row(f);
@@ -107,13 +106,15 @@ KeyposeMatrix neighbour_keyposes(const Keyposes& keyposes, bool previous) {
 
 KeyposeMatrix normalise(const MinMax& normaliser, const KeyposeMatrix& x) {
   KeyposeMatrix out(x.rows(), kKeyposeDim);
-  for (int d = 0; d < kKeyposeDim; ++d) out.col(d) = (x.col(d).array() - normaliser.centre(d)) / normaliser.half_range(d);
+  for (int d = 0; d < kKeyposeDim; ++d)
+    out.col(d) = (x.col(d).array() - normaliser.centre(d)) / normaliser.half_range(d);
   return out;
 }
 
 KeyposeMatrix denormalise(const MinMax& normaliser, const KeyposeMatrix& x) {
   KeyposeMatrix out(x.rows(), kKeyposeDim);
-  for (int d = 0; d < kKeyposeDim; ++d) out.col(d) = x.col(d).array() * normaliser.half_range(d) + normaliser.centre(d);
+  for (int d = 0; d < kKeyposeDim; ++d)
+    out.col(d) = x.col(d).array() * normaliser.half_range(d) + normaliser.centre(d);
   return out;
 }
 

@@ -45,8 +45,8 @@ std::string input_problem(const DemoInput& demo) {
   if (n == 0) return "empty demo (0 frames)";
   auto length = [n](const char* name, Eigen::Index rows) {
     return rows == n ? std::string()
-                     : std::string(name) + " has " + std::to_string(rows) +
-                           " frames, eef_pos has " + std::to_string(n);
+                     : std::string(name) + " has " + std::to_string(rows) + " frames, eef_pos has " +
+                           std::to_string(n);
   };
   for (const std::string& p :
        {length("eef_quat", demo.eef_quat.rows()), length("gripper_qpos", demo.gripper_qpos.rows()),
@@ -57,9 +57,8 @@ std::string input_problem(const DemoInput& demo) {
         demo.object_pos.rows() == 0 ? std::string() : length("object_pos", demo.object_pos.rows()),
         first_non_finite("object_pos", demo.object_pos),
         demo.object_quat.rows() == 0 ? std::string() : length("object_quat", demo.object_quat.rows()),
-        first_non_finite("object_quat", demo.object_quat),
-        first_non_finite("eef_pos", demo.eef_pos), first_non_finite("eef_quat", demo.eef_quat),
-        first_non_finite("gripper_qpos", demo.gripper_qpos),
+        first_non_finite("object_quat", demo.object_quat), first_non_finite("eef_pos", demo.eef_pos),
+        first_non_finite("eef_quat", demo.eef_quat), first_non_finite("gripper_qpos", demo.gripper_qpos),
         first_non_finite("joint_pos", demo.joint_pos)}) {
     if (!p.empty()) return p;
   }
@@ -87,9 +86,8 @@ std::string input_problem(const DemoInput& demo) {
 
 }  // namespace
 
-DemoInput demo_input(const Trajectory3& eef_pos, const QuatMatrix& eef_quat,
-                     const GripperQpos& gripper_qpos, std::vector<double> gripper_command,
-                     const RowMatrix& joint_pos) {
+DemoInput demo_input(const Trajectory3& eef_pos, const QuatMatrix& eef_quat, const GripperQpos& gripper_qpos,
+                     std::vector<double> gripper_command, const RowMatrix& joint_pos) {
   // Eigen maps are re-pointed by constructing them in place.
   DemoInput d;
   new (&d.eef_pos) Eigen::Map<const Trajectory3>(eef_pos.data(), eef_pos.rows(), 3);
@@ -110,8 +108,8 @@ DemoLabels label_demo(const DemoInput& demo, const Workflow* workflow, const Lab
   const int n = static_cast<int>(demo.eef_pos.rows());
   if (config.rules == Rules::Authors) {
     out.motion = authors::segment_motion(demo.eef_pos, config.segment);
-    out.gripper = authors::gripper_timeline(demo.gripper_qpos, demo.gripper_command, out.motion,
-                                            config.gripper);
+    out.gripper =
+        authors::gripper_timeline(demo.gripper_qpos, demo.gripper_command, out.motion, config.gripper);
     out.events = authors::correct_events(workflow, out.motion, out.gripper, n, out.problems);
     out.keypose_events = authors::keypose_events(workflow, out.events, n);
   } else {
@@ -130,11 +128,10 @@ DemoLabels label_demo(const DemoInput& demo, const Workflow* workflow, const Lab
       const GripperAssignment assignment =
           align_gripper_events(*workflow, out.gripper, n, config.align, out.problems);
       out.notes = assignment.notes;
-      out.events = resolve_events(*workflow, out.motion, out.gripper, assignment.interval_of,
-                                  config.events, out.problems, object);
+      out.events = resolve_events(*workflow, out.motion, out.gripper, assignment.interval_of, config.events,
+                                  out.problems, object);
     } else if (workflow != nullptr) {
-      out.events = match_events(*workflow, out.motion, out.gripper, config.events, out.problems,
-                                object);
+      out.events = match_events(*workflow, out.motion, out.gripper, config.events, out.problems, object);
     } else {
       out.events = gripper_events(out.gripper);
     }
@@ -146,8 +143,7 @@ DemoLabels label_demo(const DemoInput& demo, const Workflow* workflow, const Lab
   if (out.gripper.intervals.empty()) out.problems.push_back(no_interval_reason(out.gripper));
   std::vector<int> frames;
   for (int i : out.keypose_events) frames.push_back(out.events[i].frame);
-  out.keyposes = extract_keyposes(frames, demo.eef_pos, demo.eef_quat, demo.gripper_qpos,
-                                  demo.joint_pos);
+  out.keyposes = extract_keyposes(frames, demo.eef_pos, demo.eef_quat, demo.gripper_qpos, demo.joint_pos);
   out.labelled = true;
   return out;
 }

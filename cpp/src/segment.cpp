@@ -13,8 +13,7 @@ namespace keypose {
 SavgolFilter::SavgolFilter(int window, int polyorder) : window_(window) {
   if (window < 1 || window % 2 == 0 || polyorder < 0 || polyorder >= window) {
     throw std::invalid_argument("SavgolFilter: window must be odd and > polyorder, got window " +
-                                std::to_string(window) + ", polyorder " +
-                                std::to_string(polyorder));
+                                std::to_string(window) + ", polyorder " + std::to_string(polyorder));
   }
   // Vandermonde matrix on centred, scaled sample positions: the hat matrix does not depend on
   // the affine parametrisation, and this one keeps the normal equations well conditioned.
@@ -44,8 +43,8 @@ namespace {
 // Interleaved channels (stride c) are one contiguous run, so a block of outputs accumulates
 // every tap pair in registers, in the same order for every output (block and remainder round
 // alike).
-void savgol_interior(const double* x, double* out, int begin, int end, int c,
-                     const double* kernel, int half) {
+void savgol_interior(const double* x, double* out, int begin, int end, int c, const double* kernel,
+                     int half) {
   constexpr int kBlock = 8;
   int j = begin;
   for (; j + kBlock <= end; j += kBlock) {
@@ -183,8 +182,7 @@ std::vector<int> merge_boundaries(const AxisLabels& labels, int min_segment, int
   return boundaries;
 }
 
-std::vector<MotionInterval> segment_signatures(const AxisLabels& labels,
-                                               const std::vector<int>& boundaries,
+std::vector<MotionInterval> segment_signatures(const AxisLabels& labels, const std::vector<int>& boundaries,
                                                double stable_fraction) {
   std::vector<MotionInterval> segments;
   for (std::size_t i = 0; i + 1 < boundaries.size(); ++i) {
@@ -218,7 +216,9 @@ constexpr double kMinWorkingRange = 1e-9;
 
 }  // namespace
 
-bool is_stable(const Signature& s) { return s[0] == 0 && s[1] == 0 && s[2] == 0; }
+bool is_stable(const Signature& s) {
+  return s[0] == 0 && s[1] == 0 && s[2] == 0;
+}
 
 bool reverses(const Signature& a, const Signature& b) {
   for (int axis = 0; axis < 3; ++axis) {
@@ -252,8 +252,7 @@ void subtle_motion(const Trajectory3& smoothed, const std::vector<MotionInterval
                    std::vector<int>& timeline_phase) {
   timeline.clear();
   timeline_phase.clear();
-  const Eigen::RowVector3d range =
-      smoothed.colwise().maxCoeff() - smoothed.colwise().minCoeff();
+  const Eigen::RowVector3d range = smoothed.colwise().maxCoeff() - smoothed.colwise().minCoeff();
   const Eigen::RowVector3d trigger = config.subtle_range_fraction * range;
   const int h = config.subtle_half_window;
 
@@ -315,8 +314,7 @@ MotionTimeline segment_motion(const Trajectory3View& positions, const SegmentCon
   m.velocity_interval = config.velocity_interval;
   m.average_width = config.window / 2;
   m.axis_labels = label_axes(
-      moving_average_same(velocities(m.smoothed, m.velocity_interval), m.average_width),
-      config.theta);
+      moving_average_same(velocities(m.smoothed, m.velocity_interval), m.average_width), config.theta);
   m.boundaries = merge_boundaries(m.axis_labels, config.min_segment, config.min_boundary_gap);
   m.segments = segment_signatures(m.axis_labels, m.boundaries, config.stable_fraction);
   m.phases = combine_phases(m.segments);
@@ -337,16 +335,16 @@ std::vector<double> interval_speeds(const Trajectory3View& positions,
   speeds.reserve(intervals.size());
   for (const MotionInterval& iv : intervals) {
     const int length = iv.end - iv.start;
-    speeds.push_back(length > 1 ? (positions.row(iv.end - 1) - positions.row(iv.start)).norm() /
-                                      (length * interval)
-                                : 0.0);
+    speeds.push_back(length > 1
+                         ? (positions.row(iv.end - 1) - positions.row(iv.start)).norm() / (length * interval)
+                         : 0.0);
   }
   return speeds;
 }
 
 std::vector<double> onset_speed(const Trajectory3View& positions, const SegmentConfig& config) {
-  const Trajectory3 v = velocities(smooth_positions(positions, config.onset_window, config.polyorder),
-                                   config.frame_interval);
+  const Trajectory3 v =
+      velocities(smooth_positions(positions, config.onset_window, config.polyorder), config.frame_interval);
   std::vector<double> speed(v.rows());
   for (Eigen::Index t = 0; t < v.rows(); ++t) speed[t] = v.row(t).norm();
   return speed;

@@ -42,12 +42,14 @@ void check(const double* positions, const double* r6d, const double* confidence,
   }
 }
 
-void filter_one(const double* positions, const double* r6d, const double* confidence, const std::uint8_t* reachable,
-                int b, int n, const FilterOptions& o, const FilterOutputs& out) {
+void filter_one(const double* positions, const double* r6d, const double* confidence,
+                const std::uint8_t* reachable, int b, int n, const FilterOptions& o,
+                const FilterOutputs& out) {
   const std::int64_t base = static_cast<std::int64_t>(b) * n;
   std::vector<Eigen::Matrix3d> rot(static_cast<std::size_t>(n));
   for (int i = 0; i < n; ++i) {
-    rot[static_cast<std::size_t>(i)] = r6d_to_matrix(Eigen::Map<const Eigen::Matrix<double, 6, 1>>(r6d + (base + i) * 6));
+    rot[static_cast<std::size_t>(i)] =
+        r6d_to_matrix(Eigen::Map<const Eigen::Matrix<double, 6, 1>>(r6d + (base + i) * 6));
   }
   std::vector<int> order(static_cast<std::size_t>(n));
   std::iota(order.begin(), order.end(), 0);
@@ -60,11 +62,13 @@ void filter_one(const double* positions, const double* r6d, const double* confid
     for (std::size_t m = 0; m < reps.size(); ++m) {
       const int r = reps[m];
       const double dp = (Eigen::Map<const Eigen::Vector3d>(positions + (base + c) * 3) -
-                         Eigen::Map<const Eigen::Vector3d>(positions + (base + r) * 3)).norm();
+                         Eigen::Map<const Eigen::Vector3d>(positions + (base + r) * 3))
+                            .norm();
       const double da = geodesic(rot[static_cast<std::size_t>(c)], rot[static_cast<std::size_t>(r)]);
       const double d = dp / o.distance_threshold + da / o.angle_threshold;
       if (d < nearest_d) nearest_d = d, nearest = static_cast<int>(m);
-      if (dp <= o.distance_threshold && da <= o.angle_threshold && d < best_d) best_d = d, best = static_cast<int>(m);
+      if (dp <= o.distance_threshold && da <= o.angle_threshold && d < best_d)
+        best_d = d, best = static_cast<int>(m);
     }
     if (best < 0 && static_cast<int>(reps.size()) < o.max_modes) {
       best = static_cast<int>(reps.size());
@@ -86,9 +90,11 @@ void filter_one(const double* positions, const double* r6d, const double* confid
   for (int m = 0; m < modes; ++m) {
     const double s = count[static_cast<std::size_t>(m)] == 0
                          ? 0.0
-                         : count[static_cast<std::size_t>(m)] * std::exp(confidence[base + top[static_cast<std::size_t>(m)]]);
+                         : count[static_cast<std::size_t>(m)] *
+                               std::exp(confidence[base + top[static_cast<std::size_t>(m)]]);
     if (out.score) out.score[static_cast<std::int64_t>(b) * o.max_modes + m] = s;
-    if (count[static_cast<std::size_t>(m)] > 0 && (best_mode < 0 || s > best_score)) best_mode = m, best_score = s;
+    if (count[static_cast<std::size_t>(m)] > 0 && (best_mode < 0 || s > best_score))
+      best_mode = m, best_score = s;
   }
   if (out.score) {
     for (int m = modes; m < o.max_modes; ++m) out.score[static_cast<std::int64_t>(b) * o.max_modes + m] = 0.0;

@@ -2,6 +2,7 @@
 
 Quaternions are xyzw everywhere; frames are 0-indexed; intervals are half-open.
 """
+
 from ._version import __version__
 from .config import PRESETS, LabelConfig, preset
 from .errors import ConfigError, DatasetError, KeyposeError, WorkflowError

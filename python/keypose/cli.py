@@ -3,6 +3,7 @@
 Each subcommand lives in its own module, which exposes ``register(subparsers)``; that function
 adds the subparser and sets ``func`` to the callable that runs it (``func(args) -> int``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,8 +49,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         description="Automatic keypose labelling of robot demonstrations.",
     )
     parser.add_argument("--version", action="version", version=f"keypose {__version__}")
-    parser.add_argument("--verbose", action="store_true",
-                        help="also show the libraries' own start-up warnings (robosuite's)")
+    parser.add_argument(
+        "--verbose", action="store_true", help="also show the libraries' own start-up warnings (robosuite's)"
+    )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules = [COMMANDS[command]] if command in COMMANDS else COMMANDS.values()
     for name in dict.fromkeys(modules):
@@ -76,8 +78,11 @@ def main(argv: list[str] | None = None) -> int:
         extra = missing_extra(error)
         if extra is None:
             raise
-        print(f"keypose {args.command}: error: this command needs {error.name.split('.')[0]}, an optional "
-              f"dependency: pip install 'keypose[{extra}]'", file=sys.stderr)
+        print(
+            f"keypose {args.command}: error: this command needs {error.name.split('.')[0]}, an optional "
+            f"dependency: pip install 'keypose[{extra}]'",
+            file=sys.stderr,
+        )
         return 2
     except KeyboardInterrupt:
         print(f"keypose {args.command}: interrupted", file=sys.stderr)

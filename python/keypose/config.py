@@ -1,4 +1,5 @@
 """Labelling parameters and the task presets (docs/labelling.md, "Presets")."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -128,21 +129,21 @@ class LabelConfig:
             if kind == "int":
                 ok = isinstance(value, int) and not isinstance(value, bool)
                 if ok and not -_INT_LIMIT < value < _INT_LIMIT:
-                    raise ConfigError(f"label config: {f.name} must be below 2**31 in size, "
-                                      f"got {value}")
+                    raise ConfigError(f"label config: {f.name} must be below 2**31 in size, got {value}")
                 expected = "a whole number"
             elif kind == "float":
-                ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
-                      and math.isfinite(value))
+                ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
                 expected = "a finite number"
             elif kind == "bool":
                 ok, expected = isinstance(value, bool), "true or false"
             elif kind == "str":  # the choices (matching, rules) are checked by validate
                 continue
             else:  # theta
-                ok = (isinstance(value, (list, tuple)) and len(value) == 3 and all(
-                    isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)
-                    for t in value))
+                ok = (
+                    isinstance(value, (list, tuple))
+                    and len(value) == 3
+                    and all(isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t) for t in value)
+                )
                 expected = "3 finite numbers, e.g. [0.035, 0.015, 0.03]"
             if not ok:
                 raise ConfigError(f"label config: {f.name} must be {expected}, got {value!r}")
@@ -155,48 +156,81 @@ class LabelConfig:
         need(self.window >= 1, f"window must be >= 1 frame, got {self.window}")
         # The Savitzky-Golay window is used as given (shorter only on short demos); the authors'
         # labeller lengthens an even one by a frame, so reference mode accepts it.
-        need(self.window % 2 == 1 or self.rules == "authors",
-             f"window must be odd (a Savitzky-Golay window), got {self.window}")
+        need(
+            self.window % 2 == 1 or self.rules == "authors",
+            f"window must be odd (a Savitzky-Golay window), got {self.window}",
+        )
         need(0 <= self.polyorder < 10, f"polyorder must be in [0, 10), got {self.polyorder}")
         # A window below 3 frames turns the smoothing off (docs/labelling.md, step 1).
-        need(self.window < 3 or self.polyorder < self.window,
-             f"polyorder must be below the window, got {self.polyorder} for window {self.window}")
-        need(len(self.theta) == 3 and all(t >= 0 for t in self.theta),
-             f"theta must be 3 non-negative velocities, got {self.theta}")
-        need(self.velocity_interval > 0,
-             f"velocity_interval must be > 0 s, got {self.velocity_interval}")
+        need(
+            self.window < 3 or self.polyorder < self.window,
+            f"polyorder must be below the window, got {self.polyorder} for window {self.window}",
+        )
+        need(
+            len(self.theta) == 3 and all(t >= 0 for t in self.theta),
+            f"theta must be 3 non-negative velocities, got {self.theta}",
+        )
+        need(self.velocity_interval > 0, f"velocity_interval must be > 0 s, got {self.velocity_interval}")
         need(self.onset_window >= 1, f"onset_window must be >= 1 frame, got {self.onset_window}")
         need(self.frame_interval > 0, f"frame_interval must be > 0 s, got {self.frame_interval}")
-        for name in ("min_segment", "min_boundary_gap", "subtle_half_window", "fill_gap",
-                     "min_closing", "correction_window", "correction_min_moving",
-                     "hiccup_max_open", "idle_gap_max", "object_rise_frames"):
+        for name in (
+            "min_segment",
+            "min_boundary_gap",
+            "subtle_half_window",
+            "fill_gap",
+            "min_closing",
+            "correction_window",
+            "correction_min_moving",
+            "hiccup_max_open",
+            "idle_gap_max",
+            "object_rise_frames",
+        ):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
-        need(0.0 <= self.stable_fraction <= 1.0,
-             f"stable_fraction must be in [0, 1], got {self.stable_fraction}")
-        for name in ("subtle_range_fraction", "change_threshold", "moving_speed", "onset_speed",
-                     "closed_width", "idle_reversal_max", "large_short_min_travel", "min_travel",
-                     "object_lift", "object_rise", "object_rest_tolerance", "goal_height",
-                     "goal_radius", "object_half_x", "object_half_y", "object_half_z"):
+        need(0.0 <= self.stable_fraction <= 1.0, f"stable_fraction must be in [0, 1], got {self.stable_fraction}")
+        for name in (
+            "subtle_range_fraction",
+            "change_threshold",
+            "moving_speed",
+            "onset_speed",
+            "closed_width",
+            "idle_reversal_max",
+            "large_short_min_travel",
+            "min_travel",
+            "object_lift",
+            "object_rise",
+            "object_rest_tolerance",
+            "goal_height",
+            "goal_radius",
+            "object_half_x",
+            "object_half_y",
+            "object_half_z",
+        ):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
-        need(self.rules in RULES,
-             f"rules must be one of {', '.join(RULES)}, got {self.rules!r}")
-        need(self.matching in MATCHING_MODES,
-             f"matching must be one of {', '.join(MATCHING_MODES)}, got {self.matching!r}")
-        need(self.align_time_constant > 0,
-             f"align_time_constant must be > 0 frames, got {self.align_time_constant}")
-        for name in ("align_anchor_weight", "align_state_cost", "align_miss_cost",
-                     "align_skip_cost", "align_empty_width", "align_empty_cost"):
+        need(self.rules in RULES, f"rules must be one of {', '.join(RULES)}, got {self.rules!r}")
+        need(
+            self.matching in MATCHING_MODES,
+            f"matching must be one of {', '.join(MATCHING_MODES)}, got {self.matching!r}",
+        )
+        need(self.align_time_constant > 0, f"align_time_constant must be > 0 frames, got {self.align_time_constant}")
+        for name in (
+            "align_anchor_weight",
+            "align_state_cost",
+            "align_miss_cost",
+            "align_skip_cost",
+            "align_empty_width",
+            "align_empty_cost",
+        ):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
-        need(self.align_max_stretch >= 1,
-             f"align_max_stretch must be >= 1, got {self.align_max_stretch}")
+        need(self.align_max_stretch >= 1, f"align_max_stretch must be >= 1, got {self.align_max_stretch}")
 
     def replace(self, **overrides) -> "LabelConfig":
         """A copy with some fields changed; an unknown name is an error."""
         known = {f.name for f in dataclasses.fields(self)}
         unknown = sorted(set(overrides) - known)
         if unknown:
-            raise ConfigError(f"label config: unknown parameter(s) {', '.join(unknown)}; "
-                              f"known: {', '.join(sorted(known))}")
+            raise ConfigError(
+                f"label config: unknown parameter(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
+            )
         return dataclasses.replace(self, **overrides)
 
     def at_frame_rate(self, fps: float) -> "LabelConfig":
@@ -206,8 +240,9 @@ class LabelConfig:
         if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
             raise ConfigError(f"label config: the frame rate must be a positive number, got {fps!r}")
         interval = 1.0 / fps
-        return self.replace(frame_interval=interval,
-                            velocity_interval=self.velocity_interval * interval / self.frame_interval)
+        return self.replace(
+            frame_interval=interval, velocity_interval=self.velocity_interval * interval / self.frame_interval
+        )
 
     def to_dict(self) -> dict:
         # Every field is a number, a string or the theta tuple: no deep copy needed.
@@ -243,8 +278,12 @@ _OBJECT_HALF_EXTENTS = {"square": (0.04375, 0.04375, 0.01), "can": (0.0234, 0.02
 
 #: Overrides that turn on every real-robot gripper option (LeRobot-style data), e.g.
 #: ``preset("square", **REAL_ROBOT_GRIPPER)``.
-REAL_ROBOT_GRIPPER = {"merge_hiccups": True, "merge_idle_gaps": True, "keep_large_short": True,
-                      "mask_setpoint_frames": True}
+REAL_ROBOT_GRIPPER = {
+    "merge_hiccups": True,
+    "merge_idle_gaps": True,
+    "keep_large_short": True,
+    "mask_setpoint_frames": True,
+}
 
 #: Overrides that reproduce the authors' labeller (CQU-finnalweapon/Keyframe_detection) exactly,
 #: demo for demo, e.g. ``preset("can", **AUTHORS_REFERENCE)``.
@@ -267,7 +306,14 @@ def preset(name: str, **overrides) -> LabelConfig:
         raise ConfigError(f"unknown task preset {name!r}; choose one of {', '.join(PRESETS)}")
     window, theta = _TASK_PARAMETERS[key]
     half_x, half_y, half_z = _OBJECT_HALF_EXTENTS.get(key, (0.0, 0.0, 0.0))
-    config = LabelConfig(window=window, theta=theta, velocity_interval=AUTHORS_VELOCITY_INTERVAL,
-                         goal_height=_GOAL_HEIGHTS.get(key, 0.0), object_half_x=half_x,
-                         object_half_y=half_y, object_half_z=half_z, preset=key)
+    config = LabelConfig(
+        window=window,
+        theta=theta,
+        velocity_interval=AUTHORS_VELOCITY_INTERVAL,
+        goal_height=_GOAL_HEIGHTS.get(key, 0.0),
+        object_half_x=half_x,
+        object_half_y=half_y,
+        object_half_z=half_z,
+        preset=key,
+    )
     return config.replace(**overrides)

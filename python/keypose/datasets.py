@@ -3,6 +3,7 @@
 Both readers give the same interface (``demo_names``, ``read_demo``, ``read_key``, ``has_key``,
 ``mask``, ``attrs``, ``resolve``) and are opened read-only.
 """
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,4 +1,5 @@
 """Rotation helpers on numpy arrays, backed by the C++ core. Quaternions are xyzw."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,6 +24,7 @@ def r6d_to_quat(r6d: np.ndarray) -> np.ndarray:
 
 
 # Plain numpy forms, for batched analysis (the C++ conversions above are the reference ones).
+
 
 def r6d_to_matrix(r6d: np.ndarray) -> np.ndarray:
     """(..., 6) -> (..., 3, 3) by Gram-Schmidt (DESIGN section 3)."""

@@ -3,6 +3,7 @@
 Written to a temporary file beside the destination and renamed into place, so a crash never
 leaves a half-written file and an existing file is replaced only by a complete one.
 """
+
 from __future__ import annotations
 
 import json
@@ -25,14 +26,26 @@ READABLE_VERSIONS = (1, 2)
 
 #: Per-demo arrays stored in the file (when the demo was labelled).
 STORED_ARRAYS = (
-    "keyposes", "keypose_events", "keypose_quat", "keypose_joint_pos", "stage", "prev_keypose",
-    "next_keypose", "phases", "phase_signatures", "timeline", "timeline_signatures",
-    "timeline_phase", "timeline_speed", "boundaries", "gripper_intervals", "gripper_kinds",
+    "keyposes",
+    "keypose_events",
+    "keypose_quat",
+    "keypose_joint_pos",
+    "stage",
+    "prev_keypose",
+    "next_keypose",
+    "phases",
+    "phase_signatures",
+    "timeline",
+    "timeline_signatures",
+    "timeline_phase",
+    "timeline_speed",
+    "boundaries",
+    "gripper_intervals",
+    "gripper_kinds",
     "gripper_sentinel",
 )
 #: Per-event columns, built from ``DemoLabels.events``.
-EVENT_COLUMNS = ("event_type", "event_edge", "event_frame", "event_source_frame",
-                 "event_matched")
+EVENT_COLUMNS = ("event_type", "event_edge", "event_frame", "event_source_frame", "event_matched")
 
 _strings = h5py.string_dtype("utf-8")
 
@@ -69,10 +82,8 @@ def _write(f: h5py.File, result: LabelResult) -> None:
     demos.attrs["total"] = len(result.demos)
     demos.create_dataset("name", data=[d.name for d in result.demos], dtype=_strings)
     demos.create_dataset("status", data=[d.status for d in result.demos], dtype=_strings)
-    demos.create_dataset("problems", data=[json.dumps(d.problems) for d in result.demos],
-                         dtype=_strings)
-    demos.create_dataset("notes", data=[json.dumps(d.notes) for d in result.demos],
-                         dtype=_strings)
+    demos.create_dataset("problems", data=[json.dumps(d.problems) for d in result.demos], dtype=_strings)
+    demos.create_dataset("notes", data=[json.dumps(d.notes) for d in result.demos], dtype=_strings)
     demos["num_frames"] = np.array([d.num_frames for d in result.demos], dtype=np.int64)
     columns = {key: [_event_column(d.events, key) for d in result.demos] for key in EVENT_COLUMNS}
     for key in STORED_ARRAYS:
@@ -87,8 +98,7 @@ def _event_column(events, key: str) -> np.ndarray:
         return np.array([e.primitive for e in events], dtype=object)
     if key == "event_edge":
         return np.array([list(e.edge) for e in events], dtype=object).reshape(len(events), 2)
-    field = {"event_frame": "frame", "event_source_frame": "source_frame",
-             "event_matched": "matched"}[key]
+    field = {"event_frame": "frame", "event_source_frame": "source_frame", "event_matched": "matched"}[key]
     dtype = bool if key == "event_matched" else np.int64
     return np.array([getattr(e, field) for e in events], dtype=dtype)
 
@@ -101,8 +111,8 @@ def _write_concatenated(group: h5py.Group, key: str, parts: list) -> None:
     shapes = np.full((len(parts), ndim), -1, dtype=np.int64)
     for i, p in enumerate(parts):
         if p is not None:
-            shapes[i, :np.ndim(p)] = np.shape(p)
-            shapes[i, np.ndim(p):] = 1
+            shapes[i, : np.ndim(p)] = np.shape(p)
+            shapes[i, np.ndim(p) :] = 1
     strings = any(p.dtype == object or p.dtype.kind in "SU" for p in present)
     flat = [p.reshape(-1) for p in present]
     if strings:
@@ -132,8 +142,7 @@ def read_labels(path: str | Path) -> dict:
     except DatasetError:
         raise
     except (KeyError, ValueError, TypeError, OSError, RuntimeError) as error:  # a part missing or damaged
-        raise DatasetError(f"{path}: an incomplete or damaged label file "
-                           f"({type(error).__name__}: {error})") from None
+        raise DatasetError(f"{path}: an incomplete or damaged label file ({type(error).__name__}: {error})") from None
     finally:
         f.close()
 
@@ -143,22 +152,31 @@ def _read_labels(f: h5py.File, path: Path) -> dict:
         raise DatasetError(f"{path}: not a keypose label file")
     version = int(f.attrs.get("format_version", -1))
     if version not in READABLE_VERSIONS:
-        raise DatasetError(f"{path}: label format version {version}, this keypose reads "
-                           f"versions {', '.join(map(str, READABLE_VERSIONS))}")
+        raise DatasetError(
+            f"{path}: label format version {version}, this keypose reads "
+            f"versions {', '.join(map(str, READABLE_VERSIONS))}"
+        )
     out = {
         "attrs": {k: f.attrs[k] for k in f.attrs},
         "config": json.loads(f.attrs["config"]),
         "workflow": None if f.attrs["workflow"] == "auto" else json.loads(f.attrs["workflow"]),
-        "normaliser": ({"low": f["normaliser/low"][()], "high": f["normaliser/high"][()]}
-                       if "normaliser" in f else None),
+        "normaliser": (
+            {"low": f["normaliser/low"][()], "high": f["normaliser/high"][()]} if "normaliser" in f else None
+        ),
     }
     out["demos"] = _read_demos_v2(f) if version == 2 else _read_demos_v1(f)
     for demo in out["demos"].values():
         columns = [demo.pop(key) for key in EVENT_COLUMNS]
         demo["events"] = [
-            {"primitive": _text(t), "edge": tuple(_text(x) for x in edge),
-             "frame": int(frame), "source_frame": int(source), "matched": bool(m)}
-            for t, edge, frame, source, m in zip(*columns)]
+            {
+                "primitive": _text(t),
+                "edge": tuple(_text(x) for x in edge),
+                "frame": int(frame),
+                "source_frame": int(source),
+                "matched": bool(m),
+            }
+            for t, edge, frame, source, m in zip(*columns)
+        ]
         if "keyposes" in demo and "keypose_events" not in demo:
             # Older writers made a keypose of every event.
             demo["keypose_events"] = np.arange(len(demo["keyposes"]), dtype=np.int64)
@@ -172,11 +190,17 @@ def _text(value) -> str:
 def _read_demos_v2(f: h5py.File) -> dict:
     index = f["demos"]
     names = [_text(n) for n in index["name"][()]]
-    demos = {name: {"status": _text(status), "problems": json.loads(problems),
-                    "notes": json.loads(notes), "num_frames": int(frames)}
-             for name, status, problems, notes, frames in zip(
-                 names, index["status"][()], index["problems"][()], index["notes"][()],
-                 index["num_frames"][()])}
+    demos = {
+        name: {
+            "status": _text(status),
+            "problems": json.loads(problems),
+            "notes": json.loads(notes),
+            "num_frames": int(frames),
+        }
+        for name, status, problems, notes, frames in zip(
+            names, index["status"][()], index["problems"][()], index["notes"][()], index["num_frames"][()]
+        )
+    }
     arrays = f["arrays"]
     for key in EVENT_COLUMNS + STORED_ARRAYS:
         if key not in arrays:
@@ -187,7 +211,7 @@ def _read_demos_v2(f: h5py.File) -> dict:
             if shape[0] < 0:
                 continue
             size = int(np.prod(shape))
-            demos[name][key] = values[offset:offset + size].reshape(shape)
+            demos[name][key] = values[offset : offset + size].reshape(shape)
             offset += size
     return demos
 
@@ -196,9 +220,12 @@ def _read_demos_v1(f: h5py.File) -> dict:
     demos = {}
     for name in sorted(f["data"], key=_natural_key):
         g = f["data"][name]
-        demo = {"status": g.attrs["status"], "problems": json.loads(g.attrs["problems"]),
-                "notes": json.loads(g.attrs.get("notes", "[]")),
-                "num_frames": int(g.attrs["num_frames"])}
+        demo = {
+            "status": g.attrs["status"],
+            "problems": json.loads(g.attrs["problems"]),
+            "notes": json.loads(g.attrs.get("notes", "[]")),
+            "num_frames": int(g.attrs["num_frames"]),
+        }
         for key in EVENT_COLUMNS + STORED_ARRAYS:
             if key in g:
                 demo[key] = g[key][()]

@@ -1,19 +1,20 @@
 """Labelling demos: the public entry point :func:`label` and its results."""
+
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
 from . import _core
 from .config import LabelConfig, preset
+from .datasets import dataset_sha256, open_dataset
 from .errors import DatasetError, KeyposeError
 from .progress import progress as progress_bar
-from .datasets import dataset_sha256, open_dataset
 from .workflow import PRIMITIVES, Workflow, shipped_workflow
 
 #: Demos handed to the C++ core per call; progress is reported between chunks.
@@ -26,9 +27,9 @@ class Event:
 
     primitive: str
     edge: tuple[str, str]
-    frame: int         # final frame
+    frame: int  # final frame
     source_frame: int  # the workflow's frame scaled to this demo
-    matched: bool      # False: no trajectory evidence; the frame is the source frame
+    matched: bool  # False: no trajectory evidence; the frame is the source frame
 
 
 @dataclass
@@ -113,9 +114,10 @@ class LabelResult:
 
     def summary(self) -> str:
         """A table of matched events per type and the flagged demos with reasons."""
-        lines = [f"labelled {len(self.demos)} demos: {len(self.demos) - len(self.flagged)} ok, "
-                 f"{len(self.flagged)} flagged",
-                 f"  {'event':<10}{'matched':>9}{'of':>7}"]
+        lines = [
+            f"labelled {len(self.demos)} demos: {len(self.demos) - len(self.flagged)} ok, {len(self.flagged)} flagged",
+            f"  {'event':<10}{'matched':>9}{'of':>7}",
+        ]
         for primitive, (matched, asked) in self.event_counts().items():
             lines.append(f"  {primitive:<10}{matched:>9}{asked:>7}")
         for demo in self.flagged:
@@ -126,8 +128,7 @@ class LabelResult:
         return "\n".join(lines)
 
 
-def _resolve_workflow(workflow: Workflow | str | Path | None, task: str,
-                      config: LabelConfig) -> Workflow | None:
+def _resolve_workflow(workflow: Workflow | str | Path | None, task: str, config: LabelConfig) -> Workflow | None:
     """The workflow to label with: the authors' rules read its events in frame order, the
     project's refuse events out of order."""
     where = "workflow"
@@ -144,10 +145,16 @@ def _resolve_workflow(workflow: Workflow | str | Path | None, task: str,
     return workflow
 
 
-def label_arrays(demos: Sequence[dict], *, names: Sequence[str] | None = None,
-                 task: str = "square", workflow: Workflow | str | Path | None = None,
-                 config: LabelConfig | None = None, threads: int = 0,
-                 progress: bool = False) -> LabelResult:
+def label_arrays(
+    demos: Sequence[dict],
+    *,
+    names: Sequence[str] | None = None,
+    task: str = "square",
+    workflow: Workflow | str | Path | None = None,
+    config: LabelConfig | None = None,
+    threads: int = 0,
+    progress: bool = False,
+) -> LabelResult:
     """Labels demos given as dicts of arrays (``eef_pos (T,3)``, ``eef_quat (T,4)`` xyzw,
     ``gripper_qpos (T,2)``, optional ``gripper_command (T,)`` and ``joint_pos (T,J)``).
 
@@ -158,8 +165,9 @@ def label_arrays(demos: Sequence[dict], *, names: Sequence[str] | None = None,
     for i, demo in enumerate(demos):
         for key, value in demo.items():
             if value is not None and np.iscomplexobj(value):
-                raise KeyposeError(f"demo {i}: '{key}' holds complex numbers; positions, "
-                                   "rotations and commands are real")
+                raise KeyposeError(
+                    f"demo {i}: '{key}' holds complex numbers; positions, rotations and commands are real"
+                )
     resolved = _resolve_workflow(workflow, task, config)
     names = list(names) if names is not None else [f"demo_{i}" for i in range(len(demos))]
     if len(names) != len(demos):
@@ -169,10 +177,10 @@ def label_arrays(demos: Sequence[dict], *, names: Sequence[str] | None = None,
     core_events = resolved.core_events() if resolved else None
     with progress_bar(len(demos), desc="labelling", unit="demo", enabled=progress, leave=False) as bar:
         for start in range(0, len(demos), _CHUNK):
-            chunk = list(demos[start:start + _CHUNK])
-            raw = _core.label_demos(chunk, core_events,
-                                    resolved.reference_length if resolved else 0,
-                                    core_config, threads)
+            chunk = list(demos[start : start + _CHUNK])
+            raw = _core.label_demos(
+                chunk, core_events, resolved.reference_length if resolved else 0, core_config, threads
+            )
             for name, demo, labels in zip(names[start:], chunk, raw):
                 results.append(_demo_labels(name, len(demo["eef_pos"]), labels, resolved))
             bar.update(len(chunk))
@@ -208,22 +216,32 @@ def _demo_labels(name: str, num_frames: int, core_labels, workflow: Workflow | N
     events = []
     for i, (code, _, frame, source, matched) in enumerate(core_labels.events):
         edge = workflow.events[i].edge if workflow else ("robot", "object")
-        events.append(Event(primitive=PRIMITIVES[code], edge=edge, frame=frame,
-                            source_frame=source, matched=matched))
-    return DemoLabels(name=name, num_frames=num_frames, events=events,
-                      problems=list(core_labels.problems), arrays=DemoArrays(core_labels),
-                      notes=list(core_labels.notes))
+        events.append(Event(primitive=PRIMITIVES[code], edge=edge, frame=frame, source_frame=source, matched=matched))
+    return DemoLabels(
+        name=name,
+        num_frames=num_frames,
+        events=events,
+        problems=list(core_labels.problems),
+        arrays=DemoArrays(core_labels),
+        notes=list(core_labels.notes),
+    )
 
 
 def _unreadable(name: str, num_frames: int, problem: str) -> DemoLabels:
-    return DemoLabels(name=name, num_frames=num_frames, events=[], problems=[problem],
-                      arrays=DemoArrays())
+    return DemoLabels(name=name, num_frames=num_frames, events=[], problems=[problem], arrays=DemoArrays())
 
 
-def label(dataset: str | Path, *, task: str = "square",
-          workflow: Workflow | str | Path | None = None, config: LabelConfig | None = None,
-          demos: Iterable[str] | None = None, threads: int = 0, progress: bool = True,
-          column_map=None) -> LabelResult:
+def label(
+    dataset: str | Path,
+    *,
+    task: str = "square",
+    workflow: Workflow | str | Path | None = None,
+    config: LabelConfig | None = None,
+    demos: Iterable[str] | None = None,
+    threads: int = 0,
+    progress: bool = True,
+    column_map=None,
+) -> LabelResult:
     """Labels the demos of a robomimic HDF5 file or the episodes of a LeRobot folder; returns
     per-demo results as numpy arrays.
 
@@ -255,16 +273,18 @@ def label(dataset: str | Path, *, task: str = "square",
                         unreadable[name] = str(error).removeprefix(f"{path}: ")
                     bar.update(1)
             used_map = ds.column_map.to_dict() if ds.column_map is not None else None
-        result = label_arrays(arrays, names=readable, task=task, workflow=workflow,
-                              config=config, threads=threads, progress=progress)
+        result = label_arrays(
+            arrays, names=readable, task=task, workflow=workflow, config=config, threads=threads, progress=progress
+        )
         result.source_sha256 = digest.result()
     if unreadable:
         by_name = {d.name: d for d in result.demos}
-        result.demos = [by_name[n] if n in by_name else _unreadable(n, 0, unreadable[n])
-                        for n in names]
+        result.demos = [by_name[n] if n in by_name else _unreadable(n, 0, unreadable[n]) for n in names]
     # A member of data not named demo_N is reported, not silently left out.
-    result.demos += [_unreadable(n, 0, f"data/{n} is not named demo_N, so it is not read as a "
-                                       "demo (rename it to label it)") for n in others]
+    result.demos += [
+        _unreadable(n, 0, f"data/{n} is not named demo_N, so it is not read as a demo (rename it to label it)")
+        for n in others
+    ]
     result.source = str(path)
     result.column_map = used_map
     return result

@@ -9,6 +9,7 @@ columns hold the end-effector pose and the gripper is said by a :class:`ColumnMa
 The folder is opened read-only and never modified; errors name the folder, the episode and the
 column.
 """
+
 from __future__ import annotations
 
 import copy
@@ -23,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DatasetError
+from .layout import KEYPOSE_DIM
 from .robomimic import labeller_arrays, update_digest
 
 #: The codebase versions whose layout this reader knows.
@@ -33,8 +35,20 @@ BACKENDS = ("auto", "pyarrow", "lerobot")
 ROTATIONS = ("quat_xyzw", "quat_wxyz", "axis_angle")
 _EPISODE_NAME = re.compile(r"^episode_(\d+)$")
 _COLUMN = re.compile(r"^\s*([^\[\]]+?)\s*(?:\[\s*(-?\d*)\s*(?::\s*(-?\d*)\s*)?\])?\s*$")
-_NUMERIC = ("float16", "float32", "float64", "int8", "int16", "int32", "int64", "uint8", "uint16",
-            "uint32", "uint64", "bool")
+_NUMERIC = (
+    "float16",
+    "float32",
+    "float64",
+    "int8",
+    "int16",
+    "int32",
+    "int64",
+    "uint8",
+    "uint16",
+    "uint32",
+    "uint64",
+    "bool",
+)
 
 
 def _require_pyarrow():
@@ -54,6 +68,7 @@ def is_lerobot_dataset(path: str | Path) -> bool:
 
 # --------------------------------------------------------------------------- column maps
 
+
 @dataclass(frozen=True)
 class Column:
     """A feature, or a range of its entries: ``observation.state``, ``action[-1]``,
@@ -68,8 +83,10 @@ class Column:
     def parse(cls, text: str, where: str) -> "Column":
         match = _COLUMN.match(str(text))
         if not match:
-            raise DatasetError(f"{where}: {text!r} is not a column; write FEATURE, FEATURE[i] "
-                               "or FEATURE[a:b], e.g. observation.state[0:3]")
+            raise DatasetError(
+                f"{where}: {text!r} is not a column; write FEATURE, FEATURE[i] "
+                "or FEATURE[a:b], e.g. observation.state[0:3]"
+            )
         feature, start, stop = match.groups()
         bracket = "[" in str(text)
         if bracket and stop is None and start in (None, ""):
@@ -82,13 +99,13 @@ class Column:
         """The entries of a feature ``width`` wide that this column takes."""
         if self.single:
             if not -width <= self.start < width:
-                raise DatasetError(f"{where}: index {self.start} is outside {self.feature!r}, "
-                                   f"which has {width} entries")
+                raise DatasetError(
+                    f"{where}: index {self.start} is outside {self.feature!r}, which has {width} entries"
+                )
             return np.array([self.start % width])
-        taken = np.arange(width)[self.start:self.stop]
+        taken = np.arange(width)[self.start : self.stop]
         if not len(taken):
-            raise DatasetError(f"{where}: {self} selects no entry of {self.feature!r} "
-                               f"({width} entries)")
+            raise DatasetError(f"{where}: {self} selects no entry of {self.feature!r} ({width} entries)")
         return taken
 
     def __str__(self) -> str:
@@ -127,8 +144,7 @@ class ColumnMap:
     actions: str | None = None
     actions_abs10: str | None = None
 
-    COLUMNS = ("eef_pos", "eef_rot", "gripper", "gripper_command", "joint_pos", "object",
-               "actions", "actions_abs10")
+    COLUMNS = ("eef_pos", "eef_rot", "gripper", "gripper_command", "joint_pos", "object", "actions", "actions_abs10")
 
     def __post_init__(self) -> None:
         where = "column map"
@@ -137,11 +153,9 @@ class ColumnMap:
             if value is not None:
                 Column.parse(value, f"{where}: {name}")
         if self.rotation not in ROTATIONS:
-            raise DatasetError(f"{where}: rotation must be one of {', '.join(ROTATIONS)}, "
-                               f"got {self.rotation!r}")
+            raise DatasetError(f"{where}: rotation must be one of {', '.join(ROTATIONS)}, got {self.rotation!r}")
         if self.command_closed not in ("above", "below"):
-            raise DatasetError(f"{where}: command_closed must be 'above' or 'below', "
-                               f"got {self.command_closed!r}")
+            raise DatasetError(f"{where}: command_closed must be 'above' or 'below', got {self.command_closed!r}")
         for name in ("gripper_scale", "gripper_offset", "command_threshold"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
@@ -171,13 +185,17 @@ class ColumnMap:
         required = [f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING]
         missing = [name for name in required if name not in values]
         if missing:
-            raise DatasetError(f"{where}: missing {', '.join(missing)} (the columns of the "
-                               "end-effector position, orientation and gripper)")
+            raise DatasetError(
+                f"{where}: missing {', '.join(missing)} (the columns of the "
+                "end-effector position, orientation and gripper)"
+            )
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise DatasetError(f"{where}: unknown entr{'y' if len(unknown) == 1 else 'ies'} "
-                               f"{', '.join(unknown)}; known: {', '.join(sorted(known))}")
+            raise DatasetError(
+                f"{where}: unknown entr{'y' if len(unknown) == 1 else 'ies'} "
+                f"{', '.join(unknown)}; known: {', '.join(sorted(known))}"
+            )
         try:
             return cls(**values)
         except DatasetError as error:
@@ -196,8 +214,9 @@ class ColumnMap:
             return COLUMN_MAP_PRESETS[text]
         path = Path(text)
         if not path.is_file():
-            raise DatasetError(f"column map {text!r}: neither a preset ({', '.join(COLUMN_MAP_PRESETS)}) "
-                               "nor a JSON file")
+            raise DatasetError(
+                f"column map {text!r}: neither a preset ({', '.join(COLUMN_MAP_PRESETS)}) nor a JSON file"
+            )
         try:
             values = json.loads(path.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
@@ -212,13 +231,23 @@ class ColumnMap:
 #: ``[eef_pos(3), axis-angle(3), finger joints(2)]``, ``action`` 7-D with the gripper command
 #: last (-1 open, +1 closed).
 COLUMN_MAP_PRESETS = {
-    "robomimic": ColumnMap(eef_pos="observation.robot0_eef_pos", eef_rot="observation.robot0_eef_quat",
-                           gripper="observation.robot0_gripper_qpos", gripper_command="action[-1]",
-                           joint_pos="observation.robot0_joint_pos", object="observation.object",
-                           actions="action", actions_abs10="action_abs10"),
-    "libero": ColumnMap(eef_pos="observation.state[0:3]", eef_rot="observation.state[3:6]",
-                        rotation="axis_angle", gripper="observation.state[6:8]",
-                        gripper_command="action[-1]"),
+    "robomimic": ColumnMap(
+        eef_pos="observation.robot0_eef_pos",
+        eef_rot="observation.robot0_eef_quat",
+        gripper="observation.robot0_gripper_qpos",
+        gripper_command="action[-1]",
+        joint_pos="observation.robot0_joint_pos",
+        object="observation.object",
+        actions="action",
+        actions_abs10="action_abs10",
+    ),
+    "libero": ColumnMap(
+        eef_pos="observation.state[0:3]",
+        eef_rot="observation.state[3:6]",
+        rotation="axis_angle",
+        gripper="observation.state[6:8]",
+        gripper_command="action[-1]",
+    ),
 }
 
 
@@ -226,8 +255,7 @@ def _to_xyzw(values: np.ndarray, rotation: str, where: str) -> np.ndarray:
     """(T, 4) xyzw quaternions of an orientation column in the convention ``rotation``."""
     expected = 3 if rotation == "axis_angle" else 4
     if values.shape[1] != expected:
-        raise DatasetError(f"{where}: {rotation} needs {expected} entries, the column has "
-                           f"{values.shape[1]}")
+        raise DatasetError(f"{where}: {rotation} needs {expected} entries, the column has {values.shape[1]}")
     if rotation == "quat_wxyz":
         return np.ascontiguousarray(values[:, [1, 2, 3, 0]])
     if rotation == "axis_angle":
@@ -239,6 +267,7 @@ def _to_xyzw(values: np.ndarray, rotation: str, where: str) -> np.ndarray:
 
 # --------------------------------------------------------------------------- the reader
 
+
 class LeRobotFolder:
     """A LeRobot dataset opened read-only; the counterpart of
     :class:`keypose.robomimic.RobomimicDataset` (episodes are named ``episode_N``). The frames
@@ -249,8 +278,9 @@ class LeRobotFolder:
     ...     demo = ds.read_demo(ds.demo_names[0])
     """
 
-    def __init__(self, root: str | Path, column_map: ColumnMap | dict | str | Path | None = None,
-                 backend: str = "auto"):
+    def __init__(
+        self, root: str | Path, column_map: ColumnMap | dict | str | Path | None = None, backend: str = "auto"
+    ):
         self.path = Path(root)
         if backend not in BACKENDS:
             raise DatasetError(f"LeRobot reader backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
@@ -260,8 +290,10 @@ class LeRobotFolder:
         if backend == "auto":
             backend = "lerobot" if installed else "pyarrow"
         elif backend == "lerobot" and not installed:
-            raise DatasetError(f"{self.path}: the 'lerobot' reader needs the lerobot package (pip install lerobot); "
-                               "the 'pyarrow' reader needs only pyarrow")
+            raise DatasetError(
+                f"{self.path}: the 'lerobot' reader needs the lerobot package (pip install lerobot); "
+                "the 'pyarrow' reader needs only pyarrow"
+            )
         #: Who reads the frames: ``pyarrow`` (the data files directly) or ``lerobot`` (its
         #: ``LeRobotDataset``); the metadata is read by keypose either way.
         self.backend = backend
@@ -272,8 +304,10 @@ class LeRobotFolder:
         self.info = self._read_info()
         self.version = str(self.info.get("codebase_version", ""))
         if self.version not in CODEBASE_VERSIONS:
-            raise DatasetError(f"{self.path}: meta/info.json: codebase_version {self.version!r}; "
-                               f"this keypose reads {', '.join(CODEBASE_VERSIONS)}")
+            raise DatasetError(
+                f"{self.path}: meta/info.json: codebase_version {self.version!r}; "
+                f"this keypose reads {', '.join(CODEBASE_VERSIONS)}"
+            )
         self.features: dict = self.info["features"]
         self.fps = float(self.info["fps"])
         given = ColumnMap.load(column_map)
@@ -310,8 +344,7 @@ class LeRobotFolder:
             raise DatasetError(f"{where}: not readable JSON ({error})") from None
         if not isinstance(info, dict):
             raise DatasetError(f"{where}: not a JSON object")
-        for key, kind in (("codebase_version", str), ("fps", (int, float)), ("features", dict),
-                          ("data_path", str)):
+        for key, kind in (("codebase_version", str), ("fps", (int, float)), ("features", dict), ("data_path", str)):
             if key not in info:
                 raise DatasetError(f"{where}: no {key!r}")
             if not isinstance(info[key], kind) or isinstance(info[key], bool):
@@ -329,19 +362,24 @@ class LeRobotFolder:
         if dtype not in _NUMERIC:
             raise DatasetError(f"{where}: feature {name!r} holds {dtype!r} values, not numbers")
         if not isinstance(shape, (list, tuple)) or len(shape) != 1 or not isinstance(shape[0], int):
-            raise DatasetError(f"{where}: feature {name!r} has shape {shape!r}; a column map "
-                               "reads vectors (one dimension)")
+            raise DatasetError(
+                f"{where}: feature {name!r} has shape {shape!r}; a column map reads vectors (one dimension)"
+            )
         return shape[0]
 
     def _resolve_map(self, column_map: ColumnMap | None) -> ColumnMap:
         if column_map is None:
-            fitting = [name for name, m in COLUMN_MAP_PRESETS.items()
-                       if all(m.column(c).feature in self.features for c in ("eef_pos", "eef_rot", "gripper"))]
+            fitting = [
+                name
+                for name, m in COLUMN_MAP_PRESETS.items()
+                if all(m.column(c).feature in self.features for c in ("eef_pos", "eef_rot", "gripper"))
+            ]
             if not fitting:
                 raise DatasetError(
                     f"{self.path}: which columns hold the end-effector pose and the gripper? "
                     f"No preset fits its features ({', '.join(sorted(self.features))}); pass a "
-                    f"column map (--map eef_pos=FEATURE[a:b] ... or a JSON file, docs/formats.md)")
+                    f"column map (--map eef_pos=FEATURE[a:b] ... or a JSON file, docs/formats.md)"
+                )
             column_map = COLUMN_MAP_PRESETS[fitting[0]]
         # Optional columns a preset names but the dataset lacks are dropped; required ones must exist.
         present = {}
@@ -359,9 +397,15 @@ class LeRobotFolder:
         return column_map
 
     def _check_widths(self, column_map: ColumnMap) -> None:
-        needed = {"eef_pos": (3,), "eef_rot": (3,) if column_map.rotation == "axis_angle" else (4,),
-                  "gripper": (1, 2), "gripper_command": (1,), "object": (14,), "actions": (7,),
-                  "actions_abs10": (10,)}
+        needed = {
+            "eef_pos": (3,),
+            "eef_rot": (3,) if column_map.rotation == "axis_angle" else (4,),
+            "gripper": (1, 2),
+            "gripper_command": (1,),
+            "object": (14,),
+            "actions": (7,),
+            "actions_abs10": (10,),
+        }
         for name, widths in needed.items():
             column = column_map.column(name)
             if column is None:
@@ -369,8 +413,10 @@ class LeRobotFolder:
             width = len(column.indices(self._feature_width(column.feature, name), name))
             if width not in widths:
                 extra = f" ({column_map.rotation})" if name == "eef_rot" else ""
-                raise DatasetError(f"{self.path}: column map: {name} = {column} has {width} entries, "
-                                   f"expected {' or '.join(map(str, widths))}{extra}")
+                raise DatasetError(
+                    f"{self.path}: column map: {name} = {column} has {width} entries, "
+                    f"expected {' or '.join(map(str, widths))}{extra}"
+                )
 
     def _read_episodes(self) -> dict[int, int]:
         """Episode index -> length, from the episode metadata."""
@@ -389,8 +435,9 @@ class LeRobotFolder:
                     entry = json.loads(line)
                     lengths[int(entry["episode_index"])] = int(entry["length"])
                 except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-                    raise DatasetError(f"{where}: line {number} is not an episode entry with "
-                                       "episode_index and length") from None
+                    raise DatasetError(
+                        f"{where}: line {number} is not an episode entry with episode_index and length"
+                    ) from None
         else:
             pq = _require_pyarrow()
             files = sorted((meta / "episodes").glob("chunk-*/file-*.parquet"))
@@ -398,8 +445,7 @@ class LeRobotFolder:
                 raise DatasetError(f"{self.path}: no meta/episodes/chunk-*/file-*.parquet (v3.0 episode metadata)")
             for file in files:
                 table = _read_table(pq, file, ["episode_index", "length"], self.path)
-                for index, length in zip(table.column("episode_index").to_pylist(),
-                                         table.column("length").to_pylist()):
+                for index, length in zip(table.column("episode_index").to_pylist(), table.column("length").to_pylist()):
                     lengths[int(index)] = int(length)
         if not lengths:
             raise DatasetError(f"{self.path}: the episode metadata lists no episode")
@@ -452,8 +498,7 @@ class LeRobotFolder:
                 continue
             for episode in np.unique(episodes):
                 rows = np.flatnonzero(episodes == episode)
-                parts.setdefault(int(episode), []).append(
-                    (frames[rows], {name: v[rows] for name, v in values.items()}))
+                parts.setdefault(int(episode), []).append((frames[rows], {name: v[rows] for name, v in values.items()}))
         out = {}
         for episode, pieces in parts.items():
             frames = np.concatenate([f for f, _ in pieces])
@@ -482,14 +527,17 @@ class LeRobotFolder:
         where = f"{self.path}: {demo}"
         if frames is None:
             damaged = f" ({'; '.join(self._damaged)})" if self._damaged else ""
-            raise DatasetError(f"{where}: listed in the episode metadata, but no readable data file "
-                               f"holds its frames{damaged}")
+            raise DatasetError(
+                f"{where}: listed in the episode metadata, but no readable data file holds its frames{damaged}"
+            )
         expected = self._episodes[index]
         held = frames["frame_index"]
         if len(held) != expected or not np.array_equal(held, np.arange(expected)):
             span = f"frame_index {held.min()}..{held.max()}" if len(held) else "no frame"
-            raise DatasetError(f"{where}: the data files hold {len(held)} frames ({span}), the "
-                               f"episode metadata says {expected} frames numbered from 0")
+            raise DatasetError(
+                f"{where}: the data files hold {len(held)} frames ({span}), the "
+                f"episode metadata says {expected} frames numbered from 0"
+            )
         return frames
 
     def read_column(self, demo: str, name: str) -> np.ndarray | None:
@@ -507,23 +555,27 @@ class LeRobotFolder:
         demo = self.resolve(demo)
         where = f"{self.path}: {demo}"
         m = self.column_map
-        arrays = {"eef_pos": self.read_column(demo, "eef_pos"),
-                  "eef_quat": self._eef_quat(demo),
-                  "gripper_qpos": self._gripper(demo),
-                  "joint_pos": self.read_column(demo, "joint_pos"),
-                  "object": self.read_column(demo, "object")}
+        arrays = {
+            "eef_pos": self.read_column(demo, "eef_pos"),
+            "eef_quat": self._eef_quat(demo),
+            "gripper_qpos": self._gripper(demo),
+            "joint_pos": self.read_column(demo, "joint_pos"),
+            "object": self.read_column(demo, "object"),
+        }
         command = self.read_column(demo, "gripper_command")
         if command is not None:
-            closed = command[:, 0] > m.command_threshold if m.command_closed == "above" \
+            closed = (
+                command[:, 0] > m.command_threshold
+                if m.command_closed == "above"
                 else command[:, 0] < m.command_threshold
+            )
             arrays["actions"] = np.where(closed, 1.0, -1.0)[:, None]
         else:
             arrays["actions"] = None
         return labeller_arrays(arrays, where)
 
     def _eef_quat(self, demo: str) -> np.ndarray:
-        return _to_xyzw(self.read_column(demo, "eef_rot"), self.column_map.rotation,
-                        f"{self.path}: {demo}: eef_rot")
+        return _to_xyzw(self.read_column(demo, "eef_rot"), self.column_map.rotation, f"{self.path}: {demo}: eef_rot")
 
     def _gripper(self, demo: str) -> np.ndarray:
         values = self.read_column(demo, "gripper")
@@ -544,8 +596,10 @@ class LeRobotFolder:
             name = _ROBOMIMIC_KEYS.get(key)
             values = self.read_column(demo, name) if name else None
             if values is None:
-                raise DatasetError(f"{self.path}: {demo}: the column map gives no {name or key!r} "
-                                   f"(robomimic's {key!r}); add it (--map {name or 'NAME'}=FEATURE)")
+                raise DatasetError(
+                    f"{self.path}: {demo}: the column map gives no {name or key!r} "
+                    f"(robomimic's {key!r}); add it (--map {name or 'NAME'}=FEATURE)"
+                )
         if columns is not None and values.shape[1] != columns:
             raise DatasetError(f"{self.path}: {demo}: {key!r} has {values.shape[1]} columns, expected {columns}")
         return values
@@ -553,7 +607,8 @@ class LeRobotFolder:
     def has_key(self, demo: str, key: str) -> bool:
         name = _ROBOMIMIC_KEYS.get(key)
         return key in ("obs/robot0_eef_quat", "obs/robot0_gripper_qpos") or (
-            name is not None and self.column_map.column(name) is not None)
+            name is not None and self.column_map.column(name) is not None
+        )
 
     def mask(self, name: str) -> list[str]:
         """Episode names of a split of ``info.json``'s ``splits`` (``"0:180"``), else empty."""
@@ -573,24 +628,27 @@ class LeRobotFolder:
     @property
     def camera_keys(self) -> list[str]:
         """Features holding camera frames (``video`` or ``image``), in the order of info.json."""
-        return [name for name, f in self.features.items()
-                if isinstance(f, dict) and f.get("dtype") in ("video", "image")]
+        return [
+            name for name, f in self.features.items() if isinstance(f, dict) and f.get("dtype") in ("video", "image")
+        ]
 
     def camera_frames(self, demo: str, key: str, frames: list[int]) -> list[np.ndarray]:
         """(H, W, 3) uint8 images of ``frames`` of an episode from a camera feature: decoded
         from its video (PyAV) or read from its images (PIL)."""
         demo = self.resolve(demo)
         if key not in self.camera_keys:
-            raise DatasetError(f"{self.path}: no camera feature {key!r} (it has: "
-                               f"{', '.join(self.camera_keys) or 'none'})")
+            raise DatasetError(
+                f"{self.path}: no camera feature {key!r} (it has: {', '.join(self.camera_keys) or 'none'})"
+            )
         length = self._episodes[self.episode_index(demo)]
         if frames and (min(frames) < 0 or max(frames) >= length):
             raise DatasetError(f"{self.path}: {demo}: frames {min(frames)}..{max(frames)} outside its {length} frames")
         if self.features[key]["dtype"] == "image":
             return self._image_frames(demo, key, frames)
         file, start = self._video_file(demo, key)
-        return decode_video_frames(file, [start + t / self.fps for t in frames], self.fps,
-                                   f"{self.path}: {demo}: {key}")
+        return decode_video_frames(
+            file, [start + t / self.fps for t in frames], self.fps, f"{self.path}: {demo}: {key}"
+        )
 
     def _video_file(self, demo: str, key: str) -> tuple[Path, float]:
         """The video holding an episode's frames of ``key`` and the time of its first frame."""
@@ -603,16 +661,21 @@ class LeRobotFolder:
             values = {"episode_chunk": chunk, "video_key": key, "episode_index": index}
             start = 0.0
         else:
-            entry = self._episode_entry(index, [f"videos/{key}/chunk_index", f"videos/{key}/file_index",
-                                                f"videos/{key}/from_timestamp"])
-            values = {"video_key": key, "chunk_index": int(entry[f"videos/{key}/chunk_index"]),
-                      "file_index": int(entry[f"videos/{key}/file_index"])}
+            entry = self._episode_entry(
+                index, [f"videos/{key}/chunk_index", f"videos/{key}/file_index", f"videos/{key}/from_timestamp"]
+            )
+            values = {
+                "video_key": key,
+                "chunk_index": int(entry[f"videos/{key}/chunk_index"]),
+                "file_index": int(entry[f"videos/{key}/file_index"]),
+            }
             start = float(entry[f"videos/{key}/from_timestamp"])
         try:
             file = self.path / template.format(**values)
         except (KeyError, IndexError, ValueError) as error:
-            raise DatasetError(f"{self.path}: meta/info.json: video_path {template!r} cannot be "
-                               f"filled ({error})") from None
+            raise DatasetError(
+                f"{self.path}: meta/info.json: video_path {template!r} cannot be filled ({error})"
+            ) from None
         if not file.is_file():
             raise DatasetError(f"{self.path}: {demo}: no video {file.relative_to(self.path)}")
         return file, start
@@ -636,8 +699,10 @@ class LeRobotFolder:
         wanted = {t: None for t in frames}
         for file in self._data_files():
             table = _read_table(pq, file, ["episode_index", "frame_index", key], self.path)
-            rows = np.flatnonzero((table.column("episode_index").to_numpy() == index)
-                                  & np.isin(table.column("frame_index").to_numpy(), frames))
+            rows = np.flatnonzero(
+                (table.column("episode_index").to_numpy() == index)
+                & np.isin(table.column("frame_index").to_numpy(), frames)
+            )
             for row in rows:
                 cell = table.column(key)[int(row)].as_py()
                 data = cell.get("bytes") if isinstance(cell, dict) else None
@@ -654,8 +719,13 @@ class LeRobotFolder:
 
 
 #: Robomimic keys the trainers read -> the column map's entries.
-_ROBOMIMIC_KEYS = {"obs/robot0_eef_pos": "eef_pos", "obs/object": "object", "obs/robot0_joint_pos": "joint_pos",
-                   "actions": "actions", "actions_abs10": "actions_abs10"}
+_ROBOMIMIC_KEYS = {
+    "obs/robot0_eef_pos": "eef_pos",
+    "obs/object": "object",
+    "obs/robot0_joint_pos": "joint_pos",
+    "actions": "actions",
+    "actions_abs10": "actions_abs10",
+}
 
 
 def _read_table(pq, file: Path, columns: list[str], root: Path):
@@ -670,7 +740,9 @@ def _read_table(pq, file: Path, columns: list[str], root: Path):
     try:
         return pq.read_table(file, columns=columns)
     except Exception as error:
-        raise DatasetError(f"{where}: cannot read columns {', '.join(columns)} ({type(error).__name__}: {error})") from None
+        raise DatasetError(
+            f"{where}: cannot read columns {', '.join(columns)} ({type(error).__name__}: {error})"
+        ) from None
 
 
 def _matrix(column, where: str) -> np.ndarray:
@@ -752,15 +824,17 @@ def folder_sha256(root: str | Path) -> str:
 #: The label file inside a labelled copy.
 LABEL_FILE = "meta/keypose_labels.hdf5"
 #: Names of the 11 keypose entries (``names`` of the new features in ``info.json``).
-KEYPOSE_NAMES = ["x", "y", "z", "r6d_0", "r6d_1", "r6d_2", "r6d_3", "r6d_4", "r6d_5",
-                 "finger_left", "finger_right"]
+KEYPOSE_NAMES = ["x", "y", "z", "r6d_0", "r6d_1", "r6d_2", "r6d_3", "r6d_4", "r6d_5", "finger_left", "finger_right"]
 #: Per-frame features a labelled copy adds: name -> (dtype, width, what it holds).
 LABEL_FEATURES = {
     "keypose.next": ("float32", 11, "the next keypose (NaN in episodes without labels)"),
     "keypose.prev": ("float32", 11, "the previous keypose (NaN in episodes without labels)"),
     "keypose.stage": ("int64", 1, "the subtask stage (-1 in episodes without labels)"),
-    "keypose.event": ("int64", 1, "the event on this frame: its primitive's index in "
-                                  "keypose.workflow.PRIMITIVES, else -1"),
+    "keypose.event": (
+        "int64",
+        1,
+        "the event on this frame: its primitive's index in keypose.workflow.PRIMITIVES, else -1",
+    ),
 }
 
 
@@ -768,8 +842,9 @@ def labelled_copy_label_file(root: str | Path) -> Path:
     """The label file of a labelled copy; an error when the folder is not one."""
     path = Path(root) / LABEL_FILE
     if not path.is_file():
-        raise DatasetError(f"{root}: a LeRobot dataset without {LABEL_FILE}; label it first "
-                           "(keypose label DATASET -o LABELLED_COPY)")
+        raise DatasetError(
+            f"{root}: a LeRobot dataset without {LABEL_FILE}; label it first (keypose label DATASET -o LABELLED_COPY)"
+        )
     return path
 
 
@@ -789,12 +864,13 @@ def _label_columns(result, length_of) -> dict[int, dict[str, np.ndarray]]:
         for e in demo.events:
             if 0 <= e.frame < length:
                 event[e.frame] = PRIMITIVES.index(e.primitive)
-        nan = np.full((length, 11), np.nan, np.float32)
+        nan = np.full((length, KEYPOSE_DIM), np.nan, np.float32)
         columns[index] = {
             "keypose.next": np.asarray(demo.arrays["next_keypose"], np.float32) if labelled else nan,
             "keypose.prev": np.asarray(demo.arrays["prev_keypose"], np.float32) if labelled else nan,
             "keypose.stage": np.asarray(demo.arrays["stage"], np.int64) if labelled else np.full(length, -1, np.int64),
-            "keypose.event": event if labelled else np.full(length, -1, np.int64)}
+            "keypose.event": event if labelled else np.full(length, -1, np.int64),
+        }
     return columns
 
 
@@ -860,8 +936,9 @@ def _write_data_file(pq, source: Path, target: Path, columns: dict, where: str) 
         table = table.append_column(name, _arrow_column(values, fixed))
     meta = _huggingface_metadata(schema, {n: (d, w) for n, (d, w, _) in LABEL_FEATURES.items()})
     if meta is not None:
-        table = table.replace_schema_metadata({**(table.schema.metadata or {}),
-                                               b"huggingface": json.dumps(meta).encode()})
+        table = table.replace_schema_metadata(
+            {**(table.schema.metadata or {}), b"huggingface": json.dumps(meta).encode()}
+        )
     pq.write_table(table, target)
     return added
 
@@ -872,8 +949,13 @@ def _stats(values: np.ndarray) -> dict:
     rows = matrix[np.isfinite(matrix).all(axis=1)]
     if not len(rows):
         rows = np.zeros((1, matrix.shape[1]))
-    return {"min": rows.min(0).tolist(), "max": rows.max(0).tolist(), "mean": rows.mean(0).tolist(),
-            "std": rows.std(0).tolist(), "count": [int(len(rows))]}
+    return {
+        "min": rows.min(0).tolist(),
+        "max": rows.max(0).tolist(),
+        "mean": rows.mean(0).tolist(),
+        "std": rows.std(0).tolist(),
+        "count": [int(len(rows))],
+    }
 
 
 def write_labelled_copy(result, output: str | Path) -> Path:
@@ -887,13 +969,16 @@ def write_labelled_copy(result, output: str | Path) -> Path:
     pq = _require_pyarrow()
     output = Path(output)
     if result.source is None or not is_lerobot_dataset(result.source):
-        raise DatasetError(f"{output}: a labelled copy is made of a LeRobot dataset; "
-                           f"{result.source} is not one (write a label file: -o LABELS.hdf5)")
+        raise DatasetError(
+            f"{output}: a labelled copy is made of a LeRobot dataset; "
+            f"{result.source} is not one (write a label file: -o LABELS.hdf5)"
+        )
     source = Path(result.source).resolve()
     target = output.resolve()
     if target == source or source in target.parents or target in source.parents:
-        raise DatasetError(f"{output}: the labelled copy must lie outside the dataset {result.source} "
-                           "and must not contain it")
+        raise DatasetError(
+            f"{output}: the labelled copy must lie outside the dataset {result.source} and must not contain it"
+        )
     with LeRobotFolder(source, result.column_map) as ds:
         info, lengths = copy.deepcopy(ds.info), ds._episodes
     columns = _label_columns(result, lambda index: lengths[index])
@@ -907,8 +992,11 @@ def write_labelled_copy(result, output: str | Path) -> Path:
             for name, values in added.items():
                 gathered[name].append(values)
         for name, (dtype, width, _) in LABEL_FEATURES.items():
-            info["features"][name] = {"dtype": dtype, "shape": [width],
-                                      "names": KEYPOSE_NAMES if width == 11 else None}
+            info["features"][name] = {
+                "dtype": dtype,
+                "shape": [width],
+                "names": KEYPOSE_NAMES if width == KEYPOSE_DIM else None,
+            }
         (temporary / "meta" / "info.json").write_text(json.dumps(info, indent=4))
         _add_episode_stats(temporary / "meta" / "episodes_stats.jsonl", columns)
         stats_file = temporary / "meta" / "stats.json"
@@ -942,6 +1030,7 @@ def _add_episode_stats(path: Path, columns: dict[int, dict[str, np.ndarray]]) ->
 
 def _ignore_data_files(source: Path):
     """copytree's ignore: the data files (rewritten, not copied) and an old label file."""
+
     def ignore(directory: str, names: list[str]) -> list[str]:
         here = Path(directory).resolve()
         skipped = []
@@ -950,4 +1039,5 @@ def _ignore_data_files(source: Path):
             if (path.suffix == ".parquet" and (source / "data") in path.parents) or path == source / LABEL_FILE:
                 skipped.append(name)
         return skipped
+
     return ignore

@@ -7,6 +7,7 @@ over the destination only once complete. An exception, Ctrl-C or SIGTERM during 
 deletes the temporary file and leaves the destination as it was; temporaries left by a process
 that was killed outright (SIGKILL) are removed by the next write to the same destination.
 """
+
 from __future__ import annotations
 
 import os
@@ -26,8 +27,7 @@ def check_output_path(path: str | Path) -> Path:
     such as /dev/null, a FIFO, a directory) is already there."""
     path = Path(path)
     if path.exists() and not path.is_file():
-        raise KeyposeError(f"{path}: exists and is not a regular file; refusing to replace it "
-                           "(write to a file)")
+        raise KeyposeError(f"{path}: exists and is not a regular file; refusing to replace it (write to a file)")
     return path
 
 
@@ -66,8 +66,7 @@ def new_temporary(path: Path) -> Path:
     """An empty temporary file beside ``path`` (the directory is made if needed)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(path)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp",
-                                         dir=path.parent)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
     os.close(handle)
     return Path(temporary)
 

@@ -4,6 +4,7 @@ With output redirected (an experiment's log, CI) every redraw of a bar would be 
 log holds mostly bar frames. There the same calls print one line when the stage ends: what it
 did, how many, how long, and its last postfix (e.g. the loss or the success rate).
 """
+
 from __future__ import annotations
 
 import sys
@@ -38,8 +39,11 @@ class StageLine:
         if self.enabled:
             count = f"{self.n}/{self.total}" if self.total is not None else f"{self.n}"
             tail = f" ({self.postfix})" if self.postfix else ""
-            print(f"{self.desc}: {count} {self.unit} in {time.perf_counter() - self.start:.1f} s{tail}",
-                  file=sys.stderr, flush=True)
+            print(
+                f"{self.desc}: {count} {self.unit} in {time.perf_counter() - self.start:.1f} s{tail}",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def __enter__(self):
         return self
@@ -48,16 +52,14 @@ class StageLine:
         self.close()
 
 
-def progress(total=None, *, desc: str, unit: str = "it", enabled: bool = True, initial: int = 0,
-             leave: bool = True):
+def progress(total=None, *, desc: str, unit: str = "it", enabled: bool = True, initial: int = 0, leave: bool = True):
     """A progress bar for ``total`` units of work: tqdm when stderr is a terminal, else a
     :class:`StageLine` (nothing at all when not ``enabled``)."""
     if not enabled or not sys.stderr.isatty():
         return StageLine(total, desc, unit, initial, enabled=enabled)
     from tqdm.auto import tqdm  # imported only for a terminal: it costs a twentieth of a second
 
-    return tqdm(total=total, desc=desc, unit=unit, initial=initial, file=sys.stderr, dynamic_ncols=True,
-                leave=leave)
+    return tqdm(total=total, desc=desc, unit=unit, initial=initial, file=sys.stderr, dynamic_ncols=True, leave=leave)
 
 
 def iterate(items, *, desc: str, unit: str = "it", enabled: bool = True):

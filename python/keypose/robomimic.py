@@ -2,6 +2,7 @@
 
 The file is opened read-only and never modified. Errors name the file, the demo and the key.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -28,8 +29,7 @@ DEMO_ARRAYS = {
 #: the hand sit in a 14-D ``object`` state, by layout: robosuite 1.5 writes ``[obj_to_eef_pos,
 #: obj_to_eef_quat, obj_pos, obj_quat]``, the robosuite of robomimic's published datasets
 #: ``[obj_pos, obj_quat, obj_to_eef_pos, obj_to_eef_quat]``.
-OBJECT_LAYOUTS = {"robosuite 1.5": (slice(7, 14), slice(0, 3)),
-                  "robomimic v1.x": (slice(0, 7), slice(7, 10))}
+OBJECT_LAYOUTS = {"robosuite 1.5": (slice(7, 14), slice(0, 3)), "robomimic v1.x": (slice(0, 7), slice(7, 10))}
 #: The relative position's length must match the hand-object distance this well (m).
 _LAYOUT_TOLERANCE = 1e-3
 
@@ -80,8 +80,10 @@ class RobomimicDataset:
             raise
         except (RuntimeError, OSError, KeyError) as error:  # h5py's errors of a damaged file
             self._file.close()
-            raise DatasetError(f"{self.path}: cannot read the 'data' group and its demos "
-                               f"({type(error).__name__}: {error}); the file is damaged") from None
+            raise DatasetError(
+                f"{self.path}: cannot read the 'data' group and its demos "
+                f"({type(error).__name__}: {error}); the file is damaged"
+            ) from None
         names = [name for name in members if _DEMO_NAME.match(name)]
         self.demo_names = sorted(names, key=lambda n: int(_DEMO_NAME.match(n).group(1)))
         #: Members of ``data`` that are not named demo_N (robomimic's convention): not demos.
@@ -127,8 +129,7 @@ class RobomimicDataset:
         if not isinstance(dataset, h5py.Dataset):
             raise DatasetError(f"{self.path}: {demo}: '{key}' is a group, not an array")
         if dataset.dtype.kind not in "biuf":
-            raise DatasetError(f"{self.path}: {demo}: '{key}' holds {dataset.dtype} values, not "
-                               "real numbers")
+            raise DatasetError(f"{self.path}: {demo}: '{key}' holds {dataset.dtype} values, not real numbers")
         try:
             array = np.asarray(dataset[()], dtype=np.float64)
         except (OSError, TypeError, ValueError) as error:
@@ -137,8 +138,7 @@ class RobomimicDataset:
             array = array[:, None]
         if array.ndim != 2 or (columns is not None and array.shape[1] != columns):
             expected = f"(T, {columns})" if columns is not None else "(T, J)"
-            raise DatasetError(f"{self.path}: {demo}: '{key}' has shape {array.shape}, "
-                               f"expected {expected}")
+            raise DatasetError(f"{self.path}: {demo}: '{key}' has shape {array.shape}, expected {expected}")
         return array
 
     def read_demo(self, demo: str) -> dict:
@@ -154,8 +154,7 @@ class RobomimicDataset:
             except DatasetError:
                 raise
             except Exception as error:  # a corrupt file: h5py's own errors, named for the demo
-                raise DatasetError(f"{self.path}: {demo}: unreadable ({type(error).__name__}: "
-                                   f"{error})") from None
+                raise DatasetError(f"{self.path}: {demo}: unreadable ({type(error).__name__}: {error})") from None
         return labeller_arrays(arrays, f"{self.path}: {demo}")
 
     def _read_unchecked(self, demo: str) -> dict:
@@ -181,10 +180,11 @@ class RobomimicDataset:
             raise DatasetError(f"{self.path}: no demo {demo!r}")
         group = self._data[demo]
         if not isinstance(group, h5py.Group):
-            raise DatasetError(f"{self.path}: {demo} is a {type(group).__name__.lower()}, "
-                               "not a group of arrays")
-        return {name: self.read_key(demo, key, columns) if required or key in group else None
-                for name, (key, columns, required) in DEMO_ARRAYS.items()}
+            raise DatasetError(f"{self.path}: {demo} is a {type(group).__name__.lower()}, not a group of arrays")
+        return {
+            name: self.read_key(demo, key, columns) if required or key in group else None
+            for name, (key, columns, required) in DEMO_ARRAYS.items()
+        }
 
     def resolve(self, demo: str | int) -> str:
         """``3``, ``"3"`` or ``"demo_3"`` to the name of one of the demos; an error names the
@@ -217,8 +217,9 @@ def object_pose(state: np.ndarray | None, eef_pos: np.ndarray) -> np.ndarray | N
     fits = []
     for pose, relative in OBJECT_LAYOUTS.values():
         with np.errstate(over="ignore", invalid="ignore"):  # a damaged state just fits no layout
-            gap = np.abs(np.linalg.norm(state[:, relative], axis=1)
-                         - np.linalg.norm(eef_pos - state[:, pose][:, :3], axis=1))
+            gap = np.abs(
+                np.linalg.norm(state[:, relative], axis=1) - np.linalg.norm(eef_pos - state[:, pose][:, :3], axis=1)
+            )
         if len(gap) and np.nanmax(gap) < _LAYOUT_TOLERANCE:
             fits.append(pose)
     return state[:, fits[0]] if len(fits) == 1 else None
@@ -228,10 +229,8 @@ def labeller_arrays(arrays: dict, where: str) -> dict:
     """The read arrays as the labeller takes them, after the check that their lengths agree."""
     actions = arrays.pop("actions")
     if actions is not None and actions.shape[1] == 0:
-        raise DatasetError(f"{where}: 'actions' has shape {actions.shape}: no gripper command "
-                           "column")
-    arrays["gripper_command"] = (np.ascontiguousarray(actions[:, -1])
-                                 if actions is not None else None)
+        raise DatasetError(f"{where}: 'actions' has shape {actions.shape}: no gripper command column")
+    arrays["gripper_command"] = np.ascontiguousarray(actions[:, -1]) if actions is not None else None
     pose = object_pose(arrays.pop("object"), arrays["eef_pos"])
     arrays["object_pos"] = None if pose is None else np.ascontiguousarray(pose[:, :3])
     arrays["object_quat"] = None if pose is None else np.ascontiguousarray(pose[:, 3:])

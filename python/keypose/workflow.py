@@ -13,6 +13,7 @@ Frames in a workflow file are trajectory frames of the reference demo (``referen
 frames long); the VLM step converts its sampled-frame indices before writing one. See
 docs/workflow.md.
 """
+
 from __future__ import annotations
 
 import json
@@ -27,8 +28,7 @@ from .errors import WorkflowError
 #: Primitive names in the order of their codes in the C++ core.
 PRIMITIVES = tuple(_core.PRIMITIVES)  # the core's primitive codes, in order
 #: Names the authors' prompts and labeller also use, mapped to the primitive they mean.
-ALIASES = {"attach_hang": "interact", "attach_approach": "interact", "attach": "interact",
-           "attach_drop": "land"}
+ALIASES = {"attach_hang": "interact", "attach_approach": "interact", "attach": "interact", "attach_drop": "land"}
 #: Top-level keys besides the subtasks: ours, and the authors' VLM step's (``{"target_fps"}``).
 _INFO_KEYS = ("meta", "args")
 #: The primitive names whose events the authors' labeller turns into keyposes.
@@ -71,8 +71,7 @@ class Workflow:
 
     def __post_init__(self) -> None:
         if not self.events:
-            raise WorkflowError("workflow has no events; use auto mode to label from the "
-                                "gripper alone")
+            raise WorkflowError("workflow has no events; use auto mode to label from the gripper alone")
 
     @property
     def subtask_count(self) -> int:
@@ -94,53 +93,52 @@ class Workflow:
         """The events in frame order (ties keep their order), as the authors' labeller reads
         them."""
         events = sorted(self.events, key=lambda e: e.frame)
-        return Workflow(events=events, reference_length=self.reference_length, task=self.task,
-                        document=self.document)
+        return Workflow(events=events, reference_length=self.reference_length, task=self.task, document=self.document)
 
     @classmethod
-    def from_document(cls, document: object, *, where: str = "workflow",
-                      ordered: bool = True) -> "Workflow":
+    def from_document(cls, document: object, *, where: str = "workflow", ordered: bool = True) -> "Workflow":
         """Validates and parses the paper's JSON object; errors name the offending entry.
         ``ordered=False`` accepts events out of frame order (the authors' labeller sorts
         them)."""
         if not isinstance(document, dict):
-            raise WorkflowError(f"{where}: expected a JSON object of subtasks, "
-                                f"got {type(document).__name__}")
+            raise WorkflowError(f"{where}: expected a JSON object of subtasks, got {type(document).__name__}")
         meta = document.get("meta", {})
         if not isinstance(meta, dict):
             raise WorkflowError(f"{where}: 'meta' must be an object")
         reference_length = meta.get("reference_length", 0)
         if not isinstance(reference_length, int) or reference_length < 0:
-            raise WorkflowError(f"{where}: meta.reference_length must be a non-negative "
-                                f"integer, got {reference_length!r}")
+            raise WorkflowError(
+                f"{where}: meta.reference_length must be a non-negative integer, got {reference_length!r}"
+            )
         subtasks = []
         for key, body in document.items():
             if key in _INFO_KEYS:
                 continue
             match = _SUBTASK_KEY.match(key)
             if not match:
-                raise WorkflowError(f"{where}: unknown key {key!r}; expected 'subtask1', "
-                                    f"'subtask2', ... and optionally 'meta' or 'args'")
+                raise WorkflowError(
+                    f"{where}: unknown key {key!r}; expected 'subtask1', "
+                    f"'subtask2', ... and optionally 'meta' or 'args'"
+                )
             subtasks.append((int(match.group(1)), key, body))
         if not subtasks:
             raise WorkflowError(f"{where}: no subtasks")
         subtasks.sort()
         numbers = [n for n, _, _ in subtasks]
         if numbers != list(range(1, len(numbers) + 1)):
-            raise WorkflowError(f"{where}: subtasks must be numbered 1..{len(numbers)}, "
-                                f"got {', '.join(k for _, k, _ in subtasks)}")
+            raise WorkflowError(
+                f"{where}: subtasks must be numbered 1..{len(numbers)}, got {', '.join(k for _, k, _ in subtasks)}"
+            )
         events = []
         for index, (_, key, body) in enumerate(subtasks):
             events.extend(_parse_subtask(body, index, f"{where}.{key}", reference_length))
         if ordered:
             _check_order(events, where)
-        return cls(events=events, reference_length=reference_length,
-                   task=meta.get("task"), document=document)
+        return cls(events=events, reference_length=reference_length, task=meta.get("task"), document=document)
 
     @classmethod
     def load(cls, path: str | Path, *, ordered: bool = True) -> "Workflow":
-        return cls.from_document(read_json_file(path, "workflow file"), where=str(path),
-                                 ordered=ordered)
+        return cls.from_document(read_json_file(path, "workflow file"), where=str(path), ordered=ordered)
 
 
 def read_json_file(path: str | Path, what: str) -> object:
@@ -156,22 +154,21 @@ def read_json_file(path: str | Path, what: str) -> object:
     try:
         return json.loads(text)
     except json.JSONDecodeError as error:
-        raise WorkflowError(f"{path}: not valid JSON ({error.msg} at line {error.lineno}, "
-                            f"column {error.colno})") from None
+        raise WorkflowError(
+            f"{path}: not valid JSON ({error.msg} at line {error.lineno}, column {error.colno})"
+        ) from None
     except RecursionError:
         raise WorkflowError(f"{path}: JSON nested too deeply for a workflow") from None
     except ValueError as error:  # e.g. an integer of thousands of digits
         raise WorkflowError(f"{path}: unreadable JSON ({error})") from None
 
 
-def _parse_subtask(body: object, index: int, where: str,
-                   reference_length: int) -> list[WorkflowEvent]:
+def _parse_subtask(body: object, index: int, where: str, reference_length: int) -> list[WorkflowEvent]:
     if not isinstance(body, dict):
         raise WorkflowError(f"{where}: expected an object with phases {', '.join(PHASES)}")
     unknown = sorted(set(body) - set(PHASES))
     if unknown:
-        raise WorkflowError(f"{where}: unknown phase(s) {', '.join(unknown)}; "
-                            f"expected {', '.join(PHASES)}")
+        raise WorkflowError(f"{where}: unknown phase(s) {', '.join(unknown)}; expected {', '.join(PHASES)}")
     events = []
     for phase in PHASES:
         content = body.get(phase)
@@ -183,17 +180,15 @@ def _parse_subtask(body: object, index: int, where: str,
         if not isinstance(connections, list):
             raise WorkflowError(f"{where}.{phase}.connections: expected a list")
         for i, connection in enumerate(connections):
-            events.append(_parse_connection(connection, index, phase,
-                                            f"{where}.{phase}.connections[{i}]",
-                                            reference_length))
+            events.append(
+                _parse_connection(connection, index, phase, f"{where}.{phase}.connections[{i}]", reference_length)
+            )
     return events
 
 
-def _parse_connection(connection: object, subtask: int, phase: str, where: str,
-                      reference_length: int) -> WorkflowEvent:
+def _parse_connection(connection: object, subtask: int, phase: str, where: str, reference_length: int) -> WorkflowEvent:
     if not (isinstance(connection, list) and len(connection) == 3):
-        raise WorkflowError(f"{where}: expected [[entity, entity], primitive, frame], "
-                            f"got {json.dumps(connection)}")
+        raise WorkflowError(f"{where}: expected [[entity, entity], primitive, frame], got {json.dumps(connection)}")
     edge, primitive, frame = connection
     if not (isinstance(edge, list) and len(edge) == 2 and all(isinstance(e, str) for e in edge)):
         raise WorkflowError(f"{where}: the edge must be two entity names, got {json.dumps(edge)}")
@@ -201,17 +196,22 @@ def _parse_connection(connection: object, subtask: int, phase: str, where: str,
         raise WorkflowError(f"{where}: the primitive must be a string, got {json.dumps(primitive)}")
     name = ALIASES.get(primitive.lower(), primitive.lower())
     if name not in PRIMITIVES:
-        raise WorkflowError(f"{where}: unknown primitive {primitive!r}; expected one of "
-                            f"{', '.join(PRIMITIVES + tuple(ALIASES))}")
+        raise WorkflowError(
+            f"{where}: unknown primitive {primitive!r}; expected one of {', '.join(PRIMITIVES + tuple(ALIASES))}"
+        )
     if isinstance(frame, bool) or not isinstance(frame, int) or frame < 0:
-        raise WorkflowError(f"{where}: the frame must be a non-negative integer, got "
-                            f"{json.dumps(frame)}")
+        raise WorkflowError(f"{where}: the frame must be a non-negative integer, got {json.dumps(frame)}")
     if reference_length and frame >= reference_length:
-        raise WorkflowError(f"{where}: frame {frame} is outside the reference demo "
-                            f"({reference_length} frames)")
+        raise WorkflowError(f"{where}: frame {frame} is outside the reference demo ({reference_length} frames)")
     written = primitive.lower()
-    return WorkflowEvent(primitive=name, subtask=subtask, phase=phase, edge=(edge[0], edge[1]),
-                         frame=frame, name=written if written != name else "")
+    return WorkflowEvent(
+        primitive=name,
+        subtask=subtask,
+        phase=phase,
+        edge=(edge[0], edge[1]),
+        frame=frame,
+        name=written if written != name else "",
+    )
 
 
 def _check_order(events: list[WorkflowEvent], where: str) -> None:
@@ -220,7 +220,8 @@ def _check_order(events: list[WorkflowEvent], where: str) -> None:
             raise WorkflowError(
                 f"{where}: events out of order: {after.primitive} at frame {after.frame} "
                 f"(subtask{after.subtask + 1}.{after.phase}) comes after {before.primitive} "
-                f"at frame {before.frame}")
+                f"at frame {before.frame}"
+            )
 
 
 #: Tasks whose workflow ships with the package.
@@ -231,7 +232,9 @@ def shipped_workflow(task: str) -> Workflow:
     """The workflow file of a task that ships inside the package (``can`` or ``square``)."""
     key = task.lower()
     if key not in SHIPPED_WORKFLOWS:
-        raise WorkflowError(f"no shipped workflow for task {task!r}; shipped: "
-                            f"{', '.join(SHIPPED_WORKFLOWS)} (pass a workflow file or 'auto')")
+        raise WorkflowError(
+            f"no shipped workflow for task {task!r}; shipped: "
+            f"{', '.join(SHIPPED_WORKFLOWS)} (pass a workflow file or 'auto')"
+        )
     text = resources.files("keypose").joinpath("data", f"workflow_{key}.json").read_text()
     return Workflow.from_document(json.loads(text), where=f"shipped workflow {key}")

@@ -28,8 +28,10 @@ GripperTimeline gripper_of(int n, const std::vector<GripperInterval>& intervals,
 }
 
 Workflow pick_place(int grasp, int release, int reference_length) {
-  return {{{Primitive::Grasp, 0, grasp}, {Primitive::Detach, 0, grasp + 10},
-           {Primitive::Release, 1, release}, {Primitive::Land, 1, release + 10}},
+  return {{{Primitive::Grasp, 0, grasp},
+           {Primitive::Detach, 0, grasp + 10},
+           {Primitive::Release, 1, release},
+           {Primitive::Land, 1, release + 10}},
           reference_length};
 }
 
@@ -37,8 +39,10 @@ Workflow pick_place(int grasp, int release, int reference_length) {
 // (holding a 30 mm handle) and its release at 393, in a 419-frame demo.
 GripperTimeline retry_gripper() {
   return gripper_of(419,
-                    {{89, 107, GripperMotion::Closing, false}, {121, 138, GripperMotion::Opening, false},
-                     {203, 213, GripperMotion::Closing, false}, {393, 410, GripperMotion::Opening, false}},
+                    {{89, 107, GripperMotion::Closing, false},
+                     {121, 138, GripperMotion::Opening, false},
+                     {203, 213, GripperMotion::Closing, false},
+                     {393, 410, GripperMotion::Opening, false}},
                     {0.002, 0.030});
 }
 
@@ -51,8 +55,7 @@ double stretch(double frames, double expected, double c = 20.0) {
 TEST_SUITE("align") {
   TEST_CASE("one closing and one opening: both modes agree and nothing is noted") {
     const GripperTimeline g = gripper_of(
-        300, {{80, 90, GripperMotion::Closing, false}, {240, 250, GripperMotion::Opening, false}},
-        {0.03});
+        300, {{80, 90, GripperMotion::Closing, false}, {240, 250, GripperMotion::Opening, false}}, {0.03});
     std::vector<std::string> problems;
     const GripperAssignment a = align_gripper_events(pick_place(70, 215, 300), g, 300, {}, problems);
     CHECK(problems.empty());
@@ -89,11 +92,12 @@ TEST_SUITE("align") {
   }
 
   TEST_CASE("a brief re-grip while holding is skipped, the release is the last opening") {
-    const GripperTimeline g = gripper_of(
-        300,
-        {{80, 90, GripperMotion::Closing, false}, {150, 156, GripperMotion::Opening, false},
-         {160, 168, GripperMotion::Closing, false}, {240, 250, GripperMotion::Opening, false}},
-        {0.03, 0.03});
+    const GripperTimeline g = gripper_of(300,
+                                         {{80, 90, GripperMotion::Closing, false},
+                                          {150, 156, GripperMotion::Opening, false},
+                                          {160, 168, GripperMotion::Closing, false},
+                                          {240, 250, GripperMotion::Opening, false}},
+                                         {0.03, 0.03});
     std::vector<std::string> problems;
     const GripperAssignment a = align_gripper_events(pick_place(70, 215, 300), g, 300, {}, problems);
     CHECK(a.interval_of == std::vector<int>{0, -1, 3, -1});
@@ -102,8 +106,7 @@ TEST_SUITE("align") {
 
   TEST_CASE("more workflow grasps than closings: the one that fits worst is given nothing") {
     const GripperTimeline g = gripper_of(
-        300, {{80, 90, GripperMotion::Closing, false}, {240, 250, GripperMotion::Opening, false}},
-        {0.03});
+        300, {{80, 90, GripperMotion::Closing, false}, {240, 250, GripperMotion::Opening, false}}, {0.03});
     const Workflow w{{{Primitive::Grasp, 0, 10}, {Primitive::Grasp, 0, 80}, {Primitive::Release, 0, 240}},
                      300};
     std::vector<std::string> problems;
@@ -115,8 +118,7 @@ TEST_SUITE("align") {
 
   TEST_CASE("a duration far from the workflow's is flagged with both numbers") {
     const GripperTimeline g = gripper_of(
-        300, {{80, 90, GripperMotion::Closing, false}, {100, 110, GripperMotion::Opening, false}},
-        {0.03});
+        300, {{80, 90, GripperMotion::Closing, false}, {100, 110, GripperMotion::Opening, false}}, {0.03});
     std::vector<std::string> problems;
     const GripperAssignment a = align_gripper_events(pick_place(70, 215, 300), g, 300, {}, problems);
     CHECK(a.interval_of == std::vector<int>{0, -1, 1, -1});
@@ -127,9 +129,9 @@ TEST_SUITE("align") {
   TEST_CASE("ties go to the earlier interval") {
     // Two closings 10 frames either side of the workflow's grasp at 50 in a 101-frame demo:
     // mirror images, so both choices cost the same up to rounding.
-    const GripperTimeline g = gripper_of(
-        101, {{40, 45, GripperMotion::Closing, false}, {60, 65, GripperMotion::Closing, false}},
-        {0.03, 0.03});
+    const GripperTimeline g =
+        gripper_of(101, {{40, 45, GripperMotion::Closing, false}, {60, 65, GripperMotion::Closing, false}},
+                   {0.03, 0.03});
     const Workflow w{{{Primitive::Grasp, 0, 50}}, 0};
     AlignConfig config;
     std::vector<std::string> problems;
@@ -149,8 +151,7 @@ TEST_SUITE("align") {
 
   TEST_CASE("the sentinel is an opening like any other and is named when skipped") {
     const GripperTimeline g = gripper_of(
-        200, {{50, 60, GripperMotion::Closing, false}, {199, 200, GripperMotion::Opening, true}},
-        {0.03});
+        200, {{50, 60, GripperMotion::Closing, false}, {199, 200, GripperMotion::Opening, true}}, {0.03});
     const Workflow w{{{Primitive::Grasp, 0, 50}}, 200};
     std::vector<std::string> problems;
     const GripperAssignment a = align_gripper_events(w, g, 200, {}, problems);

@@ -108,8 +108,10 @@ TEST_SUITE("authors") {
         const DemoLabels l = label_demo(d.view(), nullptr, authors());
         CHECK(l.labelled);
         for (const Event& e : l.events) CHECK(e.frame >= 0);
-        const Workflow w{{{Primitive::Land, 0, 0, false}, {Primitive::Grasp, 0, n + 5, true},
-                          {Primitive::Interact, 0, 0, false}, {Primitive::Release, 0, 0, true},
+        const Workflow w{{{Primitive::Land, 0, 0, false},
+                          {Primitive::Grasp, 0, n + 5, true},
+                          {Primitive::Interact, 0, 0, false},
+                          {Primitive::Release, 0, 0, true},
                           {Primitive::Detach, 0, 1, false}},
                          0};
         CHECK(label_demo(d.view(), &w, authors()).labelled);

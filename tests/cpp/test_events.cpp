@@ -12,11 +12,15 @@ namespace {
 // (grasp 100-110), moving 130-230 (lift, carry, lower), still 230-300 (release 240-250).
 MotionTimeline hand_motion() {
   MotionTimeline m;
-  m.timeline = {{0, 40, {0, 0, 0}}, {40, 100, {1, 0, -1}}, {100, 130, {0, 0, 0}},
-                {130, 230, {0, 1, 1}}, {230, 300, {0, 0, 0}}};
+  m.timeline = {{0, 40, {0, 0, 0}},
+                {40, 100, {1, 0, -1}},
+                {100, 130, {0, 0, 0}},
+                {130, 230, {0, 1, 1}},
+                {230, 300, {0, 0, 0}}};
   m.moving.assign(300, 0);
   for (const auto& iv : m.timeline) {
-    if (iv.signature != Signature{0, 0, 0}) std::fill(m.moving.begin() + iv.start, m.moving.begin() + iv.end, 1);
+    if (iv.signature != Signature{0, 0, 0})
+      std::fill(m.moving.begin() + iv.start, m.moving.begin() + iv.end, 1);
   }
   return m;
 }
@@ -28,8 +32,11 @@ GripperTimeline hand_gripper() {
 }
 
 Workflow pick_place() {
-  return {{{Primitive::Grasp, 0, 95}, {Primitive::Detach, 0, 120}, {Primitive::Interact, 1, 200},
-           {Primitive::Release, 1, 238}, {Primitive::Land, 1, 260}},
+  return {{{Primitive::Grasp, 0, 95},
+           {Primitive::Detach, 0, 120},
+           {Primitive::Interact, 1, 200},
+           {Primitive::Release, 1, 238},
+           {Primitive::Land, 1, 260}},
           300};
 }
 
@@ -38,7 +45,8 @@ Workflow pick_place() {
 TEST_SUITE("events") {
   TEST_CASE("the correspondence rules snap each primitive to its frame") {
     std::vector<std::string> problems;
-    const std::vector<Event> e = match_events(pick_place(), hand_motion(), hand_gripper(), EventConfig{}, problems);
+    const std::vector<Event> e =
+        match_events(pick_place(), hand_motion(), hand_gripper(), EventConfig{}, problems);
     CHECK(problems.empty());
     REQUIRE(e.size() == 5);
     CHECK(e[0].frame == 100);  // grasp: closing start
@@ -52,7 +60,8 @@ TEST_SUITE("events") {
 
   TEST_CASE("interact is made strictly later than detach when both land on one frame") {
     std::vector<std::string> problems;
-    const std::vector<Event> e = match_events(pick_place(), hand_motion(), hand_gripper(), EventConfig{}, problems);
+    const std::vector<Event> e =
+        match_events(pick_place(), hand_motion(), hand_gripper(), EventConfig{}, problems);
     CHECK(e[1].frame < e[2].frame);
     CHECK(e[2].frame == 131);
   }
@@ -69,7 +78,7 @@ TEST_SUITE("events") {
     MotionTimeline m = hand_motion();
     m.onset_speed.assign(300, 0.0);
     for (int t = 118; t < 230; ++t) m.onset_speed[t] = 0.1;  // lift starts at 118
-    m.onset_speed[105] = 0.1;  // during the closing: ignored
+    m.onset_speed[105] = 0.1;                                // during the closing: ignored
     std::vector<std::string> problems;
     std::vector<Event> e = match_events(pick_place(), m, hand_gripper(), EventConfig{}, problems);
     CHECK(e[1].frame == 118);
@@ -94,8 +103,10 @@ TEST_SUITE("events") {
     std::vector<Event> e = match_events(pick_place(), m, hand_gripper(), EventConfig{}, problems);
     CHECK(e[1].frame == 130);  // no onset before the release: the authors' rule
     // An unmatched release does not bound the search; the next matched one does.
-    const Workflow w{{{Primitive::Grasp, 0, 95}, {Primitive::Detach, 0, 120},
-                      {Primitive::Release, 0, 150}, {Primitive::Release, 1, 238}},
+    const Workflow w{{{Primitive::Grasp, 0, 95},
+                      {Primitive::Detach, 0, 120},
+                      {Primitive::Release, 0, 150},
+                      {Primitive::Release, 1, 238}},
                      300};
     std::fill(m.onset_speed.begin(), m.onset_speed.end(), 0.0);
     m.onset_speed[200] = 0.1;
@@ -137,7 +148,9 @@ TEST_SUITE("events") {
   }
 
   TEST_CASE("surplus grasps pile up one frame apart and the pile past the end is flagged") {
-    Workflow w{{{Primitive::Grasp, 0, 290}, {Primitive::Grasp, 0, 295}, {Primitive::Grasp, 0, 299},
+    Workflow w{{{Primitive::Grasp, 0, 290},
+                {Primitive::Grasp, 0, 295},
+                {Primitive::Grasp, 0, 299},
                 {Primitive::Release, 0, 299}},
                0};
     std::vector<std::string> problems;

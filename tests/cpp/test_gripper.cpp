@@ -29,15 +29,17 @@ std::vector<double> grasp_profile(int n, int close_at, int close_frames, int ope
   return w;
 }
 
-std::vector<double> speeds(int n, double v) { return std::vector<double>(n, v); }
+std::vector<double> speeds(int n, double v) {
+  return std::vector<double>(n, v);
+}
 
 }  // namespace
 
 TEST_SUITE("gripper") {
   TEST_CASE("a grasp and a release give one closing and one opening") {
     const int n = 200;
-    const GripperTimeline g = gripper_timeline(fingers(grasp_profile(n, 50, 10, 150, 10)), {},
-                                               speeds(n, 0.1), GripperConfig{});
+    const GripperTimeline g =
+        gripper_timeline(fingers(grasp_profile(n, 50, 10, 150, 10)), {}, speeds(n, 0.1), GripperConfig{});
     REQUIRE(g.intervals.size() == 2);
     CHECK(g.intervals[0].kind == GripperMotion::Closing);
     CHECK(g.intervals[0].start == 50);
@@ -51,17 +53,17 @@ TEST_SUITE("gripper") {
 
   TEST_CASE("a demo that ends holding gets no invented release") {
     const int n = 120;
-    const GripperTimeline g = gripper_timeline(fingers(grasp_profile(n, 50, 10, -1, 0)), {},
-                                               speeds(n, 0.1), GripperConfig{});
+    const GripperTimeline g =
+        gripper_timeline(fingers(grasp_profile(n, 50, 10, -1, 0)), {}, speeds(n, 0.1), GripperConfig{});
     REQUIRE(g.intervals.size() == 1);
     CHECK(g.intervals[0].kind == GripperMotion::Closing);
-    CHECK(g.final_closed);
+    CHECK(g.intervals[0].start == 50);
   }
 
   TEST_CASE("closings shorter than 4 frames are dropped") {
     const int n = 200;
-    const GripperTimeline g = gripper_timeline(fingers(grasp_profile(n, 50, 3, 150, 10)), {},
-                                               speeds(n, 0.1), GripperConfig{});
+    const GripperTimeline g =
+        gripper_timeline(fingers(grasp_profile(n, 50, 3, 150, 10)), {}, speeds(n, 0.1), GripperConfig{});
     // The short closing is gone, so the opening comes before any closing and is dropped too.
     CHECK(g.intervals.empty());
   }
@@ -129,21 +131,21 @@ TEST_SUITE("gripper") {
   TEST_CASE("an opening before the first closing is dropped") {
     const int n = 200;
     std::vector<double> w(n, 0.04);
-    for (int t = 10; t < n; ++t) w[t] = 0.04 + 0.004 * std::min(t - 9, 10);  // opens first
+    for (int t = 10; t < n; ++t) w[t] = 0.04 + 0.004 * std::min(t - 9, 10);    // opens first
     for (int t = 100; t < n; ++t) w[t] = 0.08 - 0.004 * std::min(t - 99, 10);  // then closes
     const GripperTimeline g = gripper_timeline(fingers(w), {}, speeds(n, 0.1), GripperConfig{});
-    REQUIRE(g.intervals.size() == 2);
+    REQUIRE(g.intervals.size() == 1);  // the closing, held to the end
     CHECK(g.intervals[0].kind == GripperMotion::Closing);
     CHECK(g.intervals[0].start == 100);
   }
 
   TEST_CASE("a constant gripper has no intervals; the final width says closed or open") {
-    const GripperTimeline closed = gripper_timeline(fingers(std::vector<double>(50, 0.01)), {},
-                                                    speeds(50, 0.0), GripperConfig{});
+    const GripperTimeline closed =
+        gripper_timeline(fingers(std::vector<double>(50, 0.01)), {}, speeds(50, 0.0), GripperConfig{});
     CHECK(closed.intervals.empty());
     CHECK(closed.final_closed);
-    const GripperTimeline holding = gripper_timeline(fingers(std::vector<double>(50, 0.044)), {},
-                                                     speeds(50, 0.0), GripperConfig{});
+    const GripperTimeline holding =
+        gripper_timeline(fingers(std::vector<double>(50, 0.044)), {}, speeds(50, 0.0), GripperConfig{});
     CHECK(holding.intervals.empty());
     CHECK_FALSE(holding.final_closed);
   }

@@ -62,8 +62,7 @@ TEST_SUITE("keypose") {
     CHECK(next(2, 0) == 6);
     CHECK(prev(2, 0) == 2);
     CHECK(next(9, 0) == 6);  // after the last keypose it stays the target
-    CHECK_THROWS_AS(extract_keyposes({6, 2}, positions, quats, qpos, RowMatrix(n, 0)),
-                    std::invalid_argument);
+    CHECK_THROWS_AS(extract_keyposes({6, 2}, positions, quats, qpos, RowMatrix(n, 0)), std::invalid_argument);
   }
 
   TEST_CASE("normalisation maps to [-1, 1] and guards constant channels") {

@@ -49,7 +49,8 @@ std::string le64(std::uint64_t v) {
 // Bytes of a weight file holding the given tensors (a test-side encoder of the documented
 // layout; the package's writer is keypose.predictor.export, tested against this reader in
 // pytest).
-std::string weight_bytes(const std::string& extra_header, const std::vector<std::pair<std::string, Tensor>>& tensors,
+std::string weight_bytes(const std::string& extra_header,
+                         const std::vector<std::pair<std::string, Tensor>>& tensors,
                          std::uint32_t version = 1) {
   std::string data;
   std::ostringstream table;
@@ -65,10 +66,12 @@ std::string weight_bytes(const std::string& extra_header, const std::vector<std:
   table << "]";
   std::ostringstream header;
   header << "{\"format\":\"keypose-weights\"," << extra_header << "\"tensors\":" << table.str()
-         << ",\"data_bytes\":" << data.size() << ",\"data_crc32\":" << keypose::crc32(data.data(), data.size()) << "}";
+         << ",\"data_bytes\":" << data.size()
+         << ",\"data_crc32\":" << keypose::crc32(data.data(), data.size()) << "}";
   const std::string h = header.str();
   std::string bytes(kWeightMagic, 8);
-  bytes += le32(version) + le64(h.size()) + (version >= 2 ? le32(keypose::crc32(h.data(), h.size())) : "") + h;
+  bytes +=
+      le32(version) + le64(h.size()) + (version >= 2 ? le32(keypose::crc32(h.data(), h.size())) : "") + h;
   while (bytes.size() % 64) bytes.push_back('\0');
   return bytes + data;
 }
@@ -84,7 +87,8 @@ std::string predictor_header(const TinyArch& a) {
     s << "{\"low\":[";
     for (int i = 0; i < n; ++i) s << (i ? "," : "") << lo - 0.01 * i;
     s << "],\"high\":[";
-    for (int i = 0; i < n; ++i) s << (i ? "," : "") << (i == 3 ? lo - 0.01 * i : hi + 0.02 * i);  // one guarded channel
+    for (int i = 0; i < n; ++i)
+      s << (i ? "," : "") << (i == 3 ? lo - 0.01 * i : hi + 0.02 * i);  // one guarded channel
     s << "],\"min_range\":1e-6}";
     return s.str();
   };
@@ -93,7 +97,8 @@ std::string predictor_header(const TinyArch& a) {
     << ",\"num_blocks\":" << a.blocks << ",\"fourier_dim\":" << a.fourier
     << ",\"fourier_max_freq\":100.0,\"num_stages\":" << a.stages
     << ",\"activation\":\"silu\",\"layer_norm_eps\":1e-5},"
-    << "\"consistency\":{\"sigma_min\":0.002,\"sigma_max\":80.0,\"sigma_data\":0.5,\"noise_embed_scale\":0.25,"
+    << "\"consistency\":{\"sigma_min\":0.002,\"sigma_max\":80.0,\"sigma_data\":0.5,\"noise_embed_scale\":0."
+       "25,"
     << "\"confidence_sigma\":0.2},\"normaliser\":{\"observation\":" << stats(a.obs, -0.5, 0.7)
     << ",\"keypose\":" << stats(a.kp, -0.2, 1.1) << "},";
   return h.str();
@@ -104,8 +109,10 @@ std::vector<std::pair<std::string, Tensor>> predictor_tensors(const TinyArch& a,
   std::uint32_t s = seed;
   auto linear = [&](const std::string& name, int in, int out) {
     const float scale = 1.0f / std::sqrt(static_cast<float>(in));
-    t.emplace_back(name + ".weight", Tensor({out, in}, random_floats(static_cast<std::size_t>(out) * in, ++s, scale).data()));
-    t.emplace_back(name + ".bias", Tensor({out}, random_floats(static_cast<std::size_t>(out), ++s, 0.1f).data()));
+    t.emplace_back(name + ".weight",
+                   Tensor({out, in}, random_floats(static_cast<std::size_t>(out) * in, ++s, scale).data()));
+    t.emplace_back(name + ".bias",
+                   Tensor({out}, random_floats(static_cast<std::size_t>(out), ++s, 0.1f).data()));
   };
   linear("obs_encoder.0", a.obs, a.embed);
   linear("obs_encoder.2", a.embed, a.embed);
@@ -134,7 +141,8 @@ std::vector<double> random_obs(int batch, int dim, std::uint32_t seed) {
 
 TEST_SUITE("nn") {
   TEST_CASE("json: values, escapes, nesting and paths in errors") {
-    const Json j = Json::parse(R"({"a": [1, 2.5e1, -3], "b": {"c": "x\"y\u00e9\n"}, "t": true, "n": null})", "doc");
+    const Json j =
+        Json::parse(R"({"a": [1, 2.5e1, -3], "b": {"c": "x\"y\u00e9\n"}, "t": true, "n": null})", "doc");
     CHECK(j.at("a").as_ints() == std::vector<std::int64_t>{1, 25, -3});
     CHECK(j.at("b").at("c").as_string() == "x\"y\xC3\xA9\n");
     CHECK(j.at("t").as_bool());
@@ -224,7 +232,8 @@ TEST_SUITE("nn") {
     CHECK(error_of(bad).find("checksum") != std::string::npos);
     CHECK(error_of("").find("wrong magic") != std::string::npos);
     CHECK(error_of("KPWEIGHT" + le32(1) + le64(1ull << 40)).find("header of") != std::string::npos);
-    CHECK(error_of(std::string("KPWEIGHT") + le32(1) + le64(3) + "{x}").find("invalid JSON") != std::string::npos);
+    CHECK(error_of(std::string("KPWEIGHT") + le32(1) + le64(3) + "{x}").find("invalid JSON") !=
+          std::string::npos);
     CHECK(error_of(weight_bytes("\"format\":\"other\",", {})).find("duplicate") != std::string::npos);
     // The per-tensor entries, each edited in place (same length, so the layout stays valid).
     auto edited = [&good](const std::string& from, const std::string& to) {
@@ -249,8 +258,8 @@ TEST_SUITE("nn") {
                          WeightFileError);
     CHECK_THROWS_AS((void)registry.get("c", {1}), WeightFileError);
     (void)registry.get("a", {2, 3});
-    CHECK_THROWS_WITH_AS(registry.require_all_used(), "good.bin: tensors not used by the architecture in the header: b",
-                         WeightFileError);
+    CHECK_THROWS_WITH_AS(registry.require_all_used(),
+                         "good.bin: tensors not used by the architecture in the header: b", WeightFileError);
   }
 
   TEST_CASE("linear: fast kernel against the naive reference, all tile shapes") {
@@ -296,7 +305,8 @@ TEST_SUITE("nn") {
           std::vector<float> y_ref(static_cast<std::size_t>(M) * N), y(y_ref.size(), 2.0f);
           kernels::linear_ref(x.data(), K, w.data(), b.data(), y_ref.data(), N, M, K, N);
           const auto p = kernels::pack_linear(w.data(), b.data(), N, K);
-          kernels::kernels_at_level(level).linear(x.data(), K, p.wt.data(), p.bias.data(), y.data(), N, M, K, N, true);
+          kernels::kernels_at_level(level).linear(x.data(), K, p.wt.data(), p.bias.data(), y.data(), N, M, K,
+                                                  N, true);
           for (float& v : y) v -= 2.0f;
           CHECK(max_abs_diff(y.data(), y_ref.data(), y.size()) < 1e-5 * std::sqrt(static_cast<double>(K)));
         }
@@ -318,9 +328,11 @@ TEST_SUITE("nn") {
       for (const std::string& level : kernels::supported_simd_levels()) {
         INFO(level, " N ", N);
         std::fill(fast.begin(), fast.end(), 0.0f);
-        kernels::kernels_at_level(level).layer_norm(x.data(), N, g.data(), b.data(), fast.data(), N, M, N, 1e-5f);
+        kernels::kernels_at_level(level).layer_norm(x.data(), N, g.data(), b.data(), fast.data(), N, M, N,
+                                                    1e-5f);
         CHECK(max_abs_diff(ref.data(), fast.data(), ref.size()) < 1e-5);
-        kernels::kernels_at_level(level).layer_norm(x.data(), N, nullptr, nullptr, fast.data(), N, M, N, 1e-5f);
+        kernels::kernels_at_level(level).layer_norm(x.data(), N, nullptr, nullptr, fast.data(), N, M, N,
+                                                    1e-5f);
         kernels::layer_norm_ref(x.data(), N, nullptr, nullptr, ref.data(), N, M, N, 1e-5f);
         CHECK(max_abs_diff(ref.data(), fast.data(), ref.size()) < 1e-5);
         kernels::layer_norm_ref(x.data(), N, g.data(), b.data(), ref.data(), N, M, N, 1e-5f);
@@ -345,16 +357,16 @@ TEST_SUITE("nn") {
         for (int i = 0; i < Tq; ++i) limit[i] = std::min(i + 2, Tk);
         for (const int* lim : {static_cast<const int*>(nullptr), static_cast<const int*>(limit.data())}) {
           std::vector<float> ref(static_cast<std::size_t>(Tq) * E), fast(ref.size());
-          kernels::attention_ref(q.data(), E + 5, kv.data(), 2 * E, kv.data() + E, 2 * E, ref.data(), E, Tq, Tk, heads,
-                                 dh, lim);
-          kernels::attention(q.data(), E + 5, kv.data(), 2 * E, kv.data() + E, 2 * E, fast.data(), E, Tq, Tk, heads, dh,
-                             lim);
+          kernels::attention_ref(q.data(), E + 5, kv.data(), 2 * E, kv.data() + E, 2 * E, ref.data(), E, Tq,
+                                 Tk, heads, dh, lim);
+          kernels::attention(q.data(), E + 5, kv.data(), 2 * E, kv.data() + E, 2 * E, fast.data(), E, Tq, Tk,
+                             heads, dh, lim);
           CHECK(max_abs_diff(ref.data(), fast.data(), ref.size()) < 2e-6);
           for (const std::string& level : kernels::supported_simd_levels()) {
             INFO(level, " heads ", heads, " head_dim ", dh);
             std::fill(fast.begin(), fast.end(), 0.0f);
-            kernels::kernels_at_level(level).attention(q.data(), E + 5, kv.data(), 2 * E, kv.data() + E, 2 * E,
-                                                       fast.data(), E, Tq, Tk, heads, dh, lim);
+            kernels::kernels_at_level(level).attention(q.data(), E + 5, kv.data(), 2 * E, kv.data() + E,
+                                                       2 * E, fast.data(), E, Tq, Tk, heads, dh, lim);
             CHECK(max_abs_diff(ref.data(), fast.data(), ref.size()) < 2e-6);
           }
         }
@@ -373,7 +385,8 @@ TEST_SUITE("nn") {
     // alpha_bar_t = prod (1 - beta_i), beta_i = 1 - f((i + 1) / T) / f(i / T): the product
     // telescopes to f((t + 1) / T) / f(0) (before the 0.999 cap, which is not reached here).
     auto f = [](double t) { return std::pow(std::cos((t + 0.008) / 1.008 * 3.14159265358979323846 / 2), 2); };
-    for (int t : {0, 10, 50, 98}) CHECK(s.alphas_cumprod[t] == doctest::Approx(f((t + 1) / 100.0) / f(0)).epsilon(1e-5));
+    for (int t : {0, 10, 50, 98})
+      CHECK(s.alphas_cumprod[t] == doctest::Approx(f((t + 1) / 100.0) / f(0)).epsilon(1e-5));
     CHECK(s.timesteps(10) == std::vector<int>{90, 80, 70, 60, 50, 40, 30, 20, 10, 0});
     CHECK(s.timesteps(100).front() == 99);
     CHECK_THROWS_AS(s.timesteps(0), std::invalid_argument);
@@ -443,8 +456,8 @@ TEST_SUITE("nn") {
       for (const std::string& level : kernels::supported_simd_levels()) {
         INFO(level, " N ", N);
         std::fill(y.begin(), y.end(), 0.0f);
-        kernels::kernels_at_level(level).film_norm_act(x.data(), N, scale1.data(), shift.data(), y.data(), N, M, N,
-                                                       1e-5f, kernels::Activation::SiLU);
+        kernels::kernels_at_level(level).film_norm_act(x.data(), N, scale1.data(), shift.data(), y.data(), N,
+                                                       M, N, 1e-5f, kernels::Activation::SiLU);
         CHECK(max_abs_diff(y.data(), y_ref.data(), y.size()) < 2e-6);
       }
       // With unit scale and zero shift the reference equals plain layer norm then the activation.
@@ -484,7 +497,8 @@ TEST_SUITE("nn") {
 
   TEST_CASE("predictor: fast path against the reference path, shapes, determinism, errors") {
     const TinyArch arch;
-    const WeightFile file = parse_weight_bytes(weight_bytes(predictor_header(arch), predictor_tensors(arch, 7)), "tiny.bin");
+    const WeightFile file =
+        parse_weight_bytes(weight_bytes(predictor_header(arch), predictor_tensors(arch, 7)), "tiny.bin");
     const KeyposePredictor p(file);
     CHECK(p.architecture().num_stages == 4);
     CHECK(p.parameters() > 10000);
@@ -497,26 +511,33 @@ TEST_SUITE("nn") {
     CHECK(fast.stage_logits.shape() == Shape{B, arch.stages});
     CHECK(max_abs_diff(fast.keyposes_normalised.data(), ref.keyposes_normalised.data(),
                        static_cast<std::size_t>(fast.keyposes.numel())) < 1e-5);
-    CHECK(max_abs_diff(fast.confidence.data(), ref.confidence.data(), static_cast<std::size_t>(B * N)) < 1e-5);
-    CHECK(max_abs_diff(fast.stage_logits.data(), ref.stage_logits.data(), static_cast<std::size_t>(B * 4)) < 1e-5);
+    CHECK(max_abs_diff(fast.confidence.data(), ref.confidence.data(), static_cast<std::size_t>(B * N)) <
+          1e-5);
+    CHECK(max_abs_diff(fast.stage_logits.data(), ref.stage_logits.data(), static_cast<std::size_t>(B * 4)) <
+          1e-5);
     CHECK(fast.stage == ref.stage);
     for (std::int64_t i = 0; i < fast.confidence.numel(); ++i) CHECK(fast.confidence[i] <= 0.0f);
 
     // Same seed, same result; the batch is the sum of its rows (any thread count).
     const Prediction again = p.sample(obs.data(), B, N, 11);
-    CHECK(max_abs_diff(again.keyposes.data(), fast.keyposes.data(), static_cast<std::size_t>(fast.keyposes.numel())) == 0.0);
+    CHECK(max_abs_diff(again.keyposes.data(), fast.keyposes.data(),
+                       static_cast<std::size_t>(fast.keyposes.numel())) == 0.0);
     KeyposePredictor serial(file);
     serial.set_threads(1);
     const Prediction one = serial.sample(obs.data(), B, N, 11);
-    CHECK(max_abs_diff(one.keyposes.data(), fast.keyposes.data(), static_cast<std::size_t>(fast.keyposes.numel())) == 0.0);
+    CHECK(max_abs_diff(one.keyposes.data(), fast.keyposes.data(),
+                       static_cast<std::size_t>(fast.keyposes.numel())) == 0.0);
     const Prediction other_seed = p.sample(obs.data(), B, N, 12);
-    CHECK(max_abs_diff(other_seed.keyposes.data(), fast.keyposes.data(), static_cast<std::size_t>(fast.keyposes.numel())) > 1e-3);
+    CHECK(max_abs_diff(other_seed.keyposes.data(), fast.keyposes.data(),
+                       static_cast<std::size_t>(fast.keyposes.numel())) > 1e-3);
 
     // sample_with_noise equals the consistency function applied by hand.
     std::vector<float> z(static_cast<std::size_t>(B) * N * arch.kp), eps(z.size());
     for (int b = 0; b < B; ++b) {
-      gaussian_noise(11, 2ull * b, z.data() + static_cast<std::size_t>(b) * N * arch.kp, static_cast<std::size_t>(N) * arch.kp);
-      gaussian_noise(11, 2ull * b + 1, eps.data() + static_cast<std::size_t>(b) * N * arch.kp, static_cast<std::size_t>(N) * arch.kp);
+      gaussian_noise(11, 2ull * b, z.data() + static_cast<std::size_t>(b) * N * arch.kp,
+                     static_cast<std::size_t>(N) * arch.kp);
+      gaussian_noise(11, 2ull * b + 1, eps.data() + static_cast<std::size_t>(b) * N * arch.kp,
+                     static_cast<std::size_t>(N) * arch.kp);
     }
     std::vector<float> x(z.size());
     for (std::size_t i = 0; i < z.size(); ++i) x[i] = 80.0f * z[i];
@@ -545,17 +566,21 @@ TEST_SUITE("nn") {
     auto tensors = predictor_tensors(arch, 3);
     TinyArch wrong = arch;
     wrong.hidden = 40;
-    CHECK_THROWS_WITH_AS(KeyposePredictor(parse_weight_bytes(weight_bytes(predictor_header(wrong), tensors), "m.bin")),
-                         "m.bin: tensor 'in_proj.weight' has shape (48, 11), the architecture in the header needs (40, 11)",
-                         WeightFileError);
+    CHECK_THROWS_WITH_AS(
+        KeyposePredictor(parse_weight_bytes(weight_bytes(predictor_header(wrong), tensors), "m.bin")),
+        "m.bin: tensor 'in_proj.weight' has shape (48, 11), the architecture in the header needs (40, 11)",
+        WeightFileError);
     TinyArch fewer = arch;
     fewer.blocks = 1;
-    CHECK_THROWS_AS(KeyposePredictor(parse_weight_bytes(weight_bytes(predictor_header(fewer), tensors), "m.bin")),
-                    WeightFileError);
+    CHECK_THROWS_AS(
+        KeyposePredictor(parse_weight_bytes(weight_bytes(predictor_header(fewer), tensors), "m.bin")),
+        WeightFileError);
     std::string header = predictor_header(arch);
     header.replace(header.find("\"silu\""), 6, "\"tanh\"");
-    CHECK_THROWS_AS(KeyposePredictor(parse_weight_bytes(weight_bytes(header, tensors), "m.bin")), WeightFileError);
+    CHECK_THROWS_AS(KeyposePredictor(parse_weight_bytes(weight_bytes(header, tensors), "m.bin")),
+                    WeightFileError);
     CHECK_THROWS_WITH_AS(KeyposePredictor(parse_weight_bytes(weight_bytes("\"model\":\"dp\",", {}), "m.bin")),
-                         "m.bin: header.model is \"dp\", not a keypose-consistency-predictor", WeightFileError);
+                         "m.bin: header.model is \"dp\", not a keypose-consistency-predictor",
+                         WeightFileError);
   }
 }

@@ -72,8 +72,8 @@ int reference_bin(const double* q, int n) {
 }
 
 std::string temp_path(const std::string& name) {
-  return (std::string(std::getenv("TMPDIR") ? std::getenv("TMPDIR") : "/tmp")) +
-         "/keypose_reach_test_" + name;
+  return (std::string(std::getenv("TMPDIR") ? std::getenv("TMPDIR") : "/tmp")) + "/keypose_reach_test_" +
+         name;
 }
 
 std::vector<char> read_all(const std::string& path) {
@@ -129,13 +129,12 @@ TEST_SUITE("reach") {
           std::string::npos);
     const std::string bad = temp_path("bad.xml");
     write_all(bad, {'<', 'm', 'u', 'j', 'o', 'c', 'o', '>'});
-    CHECK(error_of([&] { RobotModel::load(bad); }).find("MuJoCo cannot load it") !=
-          std::string::npos);
+    CHECK(error_of([&] { RobotModel::load(bad); }).find("MuJoCo cannot load it") != std::string::npos);
     std::remove(bad.c_str());
     CHECK(error_of([] { RobotModel::load(kArm, {"nope", {}}); }).find("no site named nope") !=
           std::string::npos);
-    CHECK(error_of([] { RobotModel::load(kArm, {"", {"j1", "j9"}}); })
-              .find("no joint named j9") != std::string::npos);
+    CHECK(error_of([] { RobotModel::load(kArm, {"", {"j1", "j9"}}); }).find("no joint named j9") !=
+          std::string::npos);
     CHECK(error_of([] { RobotModel::load(kArm, {"", {"j2", "j1"}}); }).find("base outwards") !=
           std::string::npos);
   }
@@ -258,9 +257,11 @@ TEST_SUITE("reach") {
     }
     MESSAGE(blocked << " of 4000 random poses blocked, " << colliding_not_blocked
                     << " colliding but not blocked, " << deep_blocked << " of " << deep
-                    << " with the hand 5 mm into the table or base blocked, " << nudged << " nudged configurations");
-    CHECK(blocked > 50);                 // the trial exercises the check
-    CHECK(colliding_not_blocked > 100);  // it is not in_collision: arm-table and self contacts are not its business
+                    << " with the hand 5 mm into the table or base blocked, " << nudged
+                    << " nudged configurations");
+    CHECK(blocked > 50);  // the trial exercises the check
+    CHECK(colliding_not_blocked >
+          100);  // it is not in_collision: arm-table and self contacts are not its business
     CHECK(deep > 50);
     CHECK(deep_blocked == deep);
     CHECK(nudged > 100);
@@ -458,8 +459,7 @@ TEST_SUITE("reach") {
       std::uint8_t value = 0;
       if (in) {
         const std::size_t voxel = (std::size_t(v[0]) * h.dims[1] + v[1]) * h.dims[2] + v[2];
-        value = map.cells()[voxel * map.grid().count() +
-                            reference_bin(&quat[4 * i], h.orientation_n)];
+        value = map.cells()[voxel * map.grid().count() + reference_bin(&quat[4 * i], h.orientation_n)];
       } else {
         ++outside;
       }
@@ -482,12 +482,14 @@ TEST_SUITE("reach") {
     CHECK(any_only > 0);
     // Bad poses name the pose.
     pos[3 * 7 + 1] = std::nan("");
-    CHECK(error_of([&] { map.query(pos.data(), quat.data(), n, ok.data(), nullptr); })
-              .find("pose 7 is not finite") != std::string::npos);
+    CHECK(error_of([&] {
+            map.query(pos.data(), quat.data(), n, ok.data(), nullptr);
+          }).find("pose 7 is not finite") != std::string::npos);
     pos[3 * 7 + 1] = 0;
     for (int a = 0; a < 4; ++a) quat[4 * 9 + a] = 0;
-    CHECK(error_of([&] { map.query(pos.data(), quat.data(), n, ok.data(), nullptr); })
-              .find("pose 9 has a zero quaternion") != std::string::npos);
+    CHECK(error_of([&] {
+            map.query(pos.data(), quat.data(), n, ok.data(), nullptr);
+          }).find("pose 9 has a zero quaternion") != std::string::npos);
     CHECK(error_of([&] {
             map.query_interpolated(pos.data(), quat.data(), n, ok.data(), nullptr);
           }).find("pose 9") != std::string::npos);
@@ -618,8 +620,8 @@ TEST_SUITE("reach") {
     auto extra = bytes;
     extra.push_back(0);
     expect(extra, "unexpected bytes");
-    CHECK(error_of([&] { ReachMap::load(temp_path("missing.kpreach")); })
-              .find("no such file") != std::string::npos);
+    CHECK(error_of([&] { ReachMap::load(temp_path("missing.kpreach")); }).find("no such file") !=
+          std::string::npos);
     std::remove(bad.c_str());
     std::remove(path.c_str());
   }
@@ -678,8 +680,8 @@ TEST_SUITE("reach") {
       agree_any += any[i] == truth[i];
       positives += truth[i];
     }
-    MESSAGE("exact agrees on " << agree << ", any on " << agree_any << " of " << n << " ("
-                               << positives << " reachable)");
+    MESSAGE("exact agrees on " << agree << ", any on " << agree_any << " of " << n << " (" << positives
+                               << " reachable)");
     CHECK(positives > static_cast<int>(n) / 5);
     CHECK(positives < static_cast<int>(n) * 4 / 5);
     CHECK(agree >= static_cast<int>(n) * 97 / 100);
@@ -711,8 +713,9 @@ TEST_SUITE("reach") {
     CHECK(exact_unchecked == exact);
     // A map without configurations, or another arm, is a clear error.
     const ReachMap bare(map.header(), map.cells());
-    CHECK(error_of([&] { bare.query_exact(r, pos.data(), quat.data(), 1, exact.data(), nullptr); })
-              .find("no cell configurations") != std::string::npos);
+    CHECK(error_of([&] {
+            bare.query_exact(r, pos.data(), quat.data(), 1, exact.data(), nullptr);
+          }).find("no cell configurations") != std::string::npos);
   }
 
   TEST_CASE("ground truth accepts reachable poses and rejects unreachable ones") {
@@ -743,7 +746,7 @@ TEST_SUITE("reach") {
     CHECK(reachable >= 36);
     for (std::size_t i = 40; i < n; ++i) CHECK(ok[i] == 0);
     pos[4] = std::numeric_limits<double>::infinity();
-    CHECK(error_of([&] { ground_truth(r, pos.data(), quat.data(), n, 2, 1, o, ok.data()); })
-              .find("pose 1") != std::string::npos);
+    CHECK(error_of([&] { ground_truth(r, pos.data(), quat.data(), n, 2, 1, o, ok.data()); }).find("pose 1") !=
+          std::string::npos);
   }
 }

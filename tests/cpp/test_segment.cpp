@@ -76,9 +76,8 @@ TEST_SUITE("segment") {
   TEST_CASE("short runs give no boundary and close boundaries are dropped") {
     // x: 30 stable, 15 moving (too short), 35 stable -> no boundary from x.
     // y: 40 stable, 40 moving -> boundary 40.  z: 45 stable, 35 moving -> 45 dropped (gap 5).
-    const AxisLabels labels = labels_from_runs({{{0, 30}, {1, 15}, {0, 35}},
-                                                {{0, 40}, {1, 40}},
-                                                {{0, 45}, {-1, 35}}});
+    const AxisLabels labels =
+        labels_from_runs({{{0, 30}, {1, 15}, {0, 35}}, {{0, 40}, {1, 40}}, {{0, 45}, {-1, 35}}});
     const std::vector<int> b = merge_boundaries(labels, 20, 10);
     CHECK(b == std::vector<int>{0, 40, 80});
   }
@@ -93,11 +92,11 @@ TEST_SUITE("segment") {
   }
 
   TEST_CASE("phases merge on start and stop but split on a reversal or at a pause") {
-    const std::vector<MotionInterval> segments = {
-        {0, 20, {1, 0, 0}}, {20, 40, {1, 1, 0}}, {40, 60, {0, 1, 0}},  // one phase
-        {60, 80, {-1, 1, 0}},                                           // x reverses: new phase
-        {80, 100, {0, 0, 0}}, {100, 120, {0, 0, 0}},                     // stable
-        {120, 140, {0, 0, 1}}};
+    const std::vector<MotionInterval> segments = {{0, 20, {1, 0, 0}},   {20, 40, {1, 1, 0}},
+                                                  {40, 60, {0, 1, 0}},   // one phase
+                                                  {60, 80, {-1, 1, 0}},  // x reverses: new phase
+                                                  {80, 100, {0, 0, 0}}, {100, 120, {0, 0, 0}},  // stable
+                                                  {120, 140, {0, 0, 1}}};
     const std::vector<MotionInterval> phases = combine_phases(segments);
     REQUIRE(phases.size() == 4);
     CHECK(phases[0].end == 60);
@@ -106,8 +105,8 @@ TEST_SUITE("segment") {
     CHECK(phases[2].signature == Signature{0, 0, 0});
     CHECK(phases[2].end == 120);
     // Accumulated signature: y of phase 0 is +1, so a later -1 on y would also split.
-    const std::vector<MotionInterval> y_reversal = combine_phases(
-        {{0, 20, {0, 1, 0}}, {20, 40, {1, 0, 0}}, {40, 60, {0, -1, 0}}});
+    const std::vector<MotionInterval> y_reversal =
+        combine_phases({{0, 20, {0, 1, 0}}, {20, 40, {1, 0, 0}}, {40, 60, {0, -1, 0}}});
     CHECK(y_reversal.size() == 2);
   }
 

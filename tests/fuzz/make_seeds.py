@@ -4,6 +4,7 @@ first checks. Rerun after a format change:
 
     .venv/bin/python tests/fuzz/make_seeds.py
 """
+
 from __future__ import annotations
 
 import struct
@@ -32,12 +33,22 @@ def main() -> None:
     for folder in out.values():
         folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(0)
-    write_weight_file(out["weights"] / "tiny.kpw", {"model": "seed", "architecture": {"width": 4}},
-                      {"a.weight": rng.normal(size=(4, 3)).astype(np.float32),
-                       "a.bias": rng.normal(size=4).astype(np.float32)})
+    write_weight_file(
+        out["weights"] / "tiny.kpw",
+        {"model": "seed", "architecture": {"width": 4}},
+        {"a.weight": rng.normal(size=(4, 3)).astype(np.float32), "a.bias": rng.normal(size=4).astype(np.float32)},
+    )
     write_weight_file(out["weights"] / "empty.kpw", {"model": "seed"}, {})
-    m = reach.build(model=reach.RobotModel(ARM), resolution=0.25, orientation_steps=1, samples=5_000,
-                    ik_rounds=1, seed=1, threads=1, progress=False)
+    m = reach.build(
+        model=reach.RobotModel(ARM),
+        resolution=0.25,
+        orientation_steps=1,
+        samples=5_000,
+        ik_rounds=1,
+        seed=1,
+        threads=1,
+        progress=False,
+    )
     m.save(out["map"] / "arm.kpreach")
     for i, kind in enumerate(("pick_place", "regrasp")):
         demo = make_synthetic_demo(np.random.default_rng(i), kind=kind)

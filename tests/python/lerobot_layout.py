@@ -8,6 +8,7 @@ Features: a float32 vector per robomimic observation key (``observation.robot0_e
 ``action`` (robosuite's 7-D action) and ``action_abs10`` when the demo has it, plus LeRobot's
 ``timestamp``, ``frame_index``, ``episode_index``, ``index`` and ``task_index``.
 """
+
 from __future__ import annotations
 
 import json
@@ -42,9 +43,13 @@ def _table(episode: dict, episode_index: int, first_index: int, fps: float, fixe
     columns = {}
     for name, values in episode.items():
         flat = pa.array(values.reshape(-1))
-        columns[name] = (pa.FixedSizeListArray.from_arrays(flat, values.shape[1]) if fixed else
-                         pa.ListArray.from_arrays(pa.array(np.arange(0, values.size + 1, values.shape[1],
-                                                                     dtype=np.int32)), flat))
+        columns[name] = (
+            pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
+            if fixed
+            else pa.ListArray.from_arrays(
+                pa.array(np.arange(0, values.size + 1, values.shape[1], dtype=np.int32)), flat
+            )
+        )
     columns["timestamp"] = pa.array(np.arange(length, dtype=np.float32) / np.float32(fps))
     columns["frame_index"] = pa.array(np.arange(length, dtype=np.int64))
     columns["episode_index"] = pa.array(np.full(length, episode_index, np.int64))
@@ -54,28 +59,53 @@ def _table(episode: dict, episode_index: int, first_index: int, fps: float, fixe
 
 
 def _info(episodes: list[dict], version: str, fps: float) -> dict:
-    features = {name: {"dtype": "float32", "shape": [values.shape[1]], "names": None}
-                for name, values in episodes[0].items()}
-    for name, dtype in (("timestamp", "float32"), ("frame_index", "int64"), ("episode_index", "int64"),
-                        ("index", "int64"), ("task_index", "int64")):
+    features = {
+        name: {"dtype": "float32", "shape": [values.shape[1]], "names": None} for name, values in episodes[0].items()
+    }
+    for name, dtype in (
+        ("timestamp", "float32"),
+        ("frame_index", "int64"),
+        ("episode_index", "int64"),
+        ("index", "int64"),
+        ("task_index", "int64"),
+    ):
         features[name] = {"dtype": dtype, "shape": [1], "names": None}
-    info = {"codebase_version": version, "robot_type": "panda", "total_episodes": len(episodes),
-            "total_frames": sum(len(e["action"]) for e in episodes), "total_tasks": 1,
-            "chunks_size": 1000, "fps": fps, "splits": {"train": f"0:{len(episodes)}"},
-            "features": features}
+    info = {
+        "codebase_version": version,
+        "robot_type": "panda",
+        "total_episodes": len(episodes),
+        "total_frames": sum(len(e["action"]) for e in episodes),
+        "total_tasks": 1,
+        "chunks_size": 1000,
+        "fps": fps,
+        "splits": {"train": f"0:{len(episodes)}"},
+        "features": features,
+    }
     if version == "v2.1":
-        info.update(total_chunks=1, total_videos=0,
-                    data_path="data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
-                    video_path=None)
+        info.update(
+            total_chunks=1,
+            total_videos=0,
+            data_path="data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+            video_path=None,
+        )
     else:
-        info.update(data_files_size_in_mb=100, video_files_size_in_mb=500,
-                    data_path="data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
-                    video_path=None)
+        info.update(
+            data_files_size_in_mb=100,
+            video_files_size_in_mb=500,
+            data_path="data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+            video_path=None,
+        )
     return info
 
 
-def write_lerobot(robomimic: Path, root: Path, version: str = "v3.0", fps: float = 20.0,
-                  fixed_size_lists: bool = True, episodes_per_file: int = 2) -> Path:
+def write_lerobot(
+    robomimic: Path,
+    root: Path,
+    version: str = "v3.0",
+    fps: float = 20.0,
+    fixed_size_lists: bool = True,
+    episodes_per_file: int = 2,
+) -> Path:
     """Writes the demos of a robomimic file as a LeRobot dataset at ``root``."""
     episodes = read_robomimic(robomimic)
     (root / "meta").mkdir(parents=True)
@@ -87,17 +117,26 @@ def write_lerobot(robomimic: Path, root: Path, version: str = "v3.0", fps: float
             path = root / "data" / "chunk-000" / f"episode_{i:06d}.parquet"
             path.parent.mkdir(parents=True, exist_ok=True)
             pq.write_table(table, path)
-        lines = [json.dumps({"episode_index": i, "tasks": [TASK], "length": len(e["action"])})
-                 for i, e in enumerate(episodes)]
+        lines = [
+            json.dumps({"episode_index": i, "tasks": [TASK], "length": len(e["action"])})
+            for i, e in enumerate(episodes)
+        ]
         (root / "meta" / "episodes.jsonl").write_text("\n".join(lines) + "\n")
         (root / "meta" / "tasks.jsonl").write_text(json.dumps({"task_index": 0, "task": TASK}) + "\n")
         return root
-    rows = {"episode_index": [], "tasks": [], "length": [], "data/chunk_index": [], "data/file_index": [],
-            "dataset_from_index": [], "dataset_to_index": []}
+    rows = {
+        "episode_index": [],
+        "tasks": [],
+        "length": [],
+        "data/chunk_index": [],
+        "data/file_index": [],
+        "dataset_from_index": [],
+        "dataset_to_index": [],
+    }
     for file_index, start in enumerate(range(0, len(tables), episodes_per_file)):
         path = root / "data" / "chunk-000" / f"file-{file_index:03d}.parquet"
         path.parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(pa.concat_tables(tables[start:start + episodes_per_file]), path)
+        pq.write_table(pa.concat_tables(tables[start : start + episodes_per_file]), path)
         for i in range(start, min(start + episodes_per_file, len(tables))):
             rows["episode_index"].append(i)
             rows["tasks"].append([TASK])

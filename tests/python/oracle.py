@@ -21,6 +21,7 @@ Public API
 The stage functions (``smooth_positions``, ``averaged_velocity``, ``merge_boundaries``, ...) are
 public too, so that tests can check each stage on hand-computed inputs.
 """
+
 from __future__ import annotations
 
 import math
@@ -42,6 +43,7 @@ KEYPOSE_DIM = 11
 # --------------------------------------------------------------------------------------------
 # Small helpers.
 # --------------------------------------------------------------------------------------------
+
 
 def runs(values) -> list[tuple[int, int, object]]:
     """Maximal runs of equal values: a list of ``(start, end, value)``, half-open.
@@ -75,6 +77,7 @@ def _round_half_away(x: float) -> int:
 # --------------------------------------------------------------------------------------------
 # 1. Motion segmentation.
 # --------------------------------------------------------------------------------------------
+
 
 def effective_window(n_frames: int, window: int) -> int:
     """Step 1.1: ``w`` if ``T >= w``, else the largest odd number ``<= T``."""
@@ -112,8 +115,7 @@ def averaged_velocity(v: np.ndarray, window: int) -> np.ndarray:
     n_frames = v.shape[0]
     if m >= 2 and n_frames >= m:
         kernel = np.ones(m) / m
-        return np.stack([np.convolve(v[:, axis], kernel, mode="same")
-                         for axis in range(v.shape[1])], axis=1)
+        return np.stack([np.convolve(v[:, axis], kernel, mode="same") for axis in range(v.shape[1])], axis=1)
     return v.copy()
 
 
@@ -133,8 +135,7 @@ def axis_boundaries(labels_axis: np.ndarray, min_segment: int) -> list[int]:
     listed (DESIGN: "dropped, not merged"), so in ``+1 x30, 0 x5, +1 x30`` the second ``+1`` run
     still gives a boundary at its own start (frame 35), not at 30.
     """
-    return [start for start, end, _ in runs(labels_axis)
-            if end - start >= min_segment and start > 0]
+    return [start for start, end, _ in runs(labels_axis) if end - start >= min_segment and start > 0]
 
 
 def merge_boundaries(per_axis: list[list[int]], n_frames: int, min_gap: int) -> list[int]:
@@ -166,13 +167,13 @@ def segment_signature(labels_segment: np.ndarray, stable_fraction: float) -> tup
         if zeros / n >= stable_fraction:
             signature.append(0)
         else:
-            signature.append(_sign(int(np.count_nonzero(column == 1))
-                                   - int(np.count_nonzero(column == -1))))
+            signature.append(_sign(int(np.count_nonzero(column == 1)) - int(np.count_nonzero(column == -1))))
     return tuple(signature)
 
 
-def segments_from_boundaries(labels: np.ndarray, boundaries: list[int],
-                             stable_fraction: float) -> list[tuple[int, int, tuple]]:
+def segments_from_boundaries(
+    labels: np.ndarray, boundaries: list[int], stable_fraction: float
+) -> list[tuple[int, int, tuple]]:
     """Step 1.7: signatures of ``[b_i, b_{i+1})``, then adjacent equal signatures merged.
 
     READING: a merged segment keeps the common signature of its parts; it is not recomputed
@@ -200,18 +201,17 @@ def group_phases(segments: list[tuple[int, int, tuple]]) -> list[tuple[int, int,
             if stable and current_stable:
                 current[1] = end
                 continue
-            if not stable and not current_stable and not any(
-                    signature[k] * current[2][k] < 0 for k in range(3)):
+            if not stable and not current_stable and not any(signature[k] * current[2][k] < 0 for k in range(3)):
                 current[1] = end
-                current[2] = tuple(current[2][k] if current[2][k] != 0 else signature[k]
-                                   for k in range(3))
+                current[2] = tuple(current[2][k] if current[2][k] != 0 else signature[k] for k in range(3))
                 continue
         phases.append([start, end, tuple(signature)])
     return [(s, e, sig) for s, e, sig in phases]
 
 
-def subtle_runs(smoothed: np.ndarray, p0: int, p1: int, half_window: int,
-                range_fraction: float, min_segment: int) -> list[tuple[int, int, tuple]]:
+def subtle_runs(
+    smoothed: np.ndarray, p0: int, p1: int, half_window: int, range_fraction: float, min_segment: int
+) -> list[tuple[int, int, tuple]]:
     """Step 1.9 for one stable phase ``[p0, p1)`` with ``p1 - p0 >= min_segment``."""
     working_range = smoothed.max(axis=0) - smoothed.min(axis=0)
     per_frame = np.zeros((p1 - p0, 3), dtype=np.int8)
@@ -259,16 +259,17 @@ def absorb_short_runs(pieces, min_segment: int) -> list[tuple[int, int, tuple]]:
     return [(s, e, tuple(sig)) for s, e, sig in merged]
 
 
-def build_timeline(smoothed: np.ndarray, phases: list[tuple[int, int, tuple]],
-                   config: dict) -> list[tuple[int, int, tuple, int]]:
+def build_timeline(
+    smoothed: np.ndarray, phases: list[tuple[int, int, tuple]], config: dict
+) -> list[tuple[int, int, tuple, int]]:
     """Step 1.10: ``(start, end, signature, phase_index)`` intervals covering the demo."""
     timeline = []
     for index, (p0, p1, signature) in enumerate(phases):
         stable = all(x == 0 for x in signature)
         if stable and p1 - p0 >= config["min_segment"]:
-            for start, end, sub in subtle_runs(smoothed, p0, p1, config["subtle_half_window"],
-                                               config["subtle_range_fraction"],
-                                               config["min_segment"]):
+            for start, end, sub in subtle_runs(
+                smoothed, p0, p1, config["subtle_half_window"], config["subtle_range_fraction"], config["min_segment"]
+            ):
                 timeline.append((start, end, sub, index))
         else:
             timeline.append((p0, p1, signature, index))
@@ -291,8 +292,7 @@ def segment_motion(eef_pos: np.ndarray, config: dict) -> dict:
     for start, end, signature, _ in timeline:
         moving[start:end] = any(x != 0 for x in signature)
     # Step 1.11: the onset speed, from the short window and the true frame interval.
-    onset = velocity(smooth_positions(eef_pos, config["onset_window"], config["polyorder"]),
-                     config["frame_interval"])
+    onset = velocity(smooth_positions(eef_pos, config["onset_window"], config["polyorder"]), config["frame_interval"])
 
     def spans(items):
         return np.array([[s, e] for s, e, *_ in items], dtype=np.int64).reshape(-1, 2)
@@ -322,8 +322,8 @@ def segment_motion(eef_pos: np.ndarray, config: dict) -> dict:
 # 2. Gripper timeline.
 # --------------------------------------------------------------------------------------------
 
-def gripper_frame_labels(width: np.ndarray, command: np.ndarray | None,
-                         config: dict) -> np.ndarray:
+
+def gripper_frame_labels(width: np.ndarray, command: np.ndarray | None, config: dict) -> np.ndarray:
     """Steps 2.1-2.3: raw labels, command mask (or set-point mask), gap fill (int8)."""
     n_frames = width.shape[0]
     threshold = config["change_threshold"]
@@ -371,18 +371,22 @@ def _merge_hiccups(intervals: list[dict], max_open: int) -> list[dict]:
     i = 0
     while i + 2 < len(intervals):
         a, b, c = intervals[i], intervals[i + 1], intervals[i + 2]
-        if (a["kind"] == CLOSING and b["kind"] == OPENING and c["kind"] == CLOSING
-                and b["end"] - b["start"] <= max_open
-                and a["end"] == b["start"] and b["end"] == c["start"]):
+        if (
+            a["kind"] == CLOSING
+            and b["kind"] == OPENING
+            and c["kind"] == CLOSING
+            and b["end"] - b["start"] <= max_open
+            and a["end"] == b["start"]
+            and b["end"] == c["start"]
+        ):
             a["end"] = c["end"]
-            del intervals[i + 1:i + 3]
+            del intervals[i + 1 : i + 3]
             continue
         i += 1
     return intervals
 
 
-def _merge_idle_gaps(intervals: list[dict], width: np.ndarray, max_gap: int,
-                     max_reversal: float) -> list[dict]:
+def _merge_idle_gaps(intervals: list[dict], width: np.ndarray, max_gap: int, max_reversal: float) -> list[dict]:
     # READING: "two same-kind intervals" are neighbours in the interval list; "the value at
     # the end of the first interval" is width[first.end - 1] (its last frame); the gap is
     # [first.end, second.start); "by more than" is strict.
@@ -392,7 +396,7 @@ def _merge_idle_gaps(intervals: list[dict], width: np.ndarray, max_gap: int,
         a, b = intervals[i], intervals[i + 1]
         if a["kind"] == b["kind"] and b["start"] - a["end"] <= max_gap:
             reference = width[a["end"] - 1]
-            gap = width[a["end"]:b["start"]]
+            gap = width[a["end"] : b["start"]]
             if a["kind"] == CLOSING:
                 reversed_ = np.any(gap - reference > max_reversal)
             else:
@@ -405,25 +409,21 @@ def _merge_idle_gaps(intervals: list[dict], width: np.ndarray, max_gap: int,
     return intervals
 
 
-def gripper_timeline(gripper_qpos: np.ndarray, command: np.ndarray | None,
-                     speed: np.ndarray, config: dict) -> dict:
+def gripper_timeline(gripper_qpos: np.ndarray, command: np.ndarray | None, speed: np.ndarray, config: dict) -> dict:
     """Section 2 on one demo. ``speed`` is the 3-D norm of the step-1.2 velocity."""
     n_frames = gripper_qpos.shape[0]
     width = gripper_qpos[:, 0] - gripper_qpos[:, 1]
     labels = gripper_frame_labels(width, command, config)
 
     # Step 4.
-    intervals = [{"start": s, "end": e, "kind": int(k), "sentinel": False}
-                 for s, e, k in runs(labels) if k != NONE]
+    intervals = [{"start": s, "end": e, "kind": int(k), "sentinel": False} for s, e, k in runs(labels) if k != NONE]
     if config["merge_hiccups"]:
         intervals = _merge_hiccups(intervals, config["hiccup_max_open"])
     if config["merge_idle_gaps"]:
-        intervals = _merge_idle_gaps(intervals, width, config["idle_gap_max"],
-                                     config["idle_reversal_max"])
+        intervals = _merge_idle_gaps(intervals, width, config["idle_gap_max"], config["idle_reversal_max"])
 
     # Step 4, jitter. READING: "moves the fingers" = |width[end-1] - width[start-1]|.
-    intervals = [iv for iv in intervals
-                 if abs(width[iv["end"] - 1] - width[iv["start"] - 1]) >= config["min_travel"]]
+    intervals = [iv for iv in intervals if abs(width[iv["end"] - 1] - width[iv["start"] - 1]) >= config["min_travel"]]
 
     # Step 4, one interval per command run. READING: the command run of an interval is the run
     # holding its start frame; "the last kept interval" is the last one this walk kept.
@@ -461,10 +461,11 @@ def gripper_timeline(gripper_qpos: np.ndarray, command: np.ndarray | None,
         a = intervals[i]
         if a["kind"] == CLOSING and i + 1 < len(intervals) and intervals[i + 1]["kind"] == OPENING:
             b = intervals[i + 1]
-            moving_frames = int(np.count_nonzero(speed[a["end"]:b["start"]]
-                                                 > config["moving_speed"]))
-            if (b["start"] - a["start"] < config["correction_window"]
-                    and moving_frames < config["correction_min_moving"]):
+            moving_frames = int(np.count_nonzero(speed[a["end"] : b["start"]] > config["moving_speed"]))
+            if (
+                b["start"] - a["start"] < config["correction_window"]
+                and moving_frames < config["correction_min_moving"]
+            ):
                 i += 2
                 continue
         kept.append(a)
@@ -500,14 +501,14 @@ def gripper_timeline(gripper_qpos: np.ndarray, command: np.ndarray | None,
                     run_start = t
                 interval["start"] = run_start
             previous_end = interval["end"]
-    final_closed = (bool(np.asarray(command)[n_frames - 1] > 0) if binary
-                    else bool(width[n_frames - 1] < config["closed_width"]))
+    final_closed = (
+        bool(np.asarray(command)[n_frames - 1] > 0) if binary else bool(width[n_frames - 1] < config["closed_width"])
+    )
 
     return {
         "gripper_width": width,
         "gripper_frame_labels": labels,
-        "gripper_intervals": np.array([[iv["start"], iv["end"]] for iv in intervals],
-                                      dtype=np.int64).reshape(-1, 2),
+        "gripper_intervals": np.array([[iv["start"], iv["end"]] for iv in intervals], dtype=np.int64).reshape(-1, 2),
         "gripper_kinds": np.array([iv["kind"] for iv in intervals], dtype=np.int8),
         "gripper_sentinel": np.array([iv["sentinel"] for iv in intervals], dtype=bool),
         "final_closed": final_closed,
@@ -518,6 +519,7 @@ def gripper_timeline(gripper_qpos: np.ndarray, command: np.ndarray | None,
 # --------------------------------------------------------------------------------------------
 # 3. Correspondence rules.
 # --------------------------------------------------------------------------------------------
+
 
 def source_frame(vlm_frame: int, n_frames: int, reference_length: int) -> int:
     """``round(vlm_frame * (T - 1) / (T_ref - 1))`` clipped to ``[0, T-1]``."""
@@ -549,16 +551,27 @@ def object_lowest_point(pos: np.ndarray, quat: np.ndarray | None, config: dict) 
         return pos[:, 2].copy()
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
     # READING: a frame whose quaternion is zero (no orientation) falls back to its centre.
-    return np.array([p[2] + min((oracle_quat_to_rotation(q) @ c)[2] for c in corners)
-                     if np.abs(q).max() >= 1e-12 else p[2] for p, q in zip(pos, quat)])
+    return np.array(
+        [
+            p[2] + min((oracle_quat_to_rotation(q) @ c)[2] for c in corners) if np.abs(q).max() >= 1e-12 else p[2]
+            for p, q in zip(pos, quat)
+        ]
+    )
 
 
-def match_events(workflow, n_frames: int, reference_length: int, intervals: list[dict],
-                 timeline: list[tuple[int, int, tuple, int]] | np.ndarray,
-                 moving: np.ndarray, assignment: list | None = None,
-                 detach_onset: tuple[np.ndarray, float] | None = None,
-                 object_pos: np.ndarray | None = None, config: dict | None = None,
-                 object_quat: np.ndarray | None = None) -> dict:
+def match_events(
+    workflow,
+    n_frames: int,
+    reference_length: int,
+    intervals: list[dict],
+    timeline: list[tuple[int, int, tuple, int]] | np.ndarray,
+    moving: np.ndarray,
+    assignment: list | None = None,
+    detach_onset: tuple[np.ndarray, float] | None = None,
+    object_pos: np.ndarray | None = None,
+    config: dict | None = None,
+    object_quat: np.ndarray | None = None,
+) -> dict:
     """Section 3. ``intervals`` is the final gripper interval list (dicts), ``timeline`` the
     ``(start, end, signature, ...)`` rows of step 1.10. Returns the event keys and flags.
 
@@ -578,8 +591,9 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
         # READING: on equal starts (a sentinel on the frame where a 1-frame closing starts,
         # possible only with min_closing <= 1) the grasp comes first; source frames are the
         # matched frames themselves.
-        items = sorted([(iv["start"], 0, "grasp") for iv in closings]
-                       + [(iv["start"], 1, "release") for iv in openings])
+        items = sorted(
+            [(iv["start"], 0, "grasp") for iv in closings] + [(iv["start"], 1, "release") for iv in openings]
+        )
         types = [EVENT_CODES[name] for _, _, name in items]
         frames = [start for start, _, _ in items]
         sources = list(frames)
@@ -638,18 +652,27 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
             elif name == "detach":
                 # READING: "the latest preceding matched grasp" skips unmatched grasps and
                 # looks back over the whole workflow, not only the detach's subtask.
-                grasp = next((j for j in range(i - 1, -1, -1)
-                              if events[j][0] == "grasp" and used[j] is not None), None)
+                grasp = next((j for j in range(i - 1, -1, -1) if events[j][0] == "grasp" and used[j] is not None), None)
                 lift = None
                 if grasp is not None and object_pos is not None:
                     z = object_lowest_point(object_pos, object_quat, config)
                     g, k = used[grasp]["start"], config["object_rise_frames"]
-                    limit = next((used[j]["start"] for j in range(i + 1, n_events)
-                                  if events[j][0] == "release" and used[j] is not None),
-                                 n_frames)
-                    lift = next((t for t in range(g, min(limit, n_frames - k))
-                                 if z[t] - z[g] > config["object_lift"]
-                                 and z[t + k] - z[t] > config["object_rise"]), None)
+                    limit = next(
+                        (
+                            used[j]["start"]
+                            for j in range(i + 1, n_events)
+                            if events[j][0] == "release" and used[j] is not None
+                        ),
+                        n_frames,
+                    )
+                    lift = next(
+                        (
+                            t
+                            for t in range(g, min(limit, n_frames - k))
+                            if z[t] - z[g] > config["object_lift"] and z[t + k] - z[t] > config["object_rise"]
+                        ),
+                        None,
+                    )
                 if grasp is None:
                     reason = "no matched grasp before it"
                 elif lift is not None:
@@ -660,9 +683,14 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
                     onset = None
                     if detach_onset is not None:
                         speed, threshold = detach_onset
-                        limit = next((used[j]["start"] for j in range(i + 1, n_events)
-                                      if events[j][0] == "release" and used[j] is not None),
-                                     n_frames)
+                        limit = next(
+                            (
+                                used[j]["start"]
+                                for j in range(i + 1, n_events)
+                                if events[j][0] == "release" and used[j] is not None
+                            ),
+                            n_frames,
+                        )
                         onset = next((t for t in range(e, limit) if speed[t] > threshold), None)
                     if onset is not None:
                         frame = onset
@@ -673,8 +701,7 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
                         later = [t for t in range(g + 1, n_frames) if moving[t]]
                         frame = max(e, later[0]) if later else e
             elif name == "interact":
-                release = next((j for j in range(i + 1, n_events)
-                                if events[j][0] == "release"), None)
+                release = next((j for j in range(i + 1, n_events) if events[j][0] == "release"), None)
                 if release is None:
                     reason = "no release after it in the workflow"
                 elif used[release] is None:
@@ -682,18 +709,22 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
                 else:
                     r = used[release]["start"]
                     index = interval_index_holding(r)
-                    grasp = next((j for j in range(i - 1, -1, -1)
-                                  if events[j][0] == "grasp" and used[j] is not None), None)
+                    grasp = next(
+                        (j for j in range(i - 1, -1, -1) if events[j][0] == "grasp" and used[j] is not None), None
+                    )
                     goal = None
-                    if (object_pos is not None and config["goal_height"] > 0
-                            and grasp is not None):
+                    if object_pos is not None and config["goal_height"] > 0 and grasp is not None:
                         final = object_pos[-1]
                         low = object_lowest_point(object_pos, object_quat, config)
-                        goal = next((t for t in range(used[grasp]["start"], r)
-                                     if np.hypot(*(object_pos[t, :2] - final[:2]))
-                                     < config["goal_radius"]
-                                     and low[t] - low[-1] < config["goal_height"]),
-                                    None)
+                        goal = next(
+                            (
+                                t
+                                for t in range(used[grasp]["start"], r)
+                                if np.hypot(*(object_pos[t, :2] - final[:2])) < config["goal_radius"]
+                                and low[t] - low[-1] < config["goal_height"]
+                            ),
+                            None,
+                        )
                     holder = None
                     if goal is not None:
                         frame = goal
@@ -712,12 +743,14 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
                             def slow(k):
                                 sig = [abs(int(v)) for v in timeline_rows[k][2]]
                                 return 1 not in sig and 2 in sig
+
                             while holder > 0 and slow(holder - 1):
                                 holder -= 1
                         frame = timeline_rows[holder][0]
             elif name == "land":
-                release = next((j for j in range(i - 1, -1, -1)
-                                if events[j][0] == "release" and used[j] is not None), None)
+                release = next(
+                    (j for j in range(i - 1, -1, -1) if events[j][0] == "release" and used[j] is not None), None
+                )
                 if release is None:
                     reason = "no matched release before it"
                 else:
@@ -726,20 +759,25 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
                     # the workflow whose subtask index differs; if there is none the land's
                     # subtask is the last one (subtask_end = T-1); if that next subtask has
                     # no matched grasp, subtask_end is T-1 as well.
-                    nxt = next((events[j][1] for j in range(i + 1, n_events)
-                                if events[j][1] != subtask), None)
+                    nxt = next((events[j][1] for j in range(i + 1, n_events) if events[j][1] != subtask), None)
                     subtask_end = n_frames - 1
                     if nxt is not None:
-                        grasp = next((j for j in range(n_events)
-                                      if events[j][1] == nxt and events[j][0] == "grasp"
-                                      and used[j] is not None), None)
+                        grasp = next(
+                            (
+                                j
+                                for j in range(n_events)
+                                if events[j][1] == nxt and events[j][0] == "grasp" and used[j] is not None
+                            ),
+                            None,
+                        )
                         if grasp is not None:
                             subtask_end = used[grasp]["start"] - 1
                     end = opening["end"]
                     if object_pos is not None:
                         z, r = object_pos[:, 2], used[release]["start"]
-                        rest = next((t for t in range(r, n_frames)
-                                     if z[t] - z[-1] <= config["object_rest_tolerance"]), None)
+                        rest = next(
+                            (t for t in range(r, n_frames) if z[t] - z[-1] <= config["object_rest_tolerance"]), None
+                        )
                         end = end if rest is None else rest
                     frame = min(end, subtask_end)
             if frame is None:
@@ -772,8 +810,10 @@ def match_events(workflow, n_frames: int, reference_length: int, intervals: list
 # 3a. Time-aware alignment, by exhaustive search over every candidate.
 # --------------------------------------------------------------------------------------------
 
-def align_gripper_events(workflow, n_frames: int, reference_length: int, intervals: list[dict],
-                         width: np.ndarray, config: dict) -> dict:
+
+def align_gripper_events(
+    workflow, n_frames: int, reference_length: int, intervals: list[dict], width: np.ndarray, config: dict
+) -> dict:
     """Section 3a. Enumerates every candidate (each grasp or release takes an interval of its
     kind or nothing, taken indices strictly increasing), prices each with the cost formula
     written out in full, and keeps the cheapest, ties (1e-9) to the lexicographically smallest
@@ -797,8 +837,11 @@ def align_gripper_events(workflow, n_frames: int, reference_length: int, interva
         demo_closed[frames_t >= iv["start"]] = iv["kind"] == CLOSING
 
     # The grasps and releases, in workflow order: (workflow index, primitive, source frame).
-    picks = [(i, name, source_frame(frame, n_frames, reference_length))
-             for i, (name, _, frame) in enumerate(events) if name in wanted_kind]
+    picks = [
+        (i, name, source_frame(frame, n_frames, reference_length))
+        for i, (name, _, frame) in enumerate(events)
+        if name in wanted_kind
+    ]
 
     def empty(iv: dict) -> bool:
         return iv["kind"] == CLOSING and width[min(iv["end"], last)] < config["align_empty_width"]
@@ -809,12 +852,13 @@ def align_gripper_events(workflow, n_frames: int, reference_length: int, interva
     def price(choice: tuple) -> float:
         taken = [(j, k) for j, k in enumerate(choice) if k is not None]
         total = miss * (len(choice) - len(taken)) + skip * (len(intervals) - len(taken))
-        total += empty_cost * sum(1 for j, k in taken
-                                  if picks[j][1] == "grasp" and empty(intervals[k]))
+        total += empty_cost * sum(1 for j, k in taken if picks[j][1] == "grasp" and empty(intervals[k]))
         # Anchors: (frame, expected frame, is an event).
-        anchors = ([(0.0, 0.0, False)]
-                   + [(float(intervals[k]["start"]), float(picks[j][2]), True) for j, k in taken]
-                   + [(float(last), float(last), False)])
+        anchors = (
+            [(0.0, 0.0, False)]
+            + [(float(intervals[k]["start"]), float(picks[j][2]), True) for j, k in taken]
+            + [(float(last), float(last), False)]
+        )
         for (f0, s0, e0), (f1, s1, e1) in zip(anchors, anchors[1:]):
             total += (1.0 if (e0 and e1) else anchor_weight) * stretch(f1 - f0, s1 - s0)
         # The candidate's gripper state per frame: the primitive of the last taken event.
@@ -839,12 +883,14 @@ def align_gripper_events(workflow, n_frames: int, reference_length: int, interva
     priced = [(price(choice), choice) for choice in candidates(0, -1)]
     least = min(cost for cost, _ in priced)
     big = len(intervals) + 1  # "nothing" sorts after every index
-    cost, choice = min(((cost, choice) for cost, choice in priced if cost <= least + 1e-9),
-                       key=lambda item: tuple(big if k is None else k for k in item[1]))
+    cost, choice = min(
+        ((cost, choice) for cost, choice in priced if cost <= least + 1e-9),
+        key=lambda item: tuple(big if k is None else k for k in item[1]),
+    )
 
     def label(i: int) -> str:
         name = events[i][0]
-        return f"{name} #{sum(1 for e in events[:i + 1] if e[0] == name)}"
+        return f"{name} #{sum(1 for e in events[: i + 1] if e[0] == name)}"
 
     flags = []
     for (i, name, _), k in zip(picks, choice):
@@ -855,8 +901,7 @@ def align_gripper_events(workflow, n_frames: int, reference_length: int, interva
     for ((i0, _, s0), k0), ((i1, _, s1), k1) in zip(taken, taken[1:]):
         frames = intervals[k1]["start"] - intervals[k0]["start"]
         if stretch(frames, s1 - s0) > math.log(config["align_max_stretch"]):
-            flags.append(f"{label(i1)}: {frames} frames after {label(i0)} where the workflow "
-                         f"expects about {s1 - s0}")
+            flags.append(f"{label(i1)}: {frames} frames after {label(i0)} where the workflow expects about {s1 - s0}")
     notes = []
     used = {k for k in choice if k is not None}
     for k, iv in enumerate(intervals):
@@ -873,8 +918,10 @@ def align_gripper_events(workflow, n_frames: int, reference_length: int, interva
         # within empty_width of the demo's widest.
         opened = width[max(iv["start"] - 1, 0)] >= width.max() - config["align_empty_width"]
         if iv["kind"] == CLOSING and not empty(iv) and not iv["sentinel"] and opened:
-            flags.append(f"more objects handled than the workflow describes: the closing "
-                         f"[{iv['start']}, {iv['end']}) holds something and no grasp takes it")
+            flags.append(
+                f"more objects handled than the workflow describes: the closing "
+                f"[{iv['start']}, {iv['end']}) holds something and no grasp takes it"
+            )
 
     assignment: list[dict | None] = [None] * len(events)
     for (i, _, _), k in zip(picks, choice):
@@ -886,6 +933,7 @@ def align_gripper_events(workflow, n_frames: int, reference_length: int, interva
 # 4. Keyposes.
 # --------------------------------------------------------------------------------------------
 
+
 def oracle_quat_to_rotation(q) -> np.ndarray:
     """Rotation matrix of an ``xyzw`` quaternion by the textbook formula.
 
@@ -894,11 +942,13 @@ def oracle_quat_to_rotation(q) -> np.ndarray:
     """
     q = np.asarray(q, dtype=np.float64)
     x, y, z, w = q / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def oracle_quat_to_r6d(q) -> np.ndarray:
@@ -962,8 +1012,13 @@ def oracle_r6d_to_quat(r6d) -> np.ndarray:
 
 def pose_vector(eef_pos, eef_quat, gripper_qpos) -> np.ndarray:
     """The 11-D keypose ``[eef_pos(3), r6d(6), gripper_qpos(2)]`` of one frame."""
-    return np.concatenate([np.asarray(eef_pos, dtype=np.float64), oracle_quat_to_r6d(eef_quat),
-                           np.asarray(gripper_qpos, dtype=np.float64)])
+    return np.concatenate(
+        [
+            np.asarray(eef_pos, dtype=np.float64),
+            oracle_quat_to_r6d(eef_quat),
+            np.asarray(gripper_qpos, dtype=np.float64),
+        ]
+    )
 
 
 def extract_keyposes(demo: dict, event_frames: np.ndarray) -> dict:
@@ -977,8 +1032,9 @@ def extract_keyposes(demo: dict, event_frames: np.ndarray) -> dict:
     frames = [int(f) for f in event_frames]
     k = len(frames)
 
-    keyposes = np.array([pose_vector(pos[f], quat[f], qpos[f]) for f in frames],
-                        dtype=np.float64).reshape(k, KEYPOSE_DIM)
+    keyposes = np.array([pose_vector(pos[f], quat[f], qpos[f]) for f in frames], dtype=np.float64).reshape(
+        k, KEYPOSE_DIM
+    )
     keypose_quat = np.array([quat[f] for f in frames], dtype=np.float64).reshape(k, 4)
     if joints is None:
         keypose_joint_pos = np.zeros((k, 0))
@@ -1046,13 +1102,13 @@ def oracle_unapply_norm(x_n, lo, hi) -> np.ndarray:
 # The whole demo.
 # --------------------------------------------------------------------------------------------
 
+
 def check_demo(demo: dict) -> str | None:
     """The flag reason of an unusable demo (T == 0 or a non-finite value), else None."""
     pos = np.asarray(demo["eef_pos"])
     if pos.shape[0] == 0:
         return "eef_pos: empty demo (T == 0)"
-    for name in ("eef_pos", "eef_quat", "gripper_qpos", "gripper_command", "joint_pos",
-                 "object_pos", "object_quat"):
+    for name in ("eef_pos", "eef_quat", "gripper_qpos", "gripper_command", "joint_pos", "object_pos", "object_quat"):
         values = demo.get(name)
         if values is None:
             continue
@@ -1063,8 +1119,9 @@ def check_demo(demo: dict) -> str | None:
     return None
 
 
-def oracle_label_demo(demo: dict, config: dict, workflow: list[tuple[str, int, int]] | None,
-                      reference_length: int = 0) -> dict:
+def oracle_label_demo(
+    demo: dict, config: dict, workflow: list[tuple[str, int, int]] | None, reference_length: int = 0
+) -> dict:
     """Label one demo by docs/labelling.md.
 
     ``demo``: ``eef_pos (T,3)`` m, ``eef_quat (T,4)`` xyzw, ``gripper_qpos (T,2)`` m, optional
@@ -1084,28 +1141,26 @@ def oracle_label_demo(demo: dict, config: dict, workflow: list[tuple[str, int, i
     n_frames = eef_pos.shape[0]
     for name, width in (("eef_quat", 4), ("gripper_qpos", 2)):
         if np.asarray(demo[name]).shape != (n_frames, width):
-            raise ValueError(f"{name} has shape {np.asarray(demo[name]).shape}, "
-                             f"expected ({n_frames}, {width})")
+            raise ValueError(f"{name} has shape {np.asarray(demo[name]).shape}, expected ({n_frames}, {width})")
     command = demo.get("gripper_command")
     if command is not None:
         command = np.asarray(command, dtype=np.float64).reshape(n_frames)
 
     result = segment_motion(eef_pos, config)
     speed = np.linalg.norm(result["velocity"], axis=1)
-    gripper = gripper_timeline(np.asarray(demo["gripper_qpos"], dtype=np.float64), command,
-                               speed, config)
+    gripper = gripper_timeline(np.asarray(demo["gripper_qpos"], dtype=np.float64), command, speed, config)
     intervals = gripper.pop("_intervals")
     result.update(gripper)
 
-    timeline_rows = [(int(s), int(e), tuple(int(x) for x in sig))
-                     for (s, e), sig in zip(result["timeline"], result["timeline_signatures"])]
+    timeline_rows = [
+        (int(s), int(e), tuple(int(x) for x in sig))
+        for (s, e), sig in zip(result["timeline"], result["timeline_signatures"])
+    ]
     # READING: a config without "matching" (older field sets) is the authors' ordinal mode.
     aligned = None
     if workflow is not None and config.get("matching", "ordinal") == "aligned":
-        aligned = align_gripper_events(workflow, n_frames, reference_length, intervals,
-                                       result["gripper_width"], config)
-    detach_onset = ((result["onset_speed"], config["onset_speed"])
-                    if config["detach_at_onset"] else None)
+        aligned = align_gripper_events(workflow, n_frames, reference_length, intervals, result["gripper_width"], config)
+    detach_onset = (result["onset_speed"], config["onset_speed"]) if config["detach_at_onset"] else None
     object_pos, object_quat = demo.get("object_pos"), demo.get("object_quat")
     if object_pos is not None and config["object_events"]:
         object_pos = np.asarray(object_pos, dtype=np.float64).reshape(n_frames, 3)
@@ -1113,9 +1168,19 @@ def oracle_label_demo(demo: dict, config: dict, workflow: list[tuple[str, int, i
             object_quat = np.asarray(object_quat, dtype=np.float64).reshape(n_frames, 4)
     else:
         object_pos = object_quat = None
-    events = match_events(workflow, n_frames, reference_length, intervals, timeline_rows,
-                          result["moving"], None if aligned is None else aligned["assignment"],
-                          detach_onset, object_pos, config, object_quat)
+    events = match_events(
+        workflow,
+        n_frames,
+        reference_length,
+        intervals,
+        timeline_rows,
+        result["moving"],
+        None if aligned is None else aligned["assignment"],
+        detach_onset,
+        object_pos,
+        config,
+        object_quat,
+    )
     flags = (aligned["flags"] if aligned is not None else []) + events.pop("_flags")
     result["notes"] = aligned["notes"] if aligned is not None else []
     if not intervals:

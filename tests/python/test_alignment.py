@@ -1,17 +1,17 @@
 """The time-aware alignment (docs/labelling.md, section 3a): the C++ dynamic programme against the
 oracle's exhaustive search, and what it does on retries, re-grips and surplus events that the
 authors' ordinal matching gets wrong."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_parity import assert_same_labels, random_walk_demo
 
 import keypose
+import oracle
 from keypose.sim.synthetic import KINDS, make_synthetic_demo, synthetic_workflow
 from keypose.workflow import Workflow, shipped_workflow
-
-import oracle
-from test_parity import assert_same_labels, random_walk_demo
 
 ALIGN_WORDS = ("fits it", "where the workflow expects")
 
@@ -27,9 +27,9 @@ def workflow_of(events: list[tuple[str, int, int]], reference_length: int) -> Wo
 
 def label_both(demo: dict, config: keypose.LabelConfig, workflow: Workflow):
     labels = keypose.label_arrays([demo], config=config, workflow=workflow).demos[0]
-    ref = oracle.oracle_label_demo(demo, config.to_dict(),
-                                   [(e.primitive, e.subtask, e.frame) for e in workflow.events],
-                                   workflow.reference_length)
+    ref = oracle.oracle_label_demo(
+        demo, config.to_dict(), [(e.primitive, e.subtask, e.frame) for e in workflow.events], workflow.reference_length
+    )
     return labels, ref
 
 
@@ -46,7 +46,7 @@ def two_cycles(demo_a: dict, demo_b: dict) -> dict:
     """Two synthetic demos played one after the other: a task with two pick-and-places."""
     keys = ("eef_pos", "eef_quat", "gripper_qpos", "gripper_command", "joint_pos")
     joined = {k: np.concatenate([demo_a[k], demo_b[k]]) for k in keys}
-    joined["eef_pos"][len(demo_a["eef_pos"]):] += demo_a["eef_pos"][-1] - demo_b["eef_pos"][0]
+    joined["eef_pos"][len(demo_a["eef_pos"]) :] += demo_a["eef_pos"][-1] - demo_b["eef_pos"][0]
     return joined
 
 
@@ -71,8 +71,10 @@ def test_aligned_matches_oracle_on_two_pick_and_places():
         b = make_synthetic_demo(rng, kind=KINDS[(trial + 3) % len(KINDS)])
         demo = two_cycles(a, b)
         # The workflow read on a clean reference: each half's events, the second shifted.
-        events = [(p, s, f) for p, s, f in synthetic_workflow(make_synthetic_demo(
-            np.random.default_rng(trial), kind="pick_place"))]
+        events = [
+            (p, s, f)
+            for p, s, f in synthetic_workflow(make_synthetic_demo(np.random.default_rng(trial), kind="pick_place"))
+        ]
         n_ref = 300
         second = [(p, s + 2, f + n_ref) for p, s, f in events]
         workflow = workflow_of(events + second, 2 * n_ref + 50)
@@ -83,9 +85,20 @@ def test_aligned_matches_oracle_on_two_pick_and_places():
 def test_aligned_matches_oracle_on_random_walks():
     rng = np.random.default_rng(14)
     config = keypose.preset("square")
-    workflows = [shipped_workflow("square"),
-                 workflow_of([("grasp", 0, 30), ("release", 0, 90), ("grasp", 1, 150),
-                              ("detach", 1, 160), ("release", 1, 250), ("land", 1, 260)], 300)]
+    workflows = [
+        shipped_workflow("square"),
+        workflow_of(
+            [
+                ("grasp", 0, 30),
+                ("release", 0, 90),
+                ("grasp", 1, 150),
+                ("detach", 1, 160),
+                ("release", 1, 250),
+                ("land", 1, 260),
+            ],
+            300,
+        ),
+    ]
     for trial in range(20):
         n = int(rng.integers(1, 320))
         demo = random_walk_demo(rng, n)
@@ -100,10 +113,15 @@ def test_parameters_reach_both_the_core_and_the_oracle():
     demos = [make_synthetic_demo(rng, kind="regrasp") for _ in range(3)]
     demos += [random_walk_demo(rng, 300) for _ in range(3)]
     workflow = shipped_workflow("square")
-    overrides = [dict(align_empty_cost=0.0), dict(align_anchor_weight=2.0),
-                 dict(align_time_constant=1.0), dict(align_skip_cost=2.0),
-                 dict(align_miss_cost=0.1), dict(align_max_stretch=1.05),
-                 dict(align_empty_width=0.05)]
+    overrides = [
+        dict(align_empty_cost=0.0),
+        dict(align_anchor_weight=2.0),
+        dict(align_time_constant=1.0),
+        dict(align_skip_cost=2.0),
+        dict(align_miss_cost=0.1),
+        dict(align_max_stretch=1.05),
+        dict(align_empty_width=0.05),
+    ]
     for override in overrides:
         config = keypose.preset("square", **override)
         for i, demo in enumerate(demos):
@@ -127,8 +145,9 @@ def test_regrasp_aligned_finds_the_real_grasp_ordinal_the_missed_one():
         demo = make_synthetic_demo(rng, kind="regrasp")
         workflow = shipped_workflow("square")
         aligned = keypose.label_arrays([demo], workflow=workflow).demos[0]
-        ordinal = keypose.label_arrays([demo], workflow=workflow,
-                                       config=keypose.preset("square", matching="ordinal")).demos[0]
+        ordinal = keypose.label_arrays(
+            [demo], workflow=workflow, config=keypose.preset("square", matching="ordinal")
+        ).demos[0]
         frames = {e.primitive: e.frame for e in aligned.events}
         assert frames["grasp"] == demo["gt_grasp"][0], trial
         assert frames["release"] == demo["gt_release"][0], trial
@@ -158,8 +177,8 @@ def test_brief_regrip_while_holding_is_skipped():
     mid = (grasp + release) // 2
     qpos = demo["gripper_qpos"].copy()
     bump = np.zeros(len(qpos))
-    bump[mid:mid + 6] = np.linspace(0.0, 0.006, 6)
-    bump[mid + 6:mid + 12] = np.linspace(0.006, 0.0, 6)
+    bump[mid : mid + 6] = np.linspace(0.0, 0.006, 6)
+    bump[mid + 6 : mid + 12] = np.linspace(0.006, 0.0, 6)
     qpos[:, 0] += bump
     qpos[:, 1] -= bump
     demo["gripper_qpos"] = qpos
@@ -183,8 +202,9 @@ def test_timing_conflict_is_flagged_and_summarised():
     result = keypose.label_arrays([demo], workflow=workflow)
     labels = result.demos[0]
     assert not labels.ok
-    assert labels.problems == [f"release #1: {held} frames after grasp #1 where the workflow "
-                               f"expects about {held // 10}"]
+    assert labels.problems == [
+        f"release #1: {held} frames after grasp #1 where the workflow expects about {held // 10}"
+    ]
     assert "flagged demo_0: release #1:" in result.summary()
 
 

@@ -3,6 +3,7 @@
 (CQU-finnalweapon/Keyframe_detection) on three files, in auto and VL mode, for the can and square
 presets. Every demo must give the same movement and gripper intervals, the same events and the
 same keypose frames. The comparison is with the authors' program, not with a reading of it."""
+
 from __future__ import annotations
 
 import json
@@ -16,9 +17,12 @@ from keypose.workflow import ALIASES, Workflow
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "authors_labeller"
 #: (input file, fixture stem, VL answers folder or None for auto mode)
-CASES = [("synth_s11.hdf5", "synth_s11", None), ("edge_s3.hdf5", "edge_s3", None),
-         ("rs_can_s99_slim.hdf5", "rs_can_s99", None),
-         ("synth_s11.hdf5", "vl_synth_s11", "vl_synth_s11")]
+CASES = [
+    ("synth_s11.hdf5", "synth_s11", None),
+    ("edge_s3.hdf5", "edge_s3", None),
+    ("rs_can_s99_slim.hdf5", "rs_can_s99", None),
+    ("synth_s11.hdf5", "vl_synth_s11", "vl_synth_s11"),
+]
 KINDS = {1: "closing", 2: "opening"}
 
 
@@ -31,8 +35,7 @@ def fixture_records(stem: str, preset: str) -> list[dict]:
 
 def signature_text(signature) -> str:
     """The fixture's signature notation: 'x+1z-2' for the axes that move."""
-    return "".join(f"{axis}{'+' if v > 0 else '-'}{abs(int(v))}"
-                   for axis, v in zip("xyz", signature) if v != 0)
+    return "".join(f"{axis}{'+' if v > 0 else '-'}{abs(int(v))}" for axis, v in zip("xyz", signature) if v != 0)
 
 
 def authors_view(labels: keypose.DemoLabels) -> dict:
@@ -41,22 +44,24 @@ def authors_view(labels: keypose.DemoLabels) -> dict:
     if not labels.arrays:
         return {"movement": [], "gripper": [], "events": [], "keyposes": []}
     a = labels.arrays
-    movement = [[int(s) + 1, int(e) + 1, "moving" if any(sig) else "stable",
-                 signature_text(sig), round(float(speed), 4)]
-                for (s, e), sig, speed in zip(a["timeline"], a["timeline_signatures"],
-                                              a["timeline_speed"])]
-    gripper = [[int(s) + 1, int(e) + 1, KINDS[int(k)]]
-               for (s, e), k in zip(a["gripper_intervals"], a["gripper_kinds"])]
+    movement = [
+        [int(s) + 1, int(e) + 1, "moving" if any(sig) else "stable", signature_text(sig), round(float(speed), 4)]
+        for (s, e), sig, speed in zip(a["timeline"], a["timeline_signatures"], a["timeline_speed"])
+    ]
+    gripper = [[int(s) + 1, int(e) + 1, KINDS[int(k)]] for (s, e), k in zip(a["gripper_intervals"], a["gripper_kinds"])]
     events = [(e.primitive, e.frame) for e in labels.events]
     keyposes = [labels.events[i].frame for i in a["keypose_events"]]
     return {"movement": movement, "gripper": gripper, "events": events, "keyposes": keyposes}
 
 
 def expected_view(record: dict) -> dict:
-    events = [(ALIASES.get(e["type"], e["type"]), e["corrected_frame_idx"])
-              for e in record["events"]]
-    return {"movement": record["movement"], "gripper": record["gripper"], "events": events,
-            "keyposes": record["keyposes"]["frames"]}
+    events = [(ALIASES.get(e["type"], e["type"]), e["corrected_frame_idx"]) for e in record["events"]]
+    return {
+        "movement": record["movement"],
+        "gripper": record["gripper"],
+        "events": events,
+        "keyposes": record["keyposes"]["frames"],
+    }
 
 
 @pytest.mark.parametrize("preset", ["can", "square"])
@@ -73,16 +78,17 @@ def test_reference_mode_is_the_authors_labeller(source, stem, answers, preset):
         for record in records:
             workflow = Workflow.load(FIXTURES / answers / f"{record['demo']}.json", ordered=False)
             labelled[record["demo"]] = keypose.label(
-                path, task=preset, workflow=workflow, config=config, demos=[record["demo"]],
-                progress=False).demos[0]
+                path, task=preset, workflow=workflow, config=config, demos=[record["demo"]], progress=False
+            ).demos[0]
     assert sorted(labelled) == sorted(r["demo"] for r in records)
     differing = []
     for record in records:
         got, want = authors_view(labelled[record["demo"]]), expected_view(record)
         for key in want:
             if got[key] != want[key]:
-                differing.append(f"{record['demo']} (T={record['T']}) {key}:\n"
-                                 f"  keypose {got[key]}\n  authors {want[key]}")
+                differing.append(
+                    f"{record['demo']} (T={record['T']}) {key}:\n  keypose {got[key]}\n  authors {want[key]}"
+                )
     assert not differing, f"{len(differing)} differences:\n" + "\n".join(differing[:5])
 
 

@@ -10,6 +10,7 @@ damaged demos; the damaged input is never modified and a failed run writes no ou
 Then property-based tests (hypothesis) of the label and map readers: what the writers write,
 the readers give back; any damage to a map or weight file is refused (their checksums).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -40,8 +41,8 @@ ARM = ROOT / "tests" / "cpp" / "data" / "reach_arm.xml"
 @dataclass(frozen=True)
 class Damage:
     name: str
-    kind: str      # "truncate", "truncate_at", "flip", "flip_at" or "zero"
-    where: float   # fraction of the file (a byte offset for the "_at" kinds)
+    kind: str  # "truncate", "truncate_at", "flip", "flip_at" or "zero"
+    where: float  # fraction of the file (a byte offset for the "_at" kinds)
     seed: int = 0
 
 
@@ -62,16 +63,16 @@ def damaged_copy(good: Path, damage: Damage, folder: Path) -> Path:
     data = bytearray(good.read_bytes())
     n = len(data)
     if damage.kind == "truncate_at":
-        data = data[:int(damage.where)]
+        data = data[: int(damage.where)]
     elif damage.kind == "truncate":
-        data = data[:min(n - 1, int(round(damage.where * n)))]
+        data = data[: min(n - 1, int(round(damage.where * n)))]
     elif damage.kind in ("flip", "flip_at"):
         rng = np.random.default_rng(damage.seed)
         at = min(n - 1, int(damage.where if damage.kind == "flip_at" else damage.where * n))
         data[at] ^= int(rng.integers(1, 256))
     else:
         at = int(damage.where * n)
-        data[at:at + 512] = bytes(len(data[at:at + 512]))
+        data[at : at + 512] = bytes(len(data[at : at + 512]))
     path = folder / f"{good.stem}.{damage.name.replace(' ', '_').replace('%', 'pc')}{good.suffix}"
     path.write_bytes(bytes(data))
     return path
@@ -90,13 +91,23 @@ def good(tmp_path_factory) -> dict[str, Path]:
     folder = tmp_path_factory.mktemp("good")
     dataset = write_synthetic_dataset(folder / "demos.hdf5", n_demos=3, seed=5)
     labels = keypose.write_labels(keypose.label(dataset, task="can", progress=False), folder / "labels.hdf5")
-    m = reach.build(model=reach.RobotModel(ARM), resolution=0.15, orientation_steps=2, samples=20_000,
-                    ik_rounds=1, seed=1, threads=1, progress=False)
+    m = reach.build(
+        model=reach.RobotModel(ARM),
+        resolution=0.15,
+        orientation_steps=2,
+        samples=20_000,
+        ik_rounds=1,
+        seed=1,
+        threads=1,
+        progress=False,
+    )
     m.save(folder / "arm.kpreach")
     rng = np.random.default_rng(0)
-    weights = write_weight_file(folder / "tiny.kpw", {"model": "corpus", "architecture": {"width": 4}},
-                                {"a.weight": rng.normal(size=(4, 3)).astype(np.float32),
-                                 "a.bias": rng.normal(size=4).astype(np.float32)})
+    weights = write_weight_file(
+        folder / "tiny.kpw",
+        {"model": "corpus", "architecture": {"width": 4}},
+        {"a.weight": rng.normal(size=(4, 3)).astype(np.float32), "a.bias": rng.normal(size=4).astype(np.float32)},
+    )
     return {"dataset": dataset, "labels": labels, "map": folder / "arm.kpreach", "weights": weights}
 
 
@@ -179,8 +190,9 @@ def test_the_corpus_damages_every_region_of_each_file(good, tmp_path):
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
-@pytest.mark.parametrize("kind, read, error", [("map", reach.load, reach.ReachMapError),
-                                               ("weights", read_weight_file, WeightFileError)])
+@pytest.mark.parametrize(
+    "kind, read, error", [("map", reach.load, reach.ReachMapError), ("weights", read_weight_file, WeightFileError)]
+)
 @SETTINGS
 @given(at=st.integers(min_value=0), xor=st.integers(min_value=1, max_value=255))
 def test_any_single_byte_change_is_refused(good, tmp_path_factory, kind, read, error, at, xor):
@@ -194,14 +206,24 @@ def test_any_single_byte_change_is_refused(good, tmp_path_factory, kind, read, e
 
 
 @SETTINGS
-@given(tensors=st.dictionaries(
-    st.from_regex(r"[a-z][a-z0-9_.]{0,20}", fullmatch=True),
-    st.lists(st.integers(min_value=1, max_value=5), min_size=1, max_size=3),
-    min_size=1, max_size=5),
-    header=st.dictionaries(st.from_regex(r"[a-z]{1,8}", fullmatch=True),
-                           st.one_of(st.integers(-2**53, 2**53), st.text(max_size=20), st.booleans(),
-                                     st.floats(allow_nan=False, allow_infinity=False)),
-                           max_size=5))
+@given(
+    tensors=st.dictionaries(
+        st.from_regex(r"[a-z][a-z0-9_.]{0,20}", fullmatch=True),
+        st.lists(st.integers(min_value=1, max_value=5), min_size=1, max_size=3),
+        min_size=1,
+        max_size=5,
+    ),
+    header=st.dictionaries(
+        st.from_regex(r"[a-z]{1,8}", fullmatch=True),
+        st.one_of(
+            st.integers(-(2**53), 2**53),
+            st.text(max_size=20),
+            st.booleans(),
+            st.floats(allow_nan=False, allow_infinity=False),
+        ),
+        max_size=5,
+    ),
+)
 def test_weight_files_read_back_what_was_written(tmp_path_factory, tensors, header):
     rng = np.random.default_rng(len(tensors))
     arrays = {name: rng.normal(size=shape).astype(np.float32) for name, shape in tensors.items()}
@@ -214,15 +236,17 @@ def test_weight_files_read_back_what_was_written(tmp_path_factory, tensors, head
 
 
 @SETTINGS
-@given(demo=st.sampled_from(["demo_0", "demo_1", "demo_2"]),
-       key=st.sampled_from(["events", "keyposes", "stage", "status"]))
+@given(
+    demo=st.sampled_from(["demo_0", "demo_1", "demo_2"]), key=st.sampled_from(["events", "keyposes", "stage", "status"])
+)
 def test_label_files_read_back_what_the_labeller_found(good, demo, key):
     result = keypose.label(good["dataset"], task="can", progress=False)
     stored = keypose.read_labels(good["labels"])["demos"][demo]
     found = result[demo]
     if key == "events":
-        assert [(e["primitive"], e["frame"]) for e in stored["events"]] == \
-            [(e.primitive, e.frame) for e in found.events]
+        assert [(e["primitive"], e["frame"]) for e in stored["events"]] == [
+            (e.primitive, e.frame) for e in found.events
+        ]
     elif key == "keyposes":
         np.testing.assert_array_equal(stored["keyposes"], found.keyposes)
     elif key == "stage":

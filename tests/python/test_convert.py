@@ -1,6 +1,7 @@
 """Raw robosuite recordings of real people (tests/fixtures/robosuite_human): converted by
 `keypose convert robosuite`, then labelled. The expected frames are those the fixture's README
 measured from the replayed contacts (frames of the full recordings)."""
+
 from __future__ import annotations
 
 import hashlib
@@ -12,21 +13,30 @@ import numpy as np
 import pytest
 
 import keypose
+import oracle
 from keypose import cli
 from keypose.errors import DatasetError
 from keypose.sim.convert import convert_robosuite, parse_segment
 from keypose.workflow import shipped_workflow
 
-import oracle
-
 HUMAN = Path(__file__).resolve().parents[1] / "fixtures" / "robosuite_human"
 #: Per recording: replay environment, the square nut's or the can's segment start, and the
 #: README's frames of that object (close command, lift-off, open command, landing).
 RECORDINGS = {
-    "nut": ("nut-assembly-panda.hdf5", "NutAssemblySquare", "square", 450,
-            {"grasp": 692, "detach": 734, "release": 1019, "land": 1026}),
-    "can": ("pick-place-panda.hdf5", "PickPlaceCan", "can", 1100,
-            {"grasp": 1283, "detach": 1299, "release": 1463, "land": 1472}),
+    "nut": (
+        "nut-assembly-panda.hdf5",
+        "NutAssemblySquare",
+        "square",
+        450,
+        {"grasp": 692, "detach": 734, "release": 1019, "land": 1026},
+    ),
+    "can": (
+        "pick-place-panda.hdf5",
+        "PickPlaceCan",
+        "can",
+        1100,
+        {"grasp": 1283, "detach": 1299, "release": 1463, "land": 1472},
+    ),
 }
 #: The issue's tolerances (frames): grasp, release and land within 1, detach within 2.
 TOLERANCE = {"grasp": 1, "detach": 2, "release": 1, "land": 1}
@@ -45,11 +55,10 @@ def converted(tmp_path_factory) -> dict:
     for name, (_, env, _, start, _) in RECORDINGS.items():
         raw = recording(name)
         digest = hashlib.sha256(raw.read_bytes()).hexdigest()
-        out[name, "full"] = convert_robosuite(raw, folder / f"{name}_full.hdf5", env_name=env,
-                                              progress=False)
-        out[name, "segment"] = convert_robosuite(raw, folder / f"{name}_segment.hdf5",
-                                                 env_name=env, segment=(start, None),
-                                                 progress=False)
+        out[name, "full"] = convert_robosuite(raw, folder / f"{name}_full.hdf5", env_name=env, progress=False)
+        out[name, "segment"] = convert_robosuite(
+            raw, folder / f"{name}_segment.hdf5", env_name=env, segment=(start, None), progress=False
+        )
         assert hashlib.sha256(raw.read_bytes()).hexdigest() == digest  # the input is untouched
     return out
 
@@ -64,8 +73,14 @@ def test_converted_file_is_a_robomimic_dataset(converted):
         demo = f["data/demo_0"]
         n = demo.attrs["num_samples"]
         assert n == 1482 - 1100
-        for key in ("robot0_eef_pos", "robot0_eef_quat", "robot0_eef_quat_site",
-                    "robot0_gripper_qpos", "robot0_joint_pos", "object"):
+        for key in (
+            "robot0_eef_pos",
+            "robot0_eef_quat",
+            "robot0_eef_quat_site",
+            "robot0_gripper_qpos",
+            "robot0_joint_pos",
+            "object",
+        ):
             assert demo[f"obs/{key}"].shape[0] == n, key
         assert demo["obs/object"].shape == (n, 14)
         with h5py.File(recording("can"), "r") as raw:
@@ -106,8 +121,12 @@ def test_slow_alignment_interact_without_object_state(converted):
     # one here with a slow alignment.
     with h5py.File(converted["nut", "segment"], "r") as f:
         d = f["data/demo_0"]
-        demo = {"eef_pos": d["obs/robot0_eef_pos"][()], "eef_quat": d["obs/robot0_eef_quat"][()],
-                "gripper_qpos": d["obs/robot0_gripper_qpos"][()], "gripper_command": d["actions"][:, -1]}
+        demo = {
+            "eef_pos": d["obs/robot0_eef_pos"][()],
+            "eef_quat": d["obs/robot0_eef_quat"][()],
+            "gripper_qpos": d["obs/robot0_gripper_qpos"][()],
+            "gripper_command": d["actions"][:, -1],
+        }
     config = keypose.preset("square", interact_at_slow_alignment=True)
     workflow = shipped_workflow("square")
     labels = keypose.label_arrays([demo], config=config, workflow=workflow).demos[0]
@@ -123,10 +142,8 @@ def test_full_recordings_are_flagged_and_auto_mode_finds_each_cycle(converted, n
     _, _, task, _, _ = RECORDINGS[name]
     labels = keypose.label(converted[name, "full"], task=task, progress=False).demos[0]
     assert not labels.ok
-    assert any(p.startswith("more objects handled than the workflow describes")
-               for p in labels.problems)
-    auto = keypose.label(converted[name, "full"], task=task, workflow="auto",
-                         progress=False).demos[0]
+    assert any(p.startswith("more objects handled than the workflow describes") for p in labels.problems)
+    auto = keypose.label(converted[name, "full"], task=task, workflow="auto", progress=False).demos[0]
     kinds = [e.primitive for e in auto.events]
     # Four objects picked and placed; two nuts (the re-grip between them is a correction).
     cycles = {"can": 4, "nut": 2}[name]
@@ -142,9 +159,23 @@ def test_replay_in_a_model_of_another_layout_is_a_clear_error(tmp_path):
 
 def test_cli_convert_and_segment_syntax(tmp_path, capsys):
     out = tmp_path / "nut.hdf5"
-    assert cli.main(["convert", "robosuite", str(recording("nut")), "--env",
-                     "NutAssemblySquare", "--segment", "1000:1036", "-o", str(out),
-                     "--quiet"]) == 0
+    assert (
+        cli.main(
+            [
+                "convert",
+                "robosuite",
+                str(recording("nut")),
+                "--env",
+                "NutAssemblySquare",
+                "--segment",
+                "1000:1036",
+                "-o",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     with h5py.File(out, "r") as f:
         assert f["data/demo_0"].attrs["num_samples"] == 36
     assert parse_segment(":20") == (0, 20) and parse_segment("5:") == (5, None)
@@ -161,9 +192,18 @@ def test_a_recorded_model_with_another_joint_layout_is_refused(tmp_path):
     from keypose.sim import env as simenv
     from keypose.sim.convert import recorded_joints
 
-    env = simenv._make("PickPlaceCan", {"robots": ["Panda"], "has_renderer": False,
-                                        "has_offscreen_renderer": False, "use_camera_obs": False,
-                                        "ignore_done": True, "hard_reset": False}, seed=0)
+    env = simenv._make(
+        "PickPlaceCan",
+        {
+            "robots": ["Panda"],
+            "has_renderer": False,
+            "has_offscreen_renderer": False,
+            "use_camera_obs": False,
+            "ignore_done": True,
+            "hard_reset": False,
+        },
+        seed=0,
+    )
     xml = env.sim.model.get_xml()
     assert len(recorded_joints(xml, "x")) == env.sim.model.njnt
 
@@ -177,15 +217,26 @@ def test_a_recorded_model_with_another_joint_layout_is_refused(tmp_path):
 
     first_joint = re.search(r'<joint name="([^"]+)"', xml).group(1)
     renamed = xml.replace(f'name="{first_joint}"', 'name="an_old_name"', 1)
-    out = convert_robosuite(with_model(renamed, "renamed.hdf5"), tmp_path / "ok.hdf5", env_name="PickPlaceCan",
-                            segment=(1100, 1110), progress=False)
+    out = convert_robosuite(
+        with_model(renamed, "renamed.hdf5"),
+        tmp_path / "ok.hdf5",
+        env_name="PickPlaceCan",
+        segment=(1100, 1110),
+        progress=False,
+    )
     with h5py.File(out, "r") as f:
         notes = json.loads(f["data/demo_0"].attrs["renamed_joints"])
     assert notes == [f"joint 0: recorded 'an_old_name', replayed '{first_joint}'"]
 
     slid = xml.replace(f'name="{first_joint}"', f'name="{first_joint}" type="slide"', 1)
-    with pytest.raises(DatasetError, match=f"joint 0 is '{first_joint}' \\(slide\\) there and '{first_joint}' "
-                                           f"\\(hinge\\) here"):
-        convert_robosuite(with_model(slid, "slid.hdf5"), tmp_path / "bad.hdf5", env_name="PickPlaceCan",
-                          segment=(1100, 1110), progress=False)
+    with pytest.raises(
+        DatasetError, match=f"joint 0 is '{first_joint}' \\(slide\\) there and '{first_joint}' \\(hinge\\) here"
+    ):
+        convert_robosuite(
+            with_model(slid, "slid.hdf5"),
+            tmp_path / "bad.hdf5",
+            env_name="PickPlaceCan",
+            segment=(1100, 1110),
+            progress=False,
+        )
     assert not (tmp_path / "bad.hdf5").exists()

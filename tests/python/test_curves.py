@@ -1,4 +1,5 @@
 """Learning curves: training records joined with episode logs on the weights' sha256."""
+
 from __future__ import annotations
 
 import json
@@ -11,17 +12,33 @@ from keypose import cli
 def write_run(root, seconds_per_epoch=36.0):
     (root / "policy").mkdir(parents=True)
     (root / "eval").mkdir()
-    record = {"kind": "dp", "train_config": {"seed": 3, "keep_epochs": [10, 20], "precision": "bf16",
-                                             "obs_norm": "floor"},
-              "machine": {"torch_threads": 2, "cpu": "test", "simd": "avx2"},
-              "weights": {"sq.e0010.kpw": "a" * 64, "sq.e0020.kpw": "b" * 64, "sq.kpw": "b" * 64},
-              "history": [{"epoch": e, "step": 100 * e, "seconds": seconds_per_epoch * e, "valid_loss": 1.0 / e}
-                          for e in range(1, 21)]}
+    record = {
+        "kind": "dp",
+        "train_config": {"seed": 3, "keep_epochs": [10, 20], "precision": "bf16", "obs_norm": "floor"},
+        "machine": {"torch_threads": 2, "cpu": "test", "simd": "avx2"},
+        "weights": {"sq.e0010.kpw": "a" * 64, "sq.e0020.kpw": "b" * 64, "sq.kpw": "b" * 64},
+        "history": [
+            {"epoch": e, "step": 100 * e, "seconds": seconds_per_epoch * e, "valid_loss": 1.0 / e} for e in range(1, 21)
+        ],
+    }
     (root / "policy" / "sq.json").write_text(json.dumps(record))
 
     def rows(sha, successes, robot="Panda"):
-        return "".join(json.dumps({"task": "square", "robot": robot, "method": "dp", "seed": 0, "episode": i,
-                                   "success": s, "policy_sha256": sha}) + "\n" for i, s in enumerate(successes))
+        return "".join(
+            json.dumps(
+                {
+                    "task": "square",
+                    "robot": robot,
+                    "method": "dp",
+                    "seed": 0,
+                    "episode": i,
+                    "success": s,
+                    "policy_sha256": sha,
+                }
+            )
+            + "\n"
+            for i, s in enumerate(successes)
+        )
 
     (root / "eval" / "a.jsonl").write_text(rows("a" * 64, [True, False, False, False]))
     (root / "eval" / "b.jsonl").write_text(rows("b" * 64, [True, True, False, True]))

@@ -2,6 +2,7 @@
 written from the procedure's definition (cpp/include/keypose/select.hpp), hand cases, bad input,
 the hand-to-site frame conversion against the simulator's own site quaternions, and labelled
 Panda keyposes reachable in the Panda map."""
+
 from __future__ import annotations
 
 import math
@@ -90,7 +91,7 @@ def test_cpp_filter_matches_the_reference():
         assert out.chosen[i] == chosen and bool(out.fallback[i]) == fallback, i
         np.testing.assert_array_equal(out.mode[i], mode)
         assert out.n_modes[i] == len(scores)
-        np.testing.assert_allclose(out.score[i, :len(scores)], scores, rtol=1e-12)
+        np.testing.assert_allclose(out.score[i, : len(scores)], scores, rtol=1e-12)
         fallbacks += fallback
     assert 0 < fallbacks < len(kp) and set(out.n_modes) == {1, 2, 3}
     assert out.fallback[0] and not out.fallback[1]
@@ -158,8 +159,14 @@ def test_hand_to_site_conversion_matches_the_simulator(square_demo):
 
 def test_labelled_panda_keyposes_are_reachable_in_the_panda_map(square_demo, tmp_path_factory):
     _, labels = square_demo
-    panda = reach.build("Panda", "square", samples=1_000_000, ik_rounds=10, progress=False,
-                        cache_dir=str(tmp_path_factory.mktemp("reach_cache")))
+    panda = reach.build(
+        "Panda",
+        "square",
+        samples=1_000_000,
+        ik_rounds=10,
+        progress=False,
+        cache_dir=str(tmp_path_factory.mktemp("reach_cache")),
+    )
     keyposes = np.concatenate([demo.keyposes for demo in labels])
     confidence = np.zeros((1, len(keyposes)))
     result = filter_candidates(keyposes[None], confidence, panda)
@@ -188,11 +195,11 @@ def test_projection_finds_the_nearest_reachable_tilt():
     site = hand @ hand_to_site_rotation()
     projected, found = project_to_reachable(keypose, TiltMap(site[:, 2]))
     assert found
-    np.testing.assert_allclose(projected[:3], keypose[:3])            # no shift needed
-    np.testing.assert_allclose(projected[9:], keypose[9:])            # the gripper is kept
+    np.testing.assert_allclose(projected[:3], keypose[:3])  # no shift needed
+    np.testing.assert_allclose(projected[9:], keypose[9:])  # the gripper is kept
     new_site = gram_schmidt(projected[3:9]) @ hand_to_site_rotation()
     tilt = np.degrees(np.arccos(np.clip(new_site[:, 2] @ site[:, 2], -1, 1)))
-    assert tilt == pytest.approx(20.0, abs=1e-6)                       # the smallest reachable tilt
+    assert tilt == pytest.approx(20.0, abs=1e-6)  # the smallest reachable tilt
     nothing = TiltMap(site[:, 2])
     nothing.query = lambda pos, quat, rule="any": (np.zeros(len(quat), np.uint8), np.zeros(len(quat), np.float32))
     unreachable, found = project_to_reachable(keypose, nothing)

@@ -6,6 +6,7 @@ and the commands that need an extra say which one.
 
 The fresh environment gets only the wheel's own dependencies, from pip's cache or PyPI.
 """
+
 from __future__ import annotations
 
 import os
@@ -27,15 +28,28 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def run(argv, **kwargs) -> subprocess.CompletedProcess:
     # Not this process's Python path or venv, nor an outer make's flags (make wheel is a new make).
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("PYTHONPATH", "VIRTUAL_ENV", "MAKEFLAGS", "MFLAGS", "MAKELEVEL")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("PYTHONPATH", "VIRTUAL_ENV", "MAKEFLAGS", "MFLAGS", "MAKELEVEL")
+    }
     return subprocess.run([str(a) for a in argv], capture_output=True, text=True, env=env, **kwargs)
 
 
 # The system libraries a manylinux wheel may take from the machine (auditwheel's policy lists
 # them); everything else the extension loads must be the wheel's own copy.
-SYSTEM_LIBRARIES = {"linux-vdso", "ld-linux-x86-64", "libc", "libm", "libstdc++", "libgcc_s", "libz",
-                    "libpthread", "libdl", "librt"}
+SYSTEM_LIBRARIES = {
+    "linux-vdso",
+    "ld-linux-x86-64",
+    "libc",
+    "libm",
+    "libstdc++",
+    "libgcc_s",
+    "libz",
+    "libpthread",
+    "libdl",
+    "librt",
+}
 
 
 @pytest.fixture(scope="module")
@@ -103,9 +117,15 @@ def label_and_compare(keypose: Path, tmp_path: Path, wrap=()) -> None:
 
 def test_wheel_without_extras_labels_like_the_development_install(fresh_env, tmp_path):
     python = fresh_env / "bin" / "python"
-    probe = run([python, "-c", "import importlib.util as u, keypose; "
-                 "print(keypose.__file__); "
-                 "print(*[m for m in ('torch', 'diffusers', 'robosuite', 'mujoco') if u.find_spec(m)])"])
+    probe = run(
+        [
+            python,
+            "-c",
+            "import importlib.util as u, keypose; "
+            "print(keypose.__file__); "
+            "print(*[m for m in ('torch', 'diffusers', 'robosuite', 'mujoco') if u.find_spec(m)])",
+        ]
+    )
     assert probe.returncode == 0, probe.stderr
     where, present = (probe.stdout.splitlines() + [""])[:2]
     assert Path(where).is_relative_to(fresh_env), where  # the wheel's copy, not this checkout's
@@ -131,15 +151,28 @@ def test_the_wheel_labels_with_the_system_libraries_hidden(fresh_env, tmp_path):
     wheel still labels exactly as it does."""
     if shutil.which("unshare") is None or run(["unshare", "--mount", "true"]).returncode != 0:
         pytest.skip("no mount namespace here (unshare --mount needs root); the ldd test stands alone")
-    system = {p.resolve() for n, p in loaded_libraries(extension_of(Path(sys.executable))).items()
-              if base_name(n) not in SYSTEM_LIBRARIES}
+    system = {
+        p.resolve()
+        for n, p in loaded_libraries(extension_of(Path(sys.executable))).items()
+        if base_name(n) not in SYSTEM_LIBRARIES
+    }
     assert any(base_name(p.name) == "libmujoco" for p in system), system
     empty = tmp_path / "empty"
     empty.write_bytes(b"")
     # unshare --mount ... bash -c SCRIPT hide EMPTY FILE... -- COMMAND...: the mounts stay inside.
-    hide = ["unshare", "--mount", "--propagation", "private", "bash", "-c",
-            'e=$1; shift; while [ "$1" != -- ]; do mount --bind "$e" "$1" || exit 97; shift; done; '
-            'shift; exec "$@"', "hide", empty, *sorted(system), "--"]
+    hide = [
+        "unshare",
+        "--mount",
+        "--propagation",
+        "private",
+        "bash",
+        "-c",
+        'e=$1; shift; while [ "$1" != -- ]; do mount --bind "$e" "$1" || exit 97; shift; done; shift; exec "$@"',
+        "hide",
+        empty,
+        *sorted(system),
+        "--",
+    ]
 
     control = run([*hide, sys.executable, "-c", "import keypose._core"])
     assert control.returncode not in (0, 97), control.stderr
@@ -166,8 +199,11 @@ def test_the_type_stubs_name_every_symbol_of_the_compiled_module():
 
     stub = ROOT / "python" / "keypose" / "_core.pyi"
     tree = ast.parse(stub.read_text())
-    listed = next(node.value for node in tree.body if isinstance(node, ast.AnnAssign)
-                  and getattr(node.target, "id", "") == "__all__")
+    listed = next(
+        node.value
+        for node in tree.body
+        if isinstance(node, ast.AnnAssign) and getattr(node.target, "id", "") == "__all__"
+    )
     names = set(ast.literal_eval(listed))
     built = {n for n in dir(_core) if not n.startswith("_")}
     assert names == built, f"run make stubs: missing {sorted(built - names)}, stale {sorted(names - built)}"

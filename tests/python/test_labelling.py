@@ -1,5 +1,6 @@
 """The Python API, the label file and the `keypose label` command on real HDF5 files, and the
 errors bad input gets."""
+
 from __future__ import annotations
 
 import json
@@ -21,8 +22,7 @@ from keypose.workflow import shipped_workflow
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
-    return write_synthetic_dataset(tmp_path_factory.mktemp("data") / "synthetic.hdf5",
-                                   n_demos=12, seed=3)
+    return write_synthetic_dataset(tmp_path_factory.mktemp("data") / "synthetic.hdf5", n_demos=12, seed=3)
 
 
 def copy_dataset(source: Path, target: Path) -> Path:
@@ -47,8 +47,9 @@ def command_switches(actions: np.ndarray) -> tuple[list[int], list[int]]:
 
 def test_label_finds_the_ground_truth_grasp_and_release(dataset):
     result = keypose.label(dataset, task="square", progress=False)
-    authors = keypose.label(dataset, task="square", progress=False,
-                            config=keypose.preset("square", **AUTHORS_REFERENCE))
+    authors = keypose.label(
+        dataset, task="square", progress=False, config=keypose.preset("square", **AUTHORS_REFERENCE)
+    )
     assert len(result) == 12
     with h5py.File(dataset, "r") as f:
         for demo, reference in zip(result, authors):
@@ -104,8 +105,7 @@ def test_writer_refuses_to_overwrite_the_input(dataset, tmp_path):
 
 def test_cli_label_prints_summary_and_writes_file(dataset, tmp_path, capsys):
     out = tmp_path / "cli.hdf5"
-    status = cli.main(["label", str(dataset), "--task", "square", "-o", str(out), "--quiet",
-                       "--set", "window=51"])
+    status = cli.main(["label", str(dataset), "--task", "square", "-o", str(out), "--quiet", "--set", "window=51"])
     assert status == 0
     printed = capsys.readouterr().out
     assert "labelled 12 demos" in printed
@@ -151,11 +151,14 @@ def test_cli_exits_non_zero_when_no_demo_is_labelled(dataset, tmp_path, capsys):
     assert "exit status: 0 when at least one demo was labelled; 1 when none" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--set", "windw=3"], "unknown parameter"),
-    (["--set", "window=-1"], "window must be >= 1"),
-    (["--workflow", "/nonexistent/wf.json"], "cannot read workflow file"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--set", "windw=3"], "unknown parameter"),
+        (["--set", "window=-1"], "window must be >= 1"),
+        (["--workflow", "/nonexistent/wf.json"], "cannot read workflow file"),
+    ],
+)
 def test_cli_errors_are_one_line(dataset, tmp_path, capsys, args, message):
     status = cli.main(["label", str(dataset), "-o", str(tmp_path / "x.hdf5"), "--quiet", *args])
     assert status == 2
@@ -209,13 +212,19 @@ def test_edge_case_demos_never_crash():
     cases = {
         "empty": {k: v[:0] for k, v in base.items() if k in ("eef_pos", "eef_quat", "gripper_qpos")},
         "one frame": {k: base[k][:1] for k in ("eef_pos", "eef_quat", "gripper_qpos")},
-        "inf": {**{k: base[k] for k in ("eef_pos", "eef_quat")},
-                "gripper_qpos": np.where(np.arange(len(base["eef_pos"]))[:, None] == 5, np.inf,
-                                         base["gripper_qpos"])},
-        "zero quaternion": {**{k: base[k] for k in ("eef_pos", "gripper_qpos")},
-                            "eef_quat": np.zeros_like(base["eef_quat"])},
-        "length mismatch": {"eef_pos": base["eef_pos"], "eef_quat": base["eef_quat"][:-3],
-                            "gripper_qpos": base["gripper_qpos"]},
+        "inf": {
+            **{k: base[k] for k in ("eef_pos", "eef_quat")},
+            "gripper_qpos": np.where(np.arange(len(base["eef_pos"]))[:, None] == 5, np.inf, base["gripper_qpos"]),
+        },
+        "zero quaternion": {
+            **{k: base[k] for k in ("eef_pos", "gripper_qpos")},
+            "eef_quat": np.zeros_like(base["eef_quat"]),
+        },
+        "length mismatch": {
+            "eef_pos": base["eef_pos"],
+            "eef_quat": base["eef_quat"][:-3],
+            "gripper_qpos": base["gripper_qpos"],
+        },
     }
     result = keypose.label_arrays(list(cases.values()), names=list(cases))
     reasons = {d.name: d.problems[0] for d in result}
@@ -241,8 +250,9 @@ def test_more_workflow_events_than_gripper_intervals_are_reported():
     rng = np.random.default_rng(2)
     demo = make_synthetic_demo(rng, kind="pick_place")
     document = json.loads(keypose.shipped_workflow("square").to_json())
-    document["subtask3"] = {"interaction": {"connections": [[["robot", "nut"], "grasp", 280],
-                                                            [["robot", "nut"], "release", 290]]}}
+    document["subtask3"] = {
+        "interaction": {"connections": [[["robot", "nut"], "grasp", 280], [["robot", "nut"], "release", 290]]}
+    }
     workflow = keypose.Workflow.from_document(document)
     ordinal = keypose.preset("square", matching="ordinal")
     for config, wording in ((None, "fits it"), (ordinal, "left")):
@@ -254,35 +264,47 @@ def test_more_workflow_events_than_gripper_intervals_are_reported():
         assert [e.primitive for e in unmatched] == ["grasp", "release"]
 
 
-@pytest.mark.parametrize("document, message", [
-    ({}, "no subtasks"),
-    ([], "expected a JSON object"),
-    ({"subtask1": {"interaction": {"connections": [[["robot", "can"], "lift", 3]]}}},
-     "unknown primitive 'lift'"),
-    ({"subtask1": {"interaction": {"connections": [[["robot"], "grasp", 3]]}}},
-     "the edge must be two entity names"),
-    ({"subtask1": {"interaction": {"connections": [[["a", "b"], "grasp", -4]]}}},
-     "non-negative integer"),
-    ({"subtask1": {"interaction": {"connections": [[["a", "b"], "grasp", 9],
-                                                   [["a", "b"], "release", 4]]}}},
-     "events out of order"),
-    ({"subtask2": {}}, "numbered 1..1"),
-    ({"subtask1": {"approach": {}}}, "unknown phase"),
-    ({"meta": {"reference_length": 10},
-      "subtask1": {"interaction": {"connections": [[["a", "b"], "grasp", 12]]}}},
-     "outside the reference demo"),
-    ({"subtask1": {"interaction": {"connections": []}}}, "workflow has no events"),
-])
+@pytest.mark.parametrize(
+    "document, message",
+    [
+        ({}, "no subtasks"),
+        ([], "expected a JSON object"),
+        ({"subtask1": {"interaction": {"connections": [[["robot", "can"], "lift", 3]]}}}, "unknown primitive 'lift'"),
+        (
+            {"subtask1": {"interaction": {"connections": [[["robot"], "grasp", 3]]}}},
+            "the edge must be two entity names",
+        ),
+        ({"subtask1": {"interaction": {"connections": [[["a", "b"], "grasp", -4]]}}}, "non-negative integer"),
+        (
+            {"subtask1": {"interaction": {"connections": [[["a", "b"], "grasp", 9], [["a", "b"], "release", 4]]}}},
+            "events out of order",
+        ),
+        ({"subtask2": {}}, "numbered 1..1"),
+        ({"subtask1": {"approach": {}}}, "unknown phase"),
+        (
+            {
+                "meta": {"reference_length": 10},
+                "subtask1": {"interaction": {"connections": [[["a", "b"], "grasp", 12]]}},
+            },
+            "outside the reference demo",
+        ),
+        ({"subtask1": {"interaction": {"connections": []}}}, "workflow has no events"),
+    ],
+)
 def test_workflow_validation(document, message):
     with pytest.raises(keypose.WorkflowError, match=re.escape(message)):
         keypose.Workflow.from_document(document)
 
 
 def test_workflow_aliases_and_order():
-    workflow = keypose.Workflow.from_document({"subtask1": {
-        "interaction": {"connections": [[["robot", "hook"], "grasp", 2],
-                                        [["hook", "rack"], "attach_hang", 5]]},
-        "result": {"connections": [[["hook", "rack"], "attach_drop", 6]]}}})
+    workflow = keypose.Workflow.from_document(
+        {
+            "subtask1": {
+                "interaction": {"connections": [[["robot", "hook"], "grasp", 2], [["hook", "rack"], "attach_hang", 5]]},
+                "result": {"connections": [[["hook", "rack"], "attach_drop", 6]]},
+            }
+        }
+    )
     assert [e.primitive for e in workflow.events] == ["grasp", "interact", "land"]
     assert workflow.core_events() == [(0, 0, 2, True), (3, 0, 5, True), (4, 0, 6, False)]
 
@@ -306,11 +328,14 @@ def test_presets_reproduce_the_authors_parameters():
         keypose.preset("lift")
 
 
-@pytest.mark.parametrize("override, message", [
-    ({"onset_window": 0}, "onset_window must be >= 1 frame, got 0"),
-    ({"frame_interval": 0.0}, "frame_interval must be > 0 s, got 0.0"),
-    ({"onset_speed": -0.01}, "onset_speed must be >= 0, got -0.01"),
-])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ({"onset_window": 0}, "onset_window must be >= 1 frame, got 0"),
+        ({"frame_interval": 0.0}, "frame_interval must be > 0 s, got 0.0"),
+        ({"onset_speed": -0.01}, "onset_speed must be >= 0, got -0.01"),
+    ],
+)
 def test_onset_parameters_are_validated(override, message):
     with pytest.raises(keypose.ConfigError, match=re.escape(message)):
         keypose.preset("square", **override)
@@ -324,8 +349,7 @@ def test_r6d_matches_an_independent_numpy_formula():
     # Columns 0 and 1 of the rotation matrix of a unit quaternion, written out.
     col0 = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], axis=1)
     col1 = np.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], axis=1)
-    np.testing.assert_allclose(keypose.quat_to_r6d(q), np.concatenate([col0, col1], axis=1),
-                               atol=1e-12)
+    np.testing.assert_allclose(keypose.quat_to_r6d(q), np.concatenate([col0, col1], axis=1), atol=1e-12)
     back = keypose.r6d_to_quat(keypose.quat_to_r6d(q))
     np.testing.assert_allclose(back, q * np.sign(q[:, 3:4]), atol=1e-10)
     assert keypose.quat_to_r6d(q.reshape(5, 10, 4)).shape == (5, 10, 6)
@@ -365,10 +389,12 @@ def test_detach_at_onset_follows_the_lift_the_authors_rule_is_early():
 
 def gripper_demo(width: np.ndarray, command: np.ndarray) -> dict:
     n = len(width)
-    return {"eef_pos": np.linspace([0.0, 0.0, 0.9], [0.1, 0.0, 1.0], n),
-            "eef_quat": np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)),
-            "gripper_qpos": np.stack([width / 2, -width / 2], axis=1),
-            "gripper_command": command}
+    return {
+        "eef_pos": np.linspace([0.0, 0.0, 0.9], [0.1, 0.0, 1.0], n),
+        "eef_quat": np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)),
+        "gripper_qpos": np.stack([width / 2, -width / 2], axis=1),
+        "gripper_command": command,
+    }
 
 
 def test_flag_reasons_are_true():
@@ -380,18 +406,18 @@ def test_flag_reasons_are_true():
     closed = gripper_demo(np.full(n, 0.044), np.ones(n))
     # Closes and reopens within 11 frames with the arm still: a correction.
     width = np.full(n, 0.08)
-    width[101:116] = np.concatenate([np.linspace(0.074, 0.05, 5), np.full(5, 0.05),
-                                     np.linspace(0.056, 0.08, 5)])
+    width[101:116] = np.concatenate([np.linspace(0.074, 0.05, 5), np.full(5, 0.05), np.linspace(0.056, 0.08, 5)])
     corrected = gripper_demo(width, np.where((np.arange(n) >= 100) & (np.arange(n) < 110), 1.0, -1.0))
     corrected["eef_pos"] = np.tile([0.0, 0.0, 0.9], (n, 1))
-    result = keypose.label_arrays([release_only, closed, corrected], workflow="auto",
-                                  names=["release_only", "closed", "corrected"])
+    result = keypose.label_arrays(
+        [release_only, closed, corrected], workflow="auto", names=["release_only", "closed", "corrected"]
+    )
     assert [(e.primitive, e.frame) for e in result["release_only"].events] == [("release", 150)]
     assert result["release_only"].ok
     assert result["closed"].problems == ["gripper never opens or closes (constant, closed)"]
     assert result["corrected"].problems == [
-        "no gripper interval kept: the fingers move, but the labeller dropped 1 close-open pair "
-        "taken for a correction"]
+        "no gripper interval kept: the fingers move, but the labeller dropped 1 close-open pair taken for a correction"
+    ]
 
 
 def test_label_files_of_format_1_are_read(dataset, tmp_path):
@@ -429,26 +455,28 @@ def test_label_files_of_format_1_are_read(dataset, tmp_path):
                 np.testing.assert_array_equal(legacy["demos"][name][key], value, err_msg=key)
 
 
-@pytest.mark.parametrize("override, message", [
-    ("window=1.5", "window must be a whole number, got 1.5"),
-    ("window=abc", "window must be a whole number, got 'abc'"),
-    ("window=2**40", "window must be a whole number, got '2**40'"),
-    ("window=1099511627776", "window must be below 2**31 in size"),
-    ("window=true", "window must be a whole number, got True"),
-    ("window=40", "window must be odd"),
-    ("theta=\"x\"", "theta must be 3 finite numbers"),
-    ("theta=3", "theta must be 3 finite numbers"),
-    ("theta=[[0.1],0.1,0.1]", "theta must be 3 finite numbers"),
-    ("theta=[1e999,0.1,0.1]", "theta must be 3 finite numbers"),
-    ("min_segment=100000000000000000000", "min_segment must be below 2**31 in size"),
-    ("merge_hiccups=yes", "merge_hiccups must be true or false, got 'yes'"),
-    ("polyorder=7", "polyorder must be below the window, got 7 for window 5"),
-])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("window=1.5", "window must be a whole number, got 1.5"),
+        ("window=abc", "window must be a whole number, got 'abc'"),
+        ("window=2**40", "window must be a whole number, got '2**40'"),
+        ("window=1099511627776", "window must be below 2**31 in size"),
+        ("window=true", "window must be a whole number, got True"),
+        ("window=40", "window must be odd"),
+        ('theta="x"', "theta must be 3 finite numbers"),
+        ("theta=3", "theta must be 3 finite numbers"),
+        ("theta=[[0.1],0.1,0.1]", "theta must be 3 finite numbers"),
+        ("theta=[1e999,0.1,0.1]", "theta must be 3 finite numbers"),
+        ("min_segment=100000000000000000000", "min_segment must be below 2**31 in size"),
+        ("merge_hiccups=yes", "merge_hiccups must be true or false, got 'yes'"),
+        ("polyorder=7", "polyorder must be below the window, got 7 for window 5"),
+    ],
+)
 def test_bad_overrides_are_clear_errors(dataset, tmp_path, capsys, override, message):
     out = tmp_path / "never.hdf5"
     extra = ["--set", "window=5"] if override.startswith("polyorder") else []
-    assert cli.main(["label", str(dataset), "-o", str(out), "--quiet", *extra,
-                     "--set", override]) == 2
+    assert cli.main(["label", str(dataset), "-o", str(out), "--quiet", *extra, "--set", override]) == 2
     error = capsys.readouterr().err
     assert message in error and "Traceback" not in error, error
     assert not out.exists()
@@ -458,22 +486,28 @@ def test_odd_members_of_data_are_flagged_not_skipped(dataset, tmp_path):
     copy = copy_dataset(dataset, tmp_path / "odd.hdf5")
     with h5py.File(copy, "a") as f:
         del f["data/demo_1"]
-        f["data/demo_1"] = np.zeros(3)          # a demo stored as a dataset
-        f.copy("data/demo_0", "data/demo_x")    # a group that is not named demo_N
+        f["data/demo_1"] = np.zeros(3)  # a demo stored as a dataset
+        f.copy("data/demo_0", "data/demo_x")  # a group that is not named demo_N
     result = keypose.label(copy, progress=False)
     problems = {d.name: d.problems for d in result.flagged}
-    assert problems == {"demo_1": ["demo_1 is a dataset, not a group of arrays"],
-                        "demo_x": ["data/demo_x is not named demo_N, so it is not read as a "
-                                   "demo (rename it to label it)"]}
+    assert problems == {
+        "demo_1": ["demo_1 is a dataset, not a group of arrays"],
+        "demo_x": ["data/demo_x is not named demo_N, so it is not read as a demo (rename it to label it)"],
+    }
     assert len(result) == 13
 
 
-@pytest.mark.parametrize("content, message", [
-    (b'{"subtask1": {"interaction": {"connections": [[["a", "b"], "grasp", ' + b"9" * 5000
-     + b"]]}}}", "unreadable JSON"),
-    (b"[" * 10000 + b"]" * 10000, "JSON nested too deeply"),
-    (b'{"subtask1": \xff}', "not UTF-8 text (byte 13)"),
-])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (
+            b'{"subtask1": {"interaction": {"connections": [[["a", "b"], "grasp", ' + b"9" * 5000 + b"]]}}}",
+            "unreadable JSON",
+        ),
+        (b"[" * 10000 + b"]" * 10000, "JSON nested too deeply"),
+        (b'{"subtask1": \xff}', "not UTF-8 text (byte 13)"),
+    ],
+)
 def test_unreadable_workflow_files_are_clear_errors(tmp_path, content, message):
     path = tmp_path / "workflow.json"
     path.write_bytes(content)
@@ -491,7 +525,9 @@ def test_values_no_robot_produces_flag_the_demo(tmp_path):
     result = keypose.label_arrays([far, long, base], workflow="auto")
     assert [d.problems for d in result] == [
         ["eef_pos at frame 5 is beyond 1 km: not a position in metres"],
-        ["eef_quat at frame 7 has norm inf: not a rotation quaternion"], []]
+        ["eef_quat at frame 7 has norm inf: not a rotation quaternion"],
+        [],
+    ]
     with pytest.raises(keypose.KeyposeError, match="'eef_pos' holds complex numbers"):
         keypose.label_arrays([{**base, "eef_pos": base["eef_pos"] + 0.5j}])
 
@@ -530,3 +566,24 @@ def test_the_python_configuration_is_the_cores():
     del config["window"]
     with pytest.raises(KeyError, match="missing 'window'"):
         _core.label_demos([], None, 0, config, 1)
+
+
+def test_vector_layouts_are_the_cores():
+    """keypose.layout against the labeller's own output: a labelled keypose holds the hand's
+    position, the 6-D rotation of its quaternion and the finger joints at the layout's slices,
+    and the observation slices follow the keys' widths."""
+    from keypose import _core, layout
+    from keypose.geometry import quat_to_r6d
+
+    assert layout.KEYPOSE_DIM == _core.KEYPOSE_DIM == 11
+    assert (layout.POS, layout.R6D, layout.FINGERS) == (slice(0, 3), slice(3, 9), slice(9, 11))
+    assert layout.OBS_DIM == 23 and layout.EEF_QUAT == slice(17, 21) and layout.OBJECT_Z == 9
+    starts = [s.start for s in layout.OBS_SLICES.values()]
+    assert starts == [0, 14, 17, 21] and layout.OBS_SLICES["robot0_gripper_qpos"].stop == layout.OBS_DIM
+    demo = make_synthetic_demo(np.random.default_rng(4), kind="pick_place")
+    labels = keypose.label_arrays([demo], progress=False).demos[0]
+    frame = labels.events[0].frame
+    kp = labels.keyposes[0]
+    np.testing.assert_allclose(kp[layout.POS], demo["eef_pos"][frame])
+    np.testing.assert_allclose(kp[layout.R6D], quat_to_r6d(demo["eef_quat"][frame]), atol=1e-12)
+    np.testing.assert_allclose(kp[layout.FINGERS], demo["gripper_qpos"][frame])

@@ -6,13 +6,13 @@ The LeRobot folders are written by tests/python/lerobot_layout.py (pyarrow, foll
 published layouts); benchmarks/lerobot_roundtrip.py does the same with the lerobot package's
 own writer and loader.
 """
+
 from __future__ import annotations
 
 import json
 import shutil
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 
@@ -20,17 +20,21 @@ pa = pytest.importorskip("pyarrow")
 pq = pytest.importorskip("pyarrow.parquet")
 pytest.importorskip("robosuite")
 
-from lerobot_layout import read_robomimic, write_lerobot  # noqa: E402
-
 from keypose.cli import main  # noqa: E402
 from keypose.config import preset  # noqa: E402
 from keypose.errors import DatasetError  # noqa: E402
 from keypose.labelfile import read_labels  # noqa: E402
 from keypose.labelling import label  # noqa: E402
-from keypose.lerobot import (LABEL_FILE, ColumnMap, LeRobotFolder, folder_sha256,  # noqa: E402
-                             write_labelled_copy)
+from keypose.lerobot import (  # noqa: E402
+    LABEL_FILE,
+    ColumnMap,
+    LeRobotFolder,
+    folder_sha256,
+    write_labelled_copy,
+)
 from keypose.sim.generate import generate  # noqa: E402
 from keypose.workflow import PRIMITIVES  # noqa: E402
+from lerobot_layout import read_robomimic, write_lerobot  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +58,9 @@ def assert_same_labels(ours, theirs, keypose_tolerance=2e-6):
     for a, b in zip(ours.demos, theirs.demos):
         assert a.name == b.name.replace("demo_", "episode_")
         assert (a.status, a.problems) == (b.status, b.problems)
-        assert [(e.primitive, e.frame, e.matched) for e in a.events] == \
-               [(e.primitive, e.frame, e.matched) for e in b.events]
+        assert [(e.primitive, e.frame, e.matched) for e in a.events] == [
+            (e.primitive, e.frame, e.matched) for e in b.events
+        ]
         for key in ("stage", "keypose_events", "gripper_intervals", "phases"):
             np.testing.assert_array_equal(a[key], b[key], err_msg=f"{a.name}: {key}")
         for key in ("keyposes", "next_keypose", "prev_keypose"):
@@ -64,8 +69,7 @@ def assert_same_labels(ours, theirs, keypose_tolerance=2e-6):
 
 @pytest.mark.parametrize("version,fixed", [("v2.1", False), ("v3.0", True), ("v3.0", False)])
 def test_a_lerobot_twin_labels_like_its_robomimic_file(robomimic, twin, tmp_path, version, fixed):
-    root = write_lerobot(robomimic, tmp_path / "ds", version=version, fixed_size_lists=fixed,
-                         episodes_per_file=2)
+    root = write_lerobot(robomimic, tmp_path / "ds", version=version, fixed_size_lists=fixed, episodes_per_file=2)
     before = folder_sha256(root)
     ours = label(root, task="square", progress=False)
     assert ours.column_map["eef_pos"] == "observation.robot0_eef_pos"  # the preset its features fit
@@ -91,12 +95,15 @@ def _rewrite_state(root: Path, make_state, rename=None) -> None:
     info = json.loads((root / "meta" / "info.json").read_text())
     for file in sorted((root / "data").glob("**/*.parquet")):
         table = pq.read_table(file)
-        columns = {n: np.stack(table.column(n).to_numpy(zero_copy_only=False)) for n in
-                   ("observation.robot0_eef_pos", "observation.robot0_eef_quat", "observation.robot0_gripper_qpos")}
+        columns = {
+            n: np.stack(table.column(n).to_numpy(zero_copy_only=False))
+            for n in ("observation.robot0_eef_pos", "observation.robot0_eef_quat", "observation.robot0_gripper_qpos")
+        }
         state = make_state(columns).astype(np.float32)
         keep = [n for n in table.schema.names if not n.startswith("observation.")]
         table = table.select(keep).append_column(
-            "observation.state", pa.FixedSizeListArray.from_arrays(pa.array(state.reshape(-1)), state.shape[1]))
+            "observation.state", pa.FixedSizeListArray.from_arrays(pa.array(state.reshape(-1)), state.shape[1])
+        )
         if rename:
             table = table.rename_columns([rename.get(n, n) for n in table.schema.names])
         pq.write_table(table, file)
@@ -112,38 +119,80 @@ def test_libero_layout_axis_angle_state(robomimic, twin, tmp_path):
     from scipy.spatial.transform import Rotation
 
     root = write_lerobot(robomimic, tmp_path / "ds")
-    _rewrite_state(root, lambda c: np.concatenate([
-        c["observation.robot0_eef_pos"], Rotation.from_quat(c["observation.robot0_eef_quat"]).as_rotvec(),
-        c["observation.robot0_gripper_qpos"]], axis=1))
+    _rewrite_state(
+        root,
+        lambda c: np.concatenate(
+            [
+                c["observation.robot0_eef_pos"],
+                Rotation.from_quat(c["observation.robot0_eef_quat"]).as_rotvec(),
+                c["observation.robot0_gripper_qpos"],
+            ],
+            axis=1,
+        ),
+    )
     ours = label(root, task="square", progress=False, column_map="libero")
     # no object state in this layout: the object-aware rules fall back, so compare with the same
     # dataset labelled without its object
-    plain = label(root, task="square", progress=False,
-                  column_map=ColumnMap(eef_pos="observation.state[0:3]", eef_rot="observation.state[3:6]",
-                                       rotation="axis_angle", gripper="observation.state[6:8]",
-                                       gripper_command="action[6]"))
+    plain = label(
+        root,
+        task="square",
+        progress=False,
+        column_map=ColumnMap(
+            eef_pos="observation.state[0:3]",
+            eef_rot="observation.state[3:6]",
+            rotation="axis_angle",
+            gripper="observation.state[6:8]",
+            gripper_command="action[6]",
+        ),
+    )
     assert_same_labels(ours, plain, keypose_tolerance=0)
     # the orientation survived the axis-angle round trip: same keyposes as the robomimic file
     # wherever the two agree on the frames
     for a, b in zip(ours.demos, twin.demos):
-        if list(a["keypose_events"]) == list(b["keypose_events"]) and [e.frame for e in a.events] == [e.frame for e in b.events]:
+        if list(a["keypose_events"]) == list(b["keypose_events"]) and [e.frame for e in a.events] == [
+            e.frame for e in b.events
+        ]:
             np.testing.assert_allclose(a.keyposes[:, 3:9], b.keyposes[:, 3:9], atol=1e-5)
 
 
 def test_cli_map_entries_wxyz_and_a_one_column_gripper(robomimic, tmp_path):
     root = write_lerobot(robomimic, tmp_path / "ds")
-    _rewrite_state(root, lambda c: np.concatenate([
-        c["observation.robot0_eef_quat"][:, [3, 0, 1, 2]], c["observation.robot0_eef_pos"],
-        # a 1-D gripper signal in millimetres of closure from 80 mm: width = 0.08 - 0.001 * value
-        (0.08 - (c["observation.robot0_gripper_qpos"] @ [1.0, -1.0]))[:, None] * 1000.0], axis=1))
+    _rewrite_state(
+        root,
+        lambda c: np.concatenate(
+            [
+                c["observation.robot0_eef_quat"][:, [3, 0, 1, 2]],
+                c["observation.robot0_eef_pos"],
+                # a 1-D gripper signal in millimetres of closure from 80 mm: width = 0.08 - 0.001 * value
+                (0.08 - (c["observation.robot0_gripper_qpos"] @ [1.0, -1.0]))[:, None] * 1000.0,
+            ],
+            axis=1,
+        ),
+    )
     out = tmp_path / "labels.hdf5"
-    args = ["label", str(root), "-o", str(out), "--quiet", "--map", "eef_pos=observation.state[4:7]",
-            "--map", "eef_rot=observation.state[0:4]", "--map", "rotation=quat_wxyz",
-            "--map", "gripper=observation.state[7]", "--map", "gripper_scale=-0.001",
-            "--map", "gripper_offset=0.08", "--map", "gripper_command=action[-1]"]
+    args = [
+        "label",
+        str(root),
+        "-o",
+        str(out),
+        "--quiet",
+        "--map",
+        "eef_pos=observation.state[4:7]",
+        "--map",
+        "eef_rot=observation.state[0:4]",
+        "--map",
+        "rotation=quat_wxyz",
+        "--map",
+        "gripper=observation.state[7]",
+        "--map",
+        "gripper_scale=-0.001",
+        "--map",
+        "gripper_offset=0.08",
+        "--map",
+        "gripper_command=action[-1]",
+    ]
     assert main(args) == 0
-    direct = label(robomimic, task="square", progress=False,
-                   config=preset("square").replace(object_events=False))
+    direct = label(robomimic, task="square", progress=False, config=preset("square").replace(object_events=False))
     labels = read_labels(out)
     for demo in direct.demos:
         theirs = labels["demos"][demo.name.replace("demo_", "episode_")]
@@ -167,12 +216,14 @@ def test_labelled_copy_holds_per_frame_labels_and_trains(robomimic, twin, tmp_pa
         table = pq.read_table(file)
         episode = f"episode_{table.column('episode_index')[0].as_py()}"
         demo = labels["demos"][episode]
-        np.testing.assert_allclose(np.stack(table.column("keypose.next").to_numpy(zero_copy_only=False)),
-                                   demo["next_keypose"], atol=1e-6)
+        np.testing.assert_allclose(
+            np.stack(table.column("keypose.next").to_numpy(zero_copy_only=False)), demo["next_keypose"], atol=1e-6
+        )
         np.testing.assert_array_equal(table.column("keypose.stage").to_numpy(), demo["stage"])
         events = table.column("keypose.event").to_numpy()
-        assert [(int(f), PRIMITIVES[events[f]]) for f in np.flatnonzero(events >= 0)] == \
-               [(e["frame"], e["primitive"]) for e in demo["events"]]
+        assert [(int(f), PRIMITIVES[events[f]]) for f in np.flatnonzero(events >= 0)] == [
+            (e["frame"], e["primitive"]) for e in demo["events"]
+        ]
         source = pq.read_table(root / file.relative_to(copy))
         assert table.select(source.schema.names).equals(source)  # the original columns untouched
     # the policy's dataset reads the copy as it reads the robomimic file and its label file
@@ -186,10 +237,33 @@ def test_labelled_copy_holds_per_frame_labels_and_trains(robomimic, twin, tmp_pa
     # and `keypose train policy` trains on it
     from keypose.policy import config
 
-    monkeypatch.setitem(config.PRESETS, "cpu", {"model": {"n_layer": 1, "n_head": 2, "n_emb": 16, "p_drop_attn": 0.0},
-                                                "train": {"epochs": 1, "lr": 1e-3, "warmup_steps": 2, "checkpoint_every": 1}})
-    assert main(["train", "policy", str(copy), "--kind", "kp", "-o", str(tmp_path / "kp.ckpt"), "--quiet",
-                 "--device", "cpu", "--batch-size", "64"]) == 0
+    monkeypatch.setitem(
+        config.PRESETS,
+        "cpu",
+        {
+            "model": {"n_layer": 1, "n_head": 2, "n_emb": 16, "p_drop_attn": 0.0},
+            "train": {"epochs": 1, "lr": 1e-3, "warmup_steps": 2, "checkpoint_every": 1},
+        },
+    )
+    assert (
+        main(
+            [
+                "train",
+                "policy",
+                str(copy),
+                "--kind",
+                "kp",
+                "-o",
+                str(tmp_path / "kp.ckpt"),
+                "--quiet",
+                "--device",
+                "cpu",
+                "--batch-size",
+                "64",
+            ]
+        )
+        == 0
+    )
     assert "trained kp policy: epoch 1/1" in capsys.readouterr().out
     # labelling again replaces the copy; a folder that is not one is never replaced
     assert main(["label", str(root), "-o", str(copy), "--quiet"]) == 0
@@ -205,13 +279,17 @@ def test_labelled_copy_holds_per_frame_labels_and_trains(robomimic, twin, tmp_pa
 
 # ---------------------------------------------------------------- bad input
 
-@pytest.mark.parametrize("damage,message", [
-    (lambda r: (r / "meta" / "info.json").write_text("{"), "meta/info.json: not readable JSON"),
-    (lambda r: _edit_info(r, codebase_version="v1.6"), "codebase_version 'v1.6'"),
-    (lambda r: _edit_info(r, fps=0), "fps must be positive"),
-    (lambda r: _edit_info(r, features={}), "No preset fits"),
-    (lambda r: (r / "meta" / "episodes.jsonl").write_text('{"episode_index": 0}\n'), "episodes.jsonl: line 1"),
-])
+
+@pytest.mark.parametrize(
+    "damage,message",
+    [
+        (lambda r: (r / "meta" / "info.json").write_text("{"), "meta/info.json: not readable JSON"),
+        (lambda r: _edit_info(r, codebase_version="v1.6"), "codebase_version 'v1.6'"),
+        (lambda r: _edit_info(r, fps=0), "fps must be positive"),
+        (lambda r: _edit_info(r, features={}), "No preset fits"),
+        (lambda r: (r / "meta" / "episodes.jsonl").write_text('{"episode_index": 0}\n'), "episodes.jsonl: line 1"),
+    ],
+)
 def test_bad_folders_name_what_and_where(robomimic, tmp_path, damage, message):
     root = write_lerobot(robomimic, tmp_path / "ds", version="v2.1")
     damage(root)
@@ -220,12 +298,19 @@ def test_bad_folders_name_what_and_where(robomimic, tmp_path, damage, message):
     assert str(root) in str(error.value)
 
 
-@pytest.mark.parametrize("damage,message", [
-    (lambda r: _lengthen_first_episode(r, 1000),
-     r"the data files hold \d+ frames \(frame_index 0..\d+\), the episode metadata says 1\d\d\d frames"),
-    (lambda r: (r / "data" / "chunk-000" / "episode_000001.parquet").write_bytes(b"PAR1 damaged"),
-     "no readable data file holds its frames .*episode_000001.parquet: not a readable parquet file"),
-])
+@pytest.mark.parametrize(
+    "damage,message",
+    [
+        (
+            lambda r: _lengthen_first_episode(r, 1000),
+            r"the data files hold \d+ frames \(frame_index 0..\d+\), the episode metadata says 1\d\d\d frames",
+        ),
+        (
+            lambda r: (r / "data" / "chunk-000" / "episode_000001.parquet").write_bytes(b"PAR1 damaged"),
+            "no readable data file holds its frames .*episode_000001.parquet: not a readable parquet file",
+        ),
+    ],
+)
 def test_a_damaged_episode_is_flagged_and_the_others_labelled(robomimic, twin, tmp_path, damage, message):
     root = write_lerobot(robomimic, tmp_path / "ds", version="v2.1")
     damage(root)
@@ -233,6 +318,7 @@ def test_a_damaged_episode_is_flagged_and_the_others_labelled(robomimic, twin, t
     flagged = [d.name for d in result.demos if not d.ok]
     assert len(flagged) == 1, [d.problems for d in result.demos]
     import re
+
     assert re.search(message, result[flagged[0]].problems[0]), result[flagged[0]].problems
     for ours, theirs in zip(result.demos, twin.demos):
         if ours.ok:
@@ -252,19 +338,42 @@ def _edit_info(root: Path, **changes) -> None:
     (root / "meta" / "info.json").write_text(json.dumps(info))
 
 
-@pytest.mark.parametrize("spec,message", [
-    ({"eef_pos": "observation.robot0_eef_pos"}, "missing eef_rot, gripper"),
-    ({**ColumnMap(eef_pos="a", eef_rot="b", gripper="c").to_dict(), "colour": "red"}, "unknown entry colour"),
-    (ColumnMap(eef_pos="observation.nope", eef_rot="b", gripper="c"), "no feature 'observation.nope'"),
-    (ColumnMap(eef_pos="observation.robot0_eef_pos[0:2]", eef_rot="observation.robot0_eef_quat",
-               gripper="observation.robot0_gripper_qpos"), "eef_pos = observation.robot0_eef_pos\\[0:2\\] has 2 entries"),
-    (ColumnMap(eef_pos="observation.robot0_eef_pos", eef_rot="observation.robot0_eef_quat",
-               rotation="axis_angle", gripper="observation.robot0_gripper_qpos"), "expected 3 \\(axis_angle\\)"),
-    (ColumnMap(eef_pos="observation.robot0_eef_pos", eef_rot="observation.robot0_eef_quat",
-               gripper="observation.robot0_gripper_qpos", gripper_command="action[9]"), "index 9 is outside 'action'"),
-    ({"eef_pos": "x[", "eef_rot": "b", "gripper": "c"}, "not a column"),
-    ({"eef_pos": "a", "eef_rot": "b", "gripper": "c", "rotation": "euler"}, "rotation must be one of"),
-])
+@pytest.mark.parametrize(
+    "spec,message",
+    [
+        ({"eef_pos": "observation.robot0_eef_pos"}, "missing eef_rot, gripper"),
+        ({**ColumnMap(eef_pos="a", eef_rot="b", gripper="c").to_dict(), "colour": "red"}, "unknown entry colour"),
+        (ColumnMap(eef_pos="observation.nope", eef_rot="b", gripper="c"), "no feature 'observation.nope'"),
+        (
+            ColumnMap(
+                eef_pos="observation.robot0_eef_pos[0:2]",
+                eef_rot="observation.robot0_eef_quat",
+                gripper="observation.robot0_gripper_qpos",
+            ),
+            "eef_pos = observation.robot0_eef_pos\\[0:2\\] has 2 entries",
+        ),
+        (
+            ColumnMap(
+                eef_pos="observation.robot0_eef_pos",
+                eef_rot="observation.robot0_eef_quat",
+                rotation="axis_angle",
+                gripper="observation.robot0_gripper_qpos",
+            ),
+            "expected 3 \\(axis_angle\\)",
+        ),
+        (
+            ColumnMap(
+                eef_pos="observation.robot0_eef_pos",
+                eef_rot="observation.robot0_eef_quat",
+                gripper="observation.robot0_gripper_qpos",
+                gripper_command="action[9]",
+            ),
+            "index 9 is outside 'action'",
+        ),
+        ({"eef_pos": "x[", "eef_rot": "b", "gripper": "c"}, "not a column"),
+        ({"eef_pos": "a", "eef_rot": "b", "gripper": "c", "rotation": "euler"}, "rotation must be one of"),
+    ],
+)
 def test_bad_column_maps_are_refused_clearly(robomimic, tmp_path, spec, message):
     root = write_lerobot(robomimic, tmp_path / "ds")
     with pytest.raises(DatasetError, match=message):
@@ -289,14 +398,20 @@ def test_null_values_and_ragged_lists_are_named(robomimic, tmp_path):
     table = pq.read_table(file)
     values = table.column("observation.robot0_eef_pos").to_pylist()
     values[5] = values[5][:2]
-    table = table.set_column(table.schema.get_field_index("observation.robot0_eef_pos"),
-                             "observation.robot0_eef_pos", pa.array(values, pa.list_(pa.float32())))
+    table = table.set_column(
+        table.schema.get_field_index("observation.robot0_eef_pos"),
+        "observation.robot0_eef_pos",
+        pa.array(values, pa.list_(pa.float32())),
+    )
     pq.write_table(table, file)
-    with pytest.raises(DatasetError, match=r"episode_000001.parquet: observation.robot0_eef_pos: rows hold lists of different lengths"):
+    with pytest.raises(
+        DatasetError, match=r"episode_000001.parquet: observation.robot0_eef_pos: rows hold lists of different lengths"
+    ):
         LeRobotFolder(root).read_demo("episode_1")
 
 
 # ---------------------------------------------------------------- camera frames
+
 
 def _encode(path: Path, frames: np.ndarray, fps: int) -> None:
     import av
@@ -350,8 +465,11 @@ def test_vlm_frames_are_decoded_from_the_episode_video(robomimic, tmp_path, vers
         meta = root / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
         table = pq.read_table(meta)
         starts = np.cumsum([0] + lengths)[:-1] / 20.0
-        for column, values in (("chunk_index", np.zeros(len(lengths), np.int64)),
-                               ("file_index", np.zeros(len(lengths), np.int64)), ("from_timestamp", starts)):
+        for column, values in (
+            ("chunk_index", np.zeros(len(lengths), np.int64)),
+            ("file_index", np.zeros(len(lengths), np.int64)),
+            ("from_timestamp", starts),
+        ):
             table = table.append_column(f"videos/{key}/{column}", pa.array(values))
         pq.write_table(table, meta)
     (root / "meta" / "info.json").write_text(json.dumps(info))
@@ -381,7 +499,7 @@ def test_every_damaged_file_is_an_error_naming_it_or_a_flagged_episode(robomimic
                 data = data[: len(data) // 2]
             else:
                 middle = len(data) // 2
-                data = data[:middle] + bytes(b ^ 0xFF for b in data[middle:middle + 64]) + data[middle + 64:]
+                data = data[:middle] + bytes(b ^ 0xFF for b in data[middle : middle + 64]) + data[middle + 64 :]
             (root / relative).write_bytes(data)
             before = folder_sha256(root)
             try:

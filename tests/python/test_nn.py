@@ -1,5 +1,6 @@
 """The C++ inference engine against the PyTorch model on the same weights (random weights here;
 trained ones in test_predictor.py), the weight file's writer and reader, and bad input."""
+
 from __future__ import annotations
 
 import json
@@ -174,8 +175,10 @@ def test_corrupt_weight_files_are_refused_with_the_reason(weights, tmp_path):
         "empty": (lambda raw: b"", "wrong magic"),
         "header": (lambda raw: raw[:40], "truncated or corrupt"),
         # An edit of the header that keeps its length (a changed normaliser value, say).
-        "edited header": (lambda raw: raw.replace(b'"float32"', b'"float33"', 1),
-                          "the header is corrupt or was edited"),
+        "edited header": (
+            lambda raw: raw.replace(b'"float32"', b'"float33"', 1),
+            "the header is corrupt or was edited",
+        ),
     }
     for name, (edit, message) in cases.items():
         path = _rewrite(weights, tmp_path / f"{name}.kpw", edit)
@@ -237,7 +240,7 @@ def test_reader_checks_the_crc_of_the_header_and_the_data_section(weights):
     """The layout of docs/predictor.md, read here byte by byte (independently of the C++)."""
     raw = weights.read_bytes()
     header_len, header_crc = struct.unpack("<QI", raw[12:24])
-    header_text = raw[24:24 + header_len]
+    header_text = raw[24 : 24 + header_len]
     assert zlib.crc32(header_text) == header_crc
     header = json.loads(header_text)
     offset = (24 + header_len + 63) // 64 * 64

@@ -1,5 +1,6 @@
 """notebooks/labelling.ipynb runs from top to bottom: once with the shipped workflow (no VLM
 server), once against the loopback replay server of test_vlm (the VLM branch)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -16,8 +17,9 @@ NOTEBOOK = Path(__file__).resolve().parents[2] / "notebooks" / "labelling.ipynb"
 
 def run_notebook(tmp_path: Path) -> list:
     notebook = nbformat.read(NOTEBOOK, as_version=4)
-    client = nbclient.NotebookClient(notebook, timeout=180, kernel_name="python3",
-                                     resources={"metadata": {"path": str(tmp_path)}})
+    client = nbclient.NotebookClient(
+        notebook, timeout=180, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    )
     client.execute()
     return notebook.cells
 

@@ -4,6 +4,7 @@ Each stage is checked on a small input whose answer was worked out by hand (the 
 the comments), then the whole oracle is run on scripted synthetic demos whose event frames are
 known by construction (keypose.sim.synthetic).
 """
+
 from __future__ import annotations
 
 import importlib
@@ -50,6 +51,7 @@ def rows(items):
 # --------------------------------------------------------------------------------------------
 # 1. Motion segmentation.
 # --------------------------------------------------------------------------------------------
+
 
 def test_effective_window():
     assert oracle.effective_window(100, 41) == 41
@@ -133,10 +135,10 @@ def test_boundary_gap_drops_relative_to_previous_kept():
 
 def test_segment_signature_sixty_percent_and_tie():
     labels = np.zeros((10, 3), dtype=np.int8)
-    labels[:4, 0] = 1                  # x: 6 zeros (60 %) -> stable 0, even with 4 x +1
-    labels[:3, 1] = 1                  # y: 5 zeros, 3 x +1, 2 x -1 -> +1
+    labels[:4, 0] = 1  # x: 6 zeros (60 %) -> stable 0, even with 4 x +1
+    labels[:3, 1] = 1  # y: 5 zeros, 3 x +1, 2 x -1 -> +1
     labels[3:5, 1] = -1
-    labels[:3, 2] = 1                  # z: 4 zeros, 3 x +1, 3 x -1 -> tie -> 0
+    labels[:3, 2] = 1  # z: 4 zeros, 3 x +1, 3 x -1 -> tie -> 0
     labels[3:6, 2] = -1
     assert oracle.segment_signature(labels, 0.6) == (0, 1, 0)
     labels[:, 0] = [1, -1, -1, -1, -1, 0, 0, 0, 0, 0]  # 5 zeros (50 %): -1 wins 4 to 1
@@ -152,14 +154,25 @@ def test_segments_merge_equal_neighbours():
 
 
 def test_phase_reversal_split_against_accumulated_signature():
-    segments = [(0, 10, (1, 0, 0)), (10, 20, (0, 1, 0)), (20, 30, (-1, 1, 0)),
-                (30, 40, (0, 0, 0)), (40, 50, (0, 0, -1)), (50, 60, (0, 0, 1))]
+    segments = [
+        (0, 10, (1, 0, 0)),
+        (10, 20, (0, 1, 0)),
+        (20, 30, (-1, 1, 0)),
+        (30, 40, (0, 0, 0)),
+        (40, 50, (0, 0, -1)),
+        (50, 60, (0, 0, 1)),
+    ]
     phases = oracle.group_phases(segments)
     # (0,1,0) joins (1,0,0) -> phase signature (1,1,0); (-1,1,0) does not conflict with the
     # previous segment (0,1,0) but reverses x against the accumulated (1,1,0) -> new phase.
     # Stable never joins moving; z reverses at 50.
-    assert phases == [(0, 20, (1, 1, 0)), (20, 30, (-1, 1, 0)), (30, 40, (0, 0, 0)),
-                      (40, 50, (0, 0, -1)), (50, 60, (0, 0, 1))]
+    assert phases == [
+        (0, 20, (1, 1, 0)),
+        (20, 30, (-1, 1, 0)),
+        (30, 40, (0, 0, 0)),
+        (40, 50, (0, 0, -1)),
+        (50, 60, (0, 0, 1)),
+    ]
 
 
 def test_subtle_motion_per_frame_and_absorption():
@@ -169,26 +182,22 @@ def test_subtle_motion_per_frame_and_absorption():
     # d:    0 0 0 0 1 2 2 1 0 0 0  0   -> x: 0 0 0 0 2 2 2 2 0 0 0 0
     s = np.zeros((12, 3))
     s[:, 0] = [0, 0, 0, 0, 0, 1, 2, 3, 3, 3, 3, 3]
-    assert oracle.subtle_runs(s, 0, 12, 1, 0.1, 4) == [
-        (0, 4, (0, 0, 0)), (4, 8, (2, 0, 0)), (8, 12, (0, 0, 0))]
+    assert oracle.subtle_runs(s, 0, 12, 1, 0.1, 4) == [(0, 4, (0, 0, 0)), (4, 8, (2, 0, 0)), (8, 12, (0, 0, 0))]
     # min_segment 5: the short first run is absorbed by the next (-> [0,8) slow), then the
     # short last (still) run by the previous one: every short run, slow or not.
     assert oracle.subtle_runs(s, 0, 12, 1, 0.1, 5) == [(0, 12, (2, 0, 0))]
     # Downwards gives -2; |d| equal to the threshold is not slow (strict).
     assert oracle.subtle_runs(-s, 0, 12, 1, 0.1, 4)[1] == (4, 8, (-2, 0, 0))
     # Threshold 1/3 * 3 = 1: |d| = 1 (t = 4, 7) is not slow, only t = 5, 6 are.
-    assert oracle.subtle_runs(s, 0, 12, 1, 1 / 3, 2) == [(0, 5, (0, 0, 0)), (5, 7, (2, 0, 0)),
-                                                         (7, 12, (0, 0, 0))]
+    assert oracle.subtle_runs(s, 0, 12, 1, 1 / 3, 2) == [(0, 5, (0, 0, 0)), (5, 7, (2, 0, 0)), (7, 12, (0, 0, 0))]
     assert oracle.subtle_runs(s, 0, 12, 1, 1 / 3, 4) == [(0, 12, (0, 0, 0))]  # [5,7) absorbed
     assert oracle.subtle_runs(s, 0, 12, 1, 2 / 3, 1) == [(0, 12, (0, 0, 0))]  # |d| <= 2
 
 
 def test_absorb_short_runs_walk():
     a, b, c = (1, 0, 0), (0, 2, 0), (0, 0, -2)
-    assert oracle.absorb_short_runs([(0, 10, a), (10, 22, b), (22, 52, c)], 20) == [
-        (0, 22, b), (22, 52, c)]
-    assert oracle.absorb_short_runs([(0, 30, a), (30, 35, b), (35, 40, c), (40, 70, a)], 20) == [
-        (0, 70, a)]
+    assert oracle.absorb_short_runs([(0, 10, a), (10, 22, b), (22, 52, c)], 20) == [(0, 22, b), (22, 52, c)]
+    assert oracle.absorb_short_runs([(0, 30, a), (30, 35, b), (35, 40, c), (40, 70, a)], 20) == [(0, 70, a)]
     assert oracle.absorb_short_runs([(5, 9, a)], 20) == [(5, 9, a)]
 
 
@@ -197,15 +206,23 @@ def test_timeline_subdivides_only_long_stable_phases():
     s[:, 0] = [0, 0, 0, 0, 0, 1, 2, 3, 3, 3, 3, 3]
     config = dict(min_segment=4, subtle_half_window=1, subtle_range_fraction=0.1)
     assert oracle.build_timeline(s, [(0, 12, (0, 0, 0))], config) == [
-        (0, 4, (0, 0, 0), 0), (4, 8, (2, 0, 0), 0), (8, 12, (0, 0, 0), 0)]
+        (0, 4, (0, 0, 0), 0),
+        (4, 8, (2, 0, 0), 0),
+        (8, 12, (0, 0, 0), 0),
+    ]
     assert oracle.build_timeline(s, [(0, 3, (0, 0, 0)), (3, 12, (1, 0, 0))], config) == [
-        (0, 3, (0, 0, 0), 0), (3, 12, (1, 0, 0), 1)]
+        (0, 3, (0, 0, 0), 0),
+        (3, 12, (1, 0, 0), 1),
+    ]
 
 
 def _still_demo(pos: np.ndarray, width: float = 0.08) -> dict:
     n = len(pos)
-    return {"eef_pos": pos, "eef_quat": np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
-            "gripper_qpos": np.tile([width / 2, -width / 2], (n, 1))}
+    return {
+        "eef_pos": pos,
+        "eef_quat": np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
+        "gripper_qpos": np.tile([width / 2, -width / 2], (n, 1)),
+    }
 
 
 def test_segmentation_end_to_end_on_unsmoothed_ramp():
@@ -239,20 +256,34 @@ def test_result_keys_and_dtypes():
     result = oracle.oracle_label_demo(d, cfg(), synthetic.synthetic_workflow(d), len(d["eef_pos"]))
     n = len(d["eef_pos"])
     expected = {
-        "smoothed": (np.float64, (n, 3)), "velocity": (np.float64, (n, 3)),
-        "averaged_velocity": (np.float64, (n, 3)), "axis_labels": (np.int8, (n, 3)),
-        "boundaries": (np.int64, None), "segments": (np.int64, None),
-        "segment_signatures": (np.int8, None), "phases": (np.int64, None),
-        "phase_signatures": (np.int8, None), "timeline": (np.int64, None),
-        "timeline_signatures": (np.int8, None), "timeline_phase": (np.int64, None),
-        "moving": (np.bool_, (n,)), "gripper_width": (np.float64, (n,)),
-        "gripper_frame_labels": (np.int8, (n,)), "gripper_intervals": (np.int64, None),
-        "gripper_kinds": (np.int8, None), "gripper_sentinel": (np.bool_, None),
-        "event_types": (np.int8, (4,)), "event_frames": (np.int64, (4,)),
-        "event_source_frames": (np.int64, (4,)), "event_matched": (np.bool_, (4,)),
-        "keyposes": (np.float64, (4, 11)), "keypose_quat": (np.float64, (4, 4)),
-        "keypose_joint_pos": (np.float64, (4, 7)), "stage": (np.int64, (n,)),
-        "prev_keypose": (np.float64, (n, 11)), "next_keypose": (np.float64, (n, 11)),
+        "smoothed": (np.float64, (n, 3)),
+        "velocity": (np.float64, (n, 3)),
+        "averaged_velocity": (np.float64, (n, 3)),
+        "axis_labels": (np.int8, (n, 3)),
+        "boundaries": (np.int64, None),
+        "segments": (np.int64, None),
+        "segment_signatures": (np.int8, None),
+        "phases": (np.int64, None),
+        "phase_signatures": (np.int8, None),
+        "timeline": (np.int64, None),
+        "timeline_signatures": (np.int8, None),
+        "timeline_phase": (np.int64, None),
+        "moving": (np.bool_, (n,)),
+        "gripper_width": (np.float64, (n,)),
+        "gripper_frame_labels": (np.int8, (n,)),
+        "gripper_intervals": (np.int64, None),
+        "gripper_kinds": (np.int8, None),
+        "gripper_sentinel": (np.bool_, None),
+        "event_types": (np.int8, (4,)),
+        "event_frames": (np.int64, (4,)),
+        "event_source_frames": (np.int64, (4,)),
+        "event_matched": (np.bool_, (4,)),
+        "keyposes": (np.float64, (4, 11)),
+        "keypose_quat": (np.float64, (4, 4)),
+        "keypose_joint_pos": (np.float64, (4, 7)),
+        "stage": (np.int64, (n,)),
+        "prev_keypose": (np.float64, (n, 11)),
+        "next_keypose": (np.float64, (n, 11)),
     }
     for key, (dtype, shape) in expected.items():
         assert result[key].dtype == dtype, key
@@ -270,6 +301,7 @@ def test_result_keys_and_dtypes():
 # 2. Gripper timeline.
 # --------------------------------------------------------------------------------------------
 
+
 def widths(n: int, steps: dict, start: float = 0.08) -> np.ndarray:
     """Width series with per-frame changes ``steps[t]`` (frame t relative to t-1)."""
     delta = np.zeros(n)
@@ -286,8 +318,7 @@ def timeline_of(width, command=None, speed=None, **overrides):
     config = cfg(**overrides)
     speed = np.zeros(len(width)) if speed is None else speed
     result = oracle.gripper_timeline(qpos(width), command, speed, config)
-    return result, [(iv["start"], iv["end"], iv["kind"], iv["sentinel"])
-                    for iv in result.pop("_intervals")]
+    return result, [(iv["start"], iv["end"], iv["kind"], iv["sentinel"]) for iv in result.pop("_intervals")]
 
 
 def test_frame_labels_gap_fill():
@@ -300,16 +331,15 @@ def test_frame_labels_gap_fill():
     np.testing.assert_array_equal(labels, [0, 0, 1, 1, 0, 0, 1, 1, 0, 0, 0, 0])
     # A gap of exactly fill_gap (5) frames is filled, 6 frames are not.
     for gap, filled in ((5, True), (6, False)):
-        w = widths(30, {**{t: -0.002 for t in range(5, 10)},
-                        **{t: -0.002 for t in range(10 + gap, 15 + gap)}})
+        w = widths(30, {**{t: -0.002 for t in range(5, 10)}, **{t: -0.002 for t in range(10 + gap, 15 + gap)}})
         labels = oracle.gripper_frame_labels(w, None, cfg())
-        assert bool(np.all(labels[10:10 + gap] == 1)) is filled
-        assert np.all(labels[10:10 + gap] == (1 if filled else 0))
+        assert bool(np.all(labels[10 : 10 + gap] == 1)) is filled
+        assert np.all(labels[10 : 10 + gap] == (1 if filled else 0))
     # Changes of exactly the threshold are none (strict); values exact in binary.
     w2 = np.array([1.0, 0.75, 0.25, 0.5, 0.5])
     np.testing.assert_array_equal(
-        oracle.gripper_frame_labels(w2, None, cfg(change_threshold=0.25, fill_gap=0)),
-        [0, 0, 1, 0, 0])
+        oracle.gripper_frame_labels(w2, None, cfg(change_threshold=0.25, fill_gap=0)), [0, 0, 1, 0, 0]
+    )
 
 
 def test_command_mask_and_setpoint_mask():
@@ -341,11 +371,11 @@ def test_correction_needs_few_moving_frames_and_short_window():
     # closing [20,25), opening [40,45): 40 - 20 = 20 < 30; moving frames in [25,40) decide.
     w = widths(80, {**{t: -0.002 for t in range(20, 25)}, **{t: 0.002 for t in range(40, 45)}})
     speed = np.zeros(80)
-    speed[25:34] = 1.0                       # 9 moving frames: still a correction
+    speed[25:34] = 1.0  # 9 moving frames: still a correction
     assert timeline_of(w, speed=speed)[1] == []
-    speed[34] = 1.0                          # 10 moving frames: kept
+    speed[34] = 1.0  # 10 moving frames: kept
     assert timeline_of(w, speed=speed)[1] == [(20, 25, 1, False), (40, 45, 2, False)]
-    speed[25:35] = 0.05                      # speed must exceed moving_speed (strict)
+    speed[25:35] = 0.05  # speed must exceed moving_speed (strict)
     assert timeline_of(w, speed=speed)[1] == []
     # opening.start - closing.start == 30 is not < 30: kept.
     w30 = widths(80, {**{t: -0.002 for t in range(20, 25)}, **{t: 0.002 for t in range(50, 55)}})
@@ -353,12 +383,12 @@ def test_correction_needs_few_moving_frames_and_short_window():
 
 
 def test_no_release_invented_after_final_closing():
-    w = widths(80, {t: -0.007 for t in range(50, 60)})      # 0.08 -> 0.01
+    w = widths(80, {t: -0.007 for t in range(50, 60)})  # 0.08 -> 0.01
     result, intervals = timeline_of(w)
     assert intervals == [(50, 60, 1, False)]
     np.testing.assert_array_equal(result["gripper_kinds"], [1])
     np.testing.assert_array_equal(result["gripper_sentinel"], [False])
-    assert result["final_closed"] is True                   # width[T-1] = 0.01 < 0.02
+    assert result["final_closed"] is True  # width[T-1] = 0.01 < 0.02
     # Holding a can (0.044 wide): no release either; final_closed is the width test.
     result, intervals = timeline_of(widths(80, {t: -0.0036 for t in range(50, 60)}))
     assert intervals == [(50, 60, 1, False)]
@@ -369,17 +399,20 @@ def test_no_release_invented_after_final_closing():
 
 
 def test_openings_before_first_closing_and_short_closings_dropped():
-    w = widths(100, {**{t: 0.001 for t in range(5, 10)},       # opening [5,10): dropped
-                     **{t: -0.002 for t in range(20, 23)},     # closing of 3 < 4: dropped
-                     **{t: -0.002 for t in range(30, 40)},     # closing [30,40)
-                     **{t: 0.002 for t in range(60, 65)}})     # opening [60,65)
+    w = widths(
+        100,
+        {
+            **{t: 0.001 for t in range(5, 10)},  # opening [5,10): dropped
+            **{t: -0.002 for t in range(20, 23)},  # closing of 3 < 4: dropped
+            **{t: -0.002 for t in range(30, 40)},  # closing [30,40)
+            **{t: 0.002 for t in range(60, 65)},
+        },
+    )  # opening [60,65)
     assert timeline_of(w)[1] == [(30, 40, 1, False), (60, 65, 2, False)]
     # keep_large_short: the 3-frame closing moves 6 mm >= 5 mm -> kept; it is then followed
     # by the closing [30,40), not by an opening, so it is no correction.
-    assert timeline_of(w, keep_large_short=True)[1] == [
-        (20, 23, 1, False), (30, 40, 1, False), (60, 65, 2, False)]
-    w_small = widths(100, {**{t: -0.001 for t in range(20, 23)},
-                           **{t: -0.002 for t in range(30, 40)}})
+    assert timeline_of(w, keep_large_short=True)[1] == [(20, 23, 1, False), (30, 40, 1, False), (60, 65, 2, False)]
+    w_small = widths(100, {**{t: -0.001 for t in range(20, 23)}, **{t: -0.002 for t in range(30, 40)}})
     assert timeline_of(w_small, keep_large_short=True)[1] == [(30, 40, 1, False)]
 
 
@@ -393,8 +426,14 @@ def test_constant_gripper_records_final_width():
 def test_merge_hiccups():
     # closing [10,15), opening [15,17) (2 frames), closing [17,22), all touching. Without the
     # option the first two are a correction pair (no frame between them can be moving).
-    w = widths(60, {**{t: -0.002 for t in range(10, 15)}, **{t: 0.001 for t in range(15, 17)},
-                    **{t: -0.002 for t in range(17, 22)}})
+    w = widths(
+        60,
+        {
+            **{t: -0.002 for t in range(10, 15)},
+            **{t: 0.001 for t in range(15, 17)},
+            **{t: -0.002 for t in range(17, 22)},
+        },
+    )
     assert timeline_of(w)[1] == [(17, 22, 1, False)]
     assert timeline_of(w, merge_hiccups=True)[1] == [(10, 22, 1, False)]
     assert timeline_of(w, merge_hiccups=True, hiccup_max_open=1)[1] == timeline_of(w)[1]
@@ -408,22 +447,24 @@ def test_merge_idle_gaps():
     assert timeline_of(w, merge_idle_gaps=True)[1] == [(10, 45, 1, False)]
     assert timeline_of(w)[1] == [(10, 15, 1, False), (40, 45, 1, False)]
     w_far = widths(100, {**steps, **{t: 5e-5 for t in range(15, 39)}})
-    assert timeline_of(w_far, merge_idle_gaps=True)[1] == [
-        (10, 15, 1, False), (40, 45, 1, False)]
+    assert timeline_of(w_far, merge_idle_gaps=True)[1] == [(10, 15, 1, False), (40, 45, 1, False)]
     assert timeline_of(w, merge_idle_gaps=True, idle_gap_max=24)[1] == [
-        (10, 15, 1, False), (40, 45, 1, False)]  # gap 25 > 24
+        (10, 15, 1, False),
+        (40, 45, 1, False),
+    ]  # gap 25 > 24
 
 
 # --------------------------------------------------------------------------------------------
 # 3. Correspondence rules.
 # --------------------------------------------------------------------------------------------
 
+
 def test_source_frame_scaling_rounding_and_clipping():
-    assert oracle.source_frame(10, 101, 201) == 5       # 10 * 100 / 200
-    assert oracle.source_frame(3, 101, 201) == 2        # 1.5 -> 2 (half away from zero)
-    assert oracle.source_frame(5, 101, 201) == 3        # 2.5 -> 3 (not 2 as round-half-even)
-    assert oracle.source_frame(7, 50, 0) == 7           # no scaling
-    assert oracle.source_frame(500, 100, 0) == 99       # clipped
+    assert oracle.source_frame(10, 101, 201) == 5  # 10 * 100 / 200
+    assert oracle.source_frame(3, 101, 201) == 2  # 1.5 -> 2 (half away from zero)
+    assert oracle.source_frame(5, 101, 201) == 3  # 2.5 -> 3 (not 2 as round-half-even)
+    assert oracle.source_frame(7, 50, 0) == 7  # no scaling
+    assert oracle.source_frame(500, 100, 0) == 99  # clipped
     assert oracle.source_frame(-4, 100, 0) == 0
 
 
@@ -440,8 +481,7 @@ def match(workflow, intervals, n=100, timeline=STILL, moving=None, reference=0):
 
 
 def test_unmatched_event_keeps_source_frame():
-    out = match([("grasp", 0, 40), ("grasp", 0, 160)], [iv(50, 60, 1), iv(99, 100, 2, True)],
-                reference=199)
+    out = match([("grasp", 0, 40), ("grasp", 0, 160)], [iv(50, 60, 1), iv(99, 100, 2, True)], reference=199)
     # second grasp: no closing left -> its source frame round(160 * 99 / 198) = 80.
     np.testing.assert_array_equal(out["event_frames"], [50, 80])
     np.testing.assert_array_equal(out["event_source_frames"], [20, 80])
@@ -451,9 +491,8 @@ def test_unmatched_event_keeps_source_frame():
 
 def test_strictly_increasing_fix_and_clip():
     out = match([("release", 0, 90), ("release", 0, 10)], [iv(20, 30, 1), iv(95, 98, 2)])
-    np.testing.assert_array_equal(out["event_frames"], [95, 96])   # 10 pushed to 96
-    out = match([("release", 0, 0), ("grasp", 0, 20), ("grasp", 0, 30)],
-                [iv(80, 90, 1), iv(99, 100, 2, True)])
+    np.testing.assert_array_equal(out["event_frames"], [95, 96])  # 10 pushed to 96
+    out = match([("release", 0, 0), ("grasp", 0, 20), ("grasp", 0, 30)], [iv(80, 90, 1), iv(99, 100, 2, True)])
     # release 99; grasp #1 matched 80 -> pushed to 100 -> clipped 99; grasp #2 unmatched
     # (source 30) -> pushed -> clipped 99.
     np.testing.assert_array_equal(out["event_frames"], [99, 99, 99])
@@ -466,15 +505,14 @@ def test_detach_rule():
     workflow = [("grasp", 0, 0), ("detach", 0, 0)]
     moving = np.zeros(100, dtype=bool)
     moving[70:90] = True
-    np.testing.assert_array_equal(match(workflow, intervals, moving=moving)["event_frames"],
-                                  [50, 70])                 # max(e = 60, first moving 70)
-    moving[60] = True                                        # closing ends while moving
-    np.testing.assert_array_equal(match(workflow, intervals, moving=moving)["event_frames"],
-                                  [50, 60])
+    np.testing.assert_array_equal(
+        match(workflow, intervals, moving=moving)["event_frames"], [50, 70]
+    )  # max(e = 60, first moving 70)
+    moving[60] = True  # closing ends while moving
+    np.testing.assert_array_equal(match(workflow, intervals, moving=moving)["event_frames"], [50, 60])
     moving[:] = False
-    moving[55] = True                                        # first moving before e: max -> e
-    np.testing.assert_array_equal(match(workflow, intervals, moving=moving)["event_frames"],
-                                  [50, 60])
+    moving[55] = True  # first moving before e: max -> e
+    np.testing.assert_array_equal(match(workflow, intervals, moving=moving)["event_frames"], [50, 60])
     np.testing.assert_array_equal(match(workflow, intervals)["event_frames"], [50, 60])
     # closing.end == T is clipped to T-1.
     out = match([("grasp", 0, 0), ("detach", 0, 0)], [iv(90, 100, 1), iv(99, 100, 2, True)])
@@ -485,40 +523,43 @@ def test_detach_rule():
 
 
 def test_interact_rule():
-    timeline = [(0, 20, (0, 0, 0)), (20, 40, (1, 0, 0)), (40, 60, (0, 0, 0)),
-                (60, 80, (0, -2, 0)), (80, 100, (0, 0, 0))]
+    timeline = [
+        (0, 20, (0, 0, 0)),
+        (20, 40, (1, 0, 0)),
+        (40, 60, (0, 0, 0)),
+        (60, 80, (0, -2, 0)),
+        (80, 100, (0, 0, 0)),
+    ]
     moving = np.zeros(100, dtype=bool)
     moving[20:40] = moving[60:80] = True
 
     def interact_frame(release_start):
         intervals = [iv(5, 10, 1), iv(release_start, release_start + 3, 2)]
-        out = match([("grasp", 0, 0), ("interact", 0, 50), ("release", 0, 0)], intervals,
-                    timeline=timeline, moving=moving)
+        out = match(
+            [("grasp", 0, 0), ("interact", 0, 50), ("release", 0, 0)], intervals, timeline=timeline, moving=moving
+        )
         return int(out["event_frames"][1]), bool(out["event_matched"][1])
 
-    assert interact_frame(85) == (60, True)   # stable interval -> last moving before it
-    assert interact_frame(65) == (60, True)   # moving interval -> its start
+    assert interact_frame(85) == (60, True)  # stable interval -> last moving before it
+    assert interact_frame(65) == (60, True)  # moving interval -> its start
     assert interact_frame(45) == (20, True)
     assert interact_frame(12) == (50, False)  # stable, no moving interval before: unmatched
     # No release after it in the workflow: unmatched.
-    out = match([("grasp", 0, 0), ("interact", 0, 42)], [iv(5, 10, 1), iv(99, 100, 2, True)],
-                timeline=timeline, moving=moving)
+    out = match(
+        [("grasp", 0, 0), ("interact", 0, 42)], [iv(5, 10, 1), iv(99, 100, 2, True)], timeline=timeline, moving=moving
+    )
     assert out["event_frames"][1] == 42 and not out["event_matched"][1]
 
 
 def test_land_rule_clips_to_subtask_end():
-    workflow = [("grasp", 0, 0), ("release", 0, 0), ("land", 0, 0),
-                ("grasp", 1, 0), ("release", 1, 0), ("land", 1, 0)]
+    workflow = [("grasp", 0, 0), ("release", 0, 0), ("land", 0, 0), ("grasp", 1, 0), ("release", 1, 0), ("land", 1, 0)]
     intervals = [iv(10, 20, 1), iv(40, 48, 2), iv(60, 70, 1), iv(90, 95, 2)]
-    np.testing.assert_array_equal(match(workflow, intervals)["event_frames"],
-                                  [10, 40, 48, 60, 90, 95])
+    np.testing.assert_array_equal(match(workflow, intervals)["event_frames"], [10, 40, 48, 60, 90, 95])
     # Opening reaching past the next subtask's grasp: land = 60 - 1.
     intervals = [iv(10, 20, 1), iv(40, 65, 2), iv(60, 70, 1), iv(90, 100, 2)]
-    np.testing.assert_array_equal(match(workflow, intervals)["event_frames"],
-                                  [10, 40, 59, 60, 90, 99])
+    np.testing.assert_array_equal(match(workflow, intervals)["event_frames"], [10, 40, 59, 60, 90, 99])
     # The sentinel's end is T, clipped to T-1 as the last subtask's end.
-    out = match([("grasp", 0, 0), ("release", 0, 0), ("land", 0, 0)],
-                [iv(10, 20, 1), iv(99, 100, 2, True)])
+    out = match([("grasp", 0, 0), ("release", 0, 0), ("land", 0, 0)], [iv(10, 20, 1), iv(99, 100, 2, True)])
     np.testing.assert_array_equal(out["event_frames"], [10, 99, 99])  # pushed then clipped
 
 
@@ -539,11 +580,16 @@ def test_empty_workflow_is_an_error():
 # 4. Keyposes, rotations, normalisation.
 # --------------------------------------------------------------------------------------------
 
+
 def test_stage_prev_next():
     n = 10
     pos = np.arange(n * 3, dtype=float).reshape(n, 3)
-    demo = {"eef_pos": pos, "eef_quat": np.tile([0, 0, 0, 1.0], (n, 1)),
-            "gripper_qpos": np.zeros((n, 2)), "joint_pos": np.arange(n * 2.0).reshape(n, 2)}
+    demo = {
+        "eef_pos": pos,
+        "eef_quat": np.tile([0, 0, 0, 1.0], (n, 1)),
+        "gripper_qpos": np.zeros((n, 2)),
+        "joint_pos": np.arange(n * 2.0).reshape(n, 2),
+    }
     out = oracle.extract_keyposes(demo, np.array([3, 7]))
     np.testing.assert_array_equal(out["stage"], [0, 0, 0, 1, 1, 1, 1, 1, 1, 1])
     np.testing.assert_array_equal(out["keyposes"][:, :3], pos[[3, 7]])
@@ -559,16 +605,12 @@ def test_r6d_known_rotations_and_round_trip():
     s = np.sqrt(0.5)
     np.testing.assert_allclose(oracle.oracle_quat_to_r6d([0, 0, 0, 1.0]), [1, 0, 0, 0, 1, 0])
     # 90 degrees about z: R = [[0,-1,0],[1,0,0],[0,0,1]] -> columns (0,1,0), (-1,0,0).
-    np.testing.assert_allclose(oracle.oracle_quat_to_r6d([0, 0, s, s]), [0, 1, 0, -1, 0, 0],
-                               atol=1e-15)
+    np.testing.assert_allclose(oracle.oracle_quat_to_r6d([0, 0, s, s]), [0, 1, 0, -1, 0, 0], atol=1e-15)
     # 180 degrees about x: R = diag(1, -1, -1).
-    np.testing.assert_allclose(oracle.oracle_quat_to_r6d([1.0, 0, 0, 0]), [1, 0, 0, 0, -1, 0],
-                               atol=1e-15)
-    np.testing.assert_allclose(oracle.oracle_r6d_to_quat([1, 0, 0, 0, -1, 0]), [1, 0, 0, 0],
-                               atol=1e-15)
+    np.testing.assert_allclose(oracle.oracle_quat_to_r6d([1.0, 0, 0, 0]), [1, 0, 0, 0, -1, 0], atol=1e-15)
+    np.testing.assert_allclose(oracle.oracle_r6d_to_quat([1, 0, 0, 0, -1, 0]), [1, 0, 0, 0], atol=1e-15)
     # Gram-Schmidt on a scaled, skewed input.
-    np.testing.assert_allclose(oracle.oracle_r6d_to_quat([2, 0, 0, 1, 1, 0]), [0, 0, 0, 1],
-                               atol=1e-15)
+    np.testing.assert_allclose(oracle.oracle_r6d_to_quat([2, 0, 0, 1, 1, 0]), [0, 0, 0, 1], atol=1e-15)
     rng = np.random.default_rng(7)
     q = rng.normal(size=(200, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
@@ -581,7 +623,7 @@ def test_normalisation_with_small_range_guard():
     a = np.zeros((1, 11))
     b = np.zeros((2, 11))
     a[0, 0], b[:, 0] = 0.0, [2.0, 1.0]
-    a[:, 1] = b[:, 1] = 1.0                       # constant channel
+    a[:, 1] = b[:, 1] = 1.0  # constant channel
     lo, hi = oracle.oracle_normalise([a, np.zeros((0, 11)), b])
     assert lo[0] == 0 and hi[0] == 2 and lo[1] == hi[1] == 1
     x = np.zeros(11)
@@ -597,20 +639,20 @@ def test_normalisation_with_small_range_guard():
 def test_bad_demos_are_flagged():
     demo = _still_demo(np.zeros((20, 3)))
     demo["gripper_qpos"][7, 1] = np.nan
-    assert oracle.oracle_label_demo(demo, cfg(), None) == {
-        "flags": ["gripper_qpos: non-finite value at frame 7"]}
+    assert oracle.oracle_label_demo(demo, cfg(), None) == {"flags": ["gripper_qpos: non-finite value at frame 7"]}
     demo = _still_demo(np.zeros((20, 3)))
     demo["gripper_command"] = np.zeros(20)
     demo["gripper_command"][3] = np.inf
-    assert oracle.oracle_label_demo(demo, cfg(), None)["flags"] == [
-        "gripper_command: non-finite value at frame 3"]
+    assert oracle.oracle_label_demo(demo, cfg(), None)["flags"] == ["gripper_command: non-finite value at frame 3"]
     assert oracle.oracle_label_demo(_still_demo(np.zeros((0, 3))), cfg(), None) == {
-        "flags": ["eef_pos: empty demo (T == 0)"]}
+        "flags": ["eef_pos: empty demo (T == 0)"]
+    }
 
 
 # --------------------------------------------------------------------------------------------
 # Synthetic demos with known answers.
 # --------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("preset_name", ["can", "square"])
 @pytest.mark.parametrize("kind", ["pick_place", "hesitant", "correction"])
@@ -618,8 +660,7 @@ def test_bad_demos_are_flagged():
 def test_oracle_finds_ground_truth_on_synthetic(preset_name, kind, seed):
     demo = synthetic.make_synthetic_demo(np.random.default_rng(seed), kind=kind)
     n = len(demo["eef_pos"])
-    result = oracle.oracle_label_demo(demo, cfg(preset_name), synthetic.synthetic_workflow(demo),
-                                      reference_length=n)
+    result = oracle.oracle_label_demo(demo, cfg(preset_name), synthetic.synthetic_workflow(demo), reference_length=n)
     assert result["flags"] == []
     grasp, detach, release, land = (int(f) for f in result["event_frames"])
     assert grasp == demo["gt_grasp"][0]
@@ -632,7 +673,7 @@ def test_oracle_finds_ground_truth_on_synthetic(preset_name, kind, seed):
     np.testing.assert_array_equal(result["gripper_kinds"], [1, 2])
     assert not result["gripper_sentinel"].any()
     np.testing.assert_array_equal(result["stage"][:grasp], 0)
-    assert result["stage"][grasp] == 1            # the first keypose with f_k > t
+    assert result["stage"][grasp] == 1  # the first keypose with f_k > t
     assert result["stage"][-1] == 3
 
 
@@ -643,14 +684,14 @@ def test_regrasp_both_closings_found_and_ordinal_takes_the_missed_one():
     np.testing.assert_array_equal(closings, [demo["gt_missed_grasp"][0], demo["gt_grasp"][0]])
     assert demo["gt_release"][0] in auto["event_frames"][auto["event_types"] == 1]
     # The authors' ordinal matching takes the first closing: the known weakness on re-grasps.
-    ordinal = oracle.oracle_label_demo(demo, cfg("can", matching="ordinal"),
-                                       synthetic.synthetic_workflow(demo),
-                                       reference_length=len(demo["eef_pos"]))
+    ordinal = oracle.oracle_label_demo(
+        demo, cfg("can", matching="ordinal"), synthetic.synthetic_workflow(demo), reference_length=len(demo["eef_pos"])
+    )
     assert ordinal["event_frames"][0] == demo["gt_missed_grasp"][0]
     # The time-aware alignment (section 3a) skips the missed cycle and notes it.
-    aligned = oracle.oracle_label_demo(demo, cfg("can", matching="aligned"),
-                                       synthetic.synthetic_workflow(demo),
-                                       reference_length=len(demo["eef_pos"]))
+    aligned = oracle.oracle_label_demo(
+        demo, cfg("can", matching="aligned"), synthetic.synthetic_workflow(demo), reference_length=len(demo["eef_pos"])
+    )
     assert aligned["event_frames"][0] == demo["gt_grasp"][0]
     assert aligned["flags"] == []
     assert aligned["notes"][0].endswith("skipped (closed on nothing)")
@@ -689,14 +730,13 @@ def test_synthetic_demo_contents():
     assert demo["gripper_qpos"][(g + r) // 2, 0] == pytest.approx(0.021, abs=1e-4)
     # The object rests until grasped, then rides with the grip site (fixed relative pose,
     # exact without position noise) until released, then rests again.
-    quiet = synthetic.make_synthetic_demo(np.random.default_rng(3), kind="correction",
-                                          n_frames=240, noise=0.0)
-    g, r, land = int(quiet["gt_grasp"][0]), int(quiet["gt_release"][0]), int(quiet["gt_land"][0])
+    quiet = synthetic.make_synthetic_demo(np.random.default_rng(3), kind="correction", n_frames=240, noise=0.0)
+    g, r = int(quiet["gt_grasp"][0]), int(quiet["gt_release"][0])
     obj = quiet["object"]
     np.testing.assert_allclose(np.ptp(obj[:g, 7:10], axis=0), 0.0, atol=1e-12)
     held = slice(int(quiet["gt_detach"][0]), r)
     np.testing.assert_allclose(np.ptp(obj[held, 0:7], axis=0), 0.0, atol=1e-9)
-    assert np.ptp(obj[held, 9]) > 0.05                      # lifted and lowered
+    assert np.ptp(obj[held, 9]) > 0.05  # lifted and lowered
     np.testing.assert_allclose(np.ptp(obj[r:, 7:10], axis=0), 0.0, atol=1e-12)
     # Phases tile the demo.
     phases = demo["gt_phases"]
@@ -728,7 +768,7 @@ def test_write_synthetic_dataset(tmp_path):
             g = data[name]
             n = int(g.attrs["num_samples"])
             total += n
-            assert sorted(g["obs"].keys()) == sorted(synthetic.OBS_KEYS)
+            assert sorted(g["obs"].keys()) == sorted(synthetic.DEMO_FIELD_OF_KEY)
             for key in ("actions", "states", "rewards", "dones"):
                 assert g[key].shape[0] == n
             assert g["obs/robot0_eef_pos"].shape == (n, 3)
@@ -737,6 +777,7 @@ def test_write_synthetic_dataset(tmp_path):
                 assert g.attrs[key].dtype.kind == "i"
         assert int(data.attrs["total"]) == total
         import json
+
         assert json.loads(data.attrs["env_args"])["env_name"] == "Synthetic"
         assert list(f["mask/train"][()]) == [b"demo_0", b"demo_1"]
         assert list(f["mask/valid"][()]) == [b"demo_2"]

@@ -1,5 +1,6 @@
 """Output files: never over what is not a regular file, the permissions of an ordinary write,
 nothing left behind by an interrupted write (keypose.outputs, used by every writer)."""
+
 from __future__ import annotations
 
 import os
@@ -20,8 +21,7 @@ from keypose.sim.synthetic import write_synthetic_dataset
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    return write_synthetic_dataset(tmp_path_factory.mktemp("out") / "demos.hdf5", n_demos=2,
-                                   seed=2)
+    return write_synthetic_dataset(tmp_path_factory.mktemp("out") / "demos.hdf5", n_demos=2, seed=2)
 
 
 def test_special_files_are_not_replaced(dataset, tmp_path, capsys):
@@ -79,7 +79,7 @@ def test_sigterm_during_a_write_removes_the_temporary(tmp_path):
     script = textwrap.dedent(f"""
         import sys, time
         from keypose.outputs import atomic_output
-        with atomic_output({str(tmp_path / 'out.bin')!r}) as temporary:
+        with atomic_output({str(tmp_path / "out.bin")!r}) as temporary:
             temporary.write_bytes(b"x" * 1000)
             print("writing", flush=True)
             time.sleep(30)

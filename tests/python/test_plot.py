@@ -1,4 +1,5 @@
 """Figures: the labelling timeline and the 3-D path, from the API and from `keypose plot`."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -12,8 +13,9 @@ from keypose.sim.synthetic import make_synthetic_demo, write_synthetic_dataset
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    return write_synthetic_dataset(tmp_path_factory.mktemp("plot") / "demos.hdf5", n_demos=2,
-                                   seed=9, kinds=("regrasp", "hold_end"))
+    return write_synthetic_dataset(
+        tmp_path_factory.mktemp("plot") / "demos.hdf5", n_demos=2, seed=9, kinds=("regrasp", "hold_end")
+    )
 
 
 def test_plot_demo_draws_every_layer(tmp_path):
@@ -48,10 +50,12 @@ def test_plot_path_alone_and_unlabelled_demo_errors():
     labels = keypose.label_arrays([demo]).demos[0]
     ax = plot_path_3d(labels)
     assert len(ax.collections) == 1 + len(labels.events)  # the path, a dot per keypose
-    broken = keypose.label_arrays([{k: demo[k][:0] for k in ("eef_pos", "eef_quat",
-                                                             "gripper_qpos")}]).demos[0]
-    with pytest.raises(keypose.KeyposeError, match="nothing to plot: the demo was not labelled "
-                                                   r"\(empty demo"):
+    broken = keypose.label_arrays([{k: demo[k][:0] for k in ("eef_pos", "eef_quat", "gripper_qpos")}]).demos[0]
+    with pytest.raises(
+        keypose.KeyposeError,
+        match="nothing to plot: the demo was not labelled "
+        r"\(empty demo",
+    ):
         plot_demo(broken)
 
 
@@ -75,8 +79,10 @@ def test_cli_plot(dataset, tmp_path, capsys):
     assert "demo_1: flagged" in printed and f"wrote {out}" in printed
     assert out.stat().st_size > 20_000
     svg = tmp_path / "fig.svg"
-    assert cli.main(["plot", str(dataset), "--demo", "demo_0", "--no-3d", "--set",
-                     "matching=ordinal", "-o", str(svg)]) == 0
+    assert (
+        cli.main(["plot", str(dataset), "--demo", "demo_0", "--no-3d", "--set", "matching=ordinal", "-o", str(svg)])
+        == 0
+    )
     assert svg.read_text().lstrip().startswith("<?xml")
     assert cli.main(["plot", str(dataset), "--demo", "7", "-o", str(out)]) == 2
     assert "no demo 'demo_7'" in capsys.readouterr().err

@@ -2,6 +2,7 @@
 conversion, the C++ schedulers against diffusers, the C++ engine against PyTorch on trained
 weights, exact resume, the Python API's checks, and the `keypose train/export/assess policy`
 commands."""
+
 from __future__ import annotations
 
 import json
@@ -13,15 +14,21 @@ import torch
 from scipy.spatial.transform import Rotation
 
 import keypose
-from keypose import KeyposeError, cli
-from keypose import _core
-from keypose.policy import (PRESETS, DiffusionTransformer, Policy, PolicyConfig, PolicyWindows, TorchPolicy,
-                            load_policy_dataset, window_indices)
+from keypose import KeyposeError, _core, cli
+from keypose.policy import (
+    PRESETS,
+    DiffusionTransformer,
+    Policy,
+    PolicyConfig,
+    PolicyWindows,
+    TorchPolicy,
+    load_policy_dataset,
+    window_indices,
+)
 from keypose.policy.dataset import axis_angle_to_r6d
 from keypose.policy.engine import diffusers_step_noise
-from keypose.policy.export import export_checkpoint, export_policy
+from keypose.policy.export import export_checkpoint
 from keypose.policy.training import PolicyTrainConfig, ema_decay, load_policy_checkpoint, train_policy
-from keypose.predictor.dataset import MinMax
 from keypose.predictor.export import WeightFileError, read_weight_file, write_weight_file
 from keypose.sim.synthetic import write_synthetic_dataset
 
@@ -40,8 +47,9 @@ def labelled(tmp_path_factory) -> tuple[Path, Path]:
 
 
 def tiny_train(**kw) -> PolicyTrainConfig:
-    return PolicyTrainConfig(**{**dict(epochs=3, batch_size=64, lr=1e-3, warmup_steps=5, checkpoint_every=1,
-                                       device="cpu"), **kw})
+    return PolicyTrainConfig(
+        **{**dict(epochs=3, batch_size=64, lr=1e-3, warmup_steps=5, checkpoint_every=1, device="cpu"), **kw}
+    )
 
 
 @pytest.fixture(scope="module")
@@ -52,8 +60,14 @@ def trained(labelled, tmp_path_factory) -> dict:
     data = load_policy_dataset(labels)
     out = {}
     for kind in ("kp", "dp"):
-        state = train_policy(data, folder / f"{kind}.ckpt", model_config=PolicyConfig(kind=kind, **TINY),
-                             train_config=tiny_train(), progress=False, log=lambda m: None)
+        state = train_policy(
+            data,
+            folder / f"{kind}.ckpt",
+            model_config=PolicyConfig(kind=kind, **TINY),
+            train_config=tiny_train(),
+            progress=False,
+            log=lambda m: None,
+        )
         out[kind] = export_checkpoint(state, folder / f"{kind}.kpw")
     return out
 
@@ -61,6 +75,7 @@ def trained(labelled, tmp_path_factory) -> dict:
 # ------------------------------------------------------------------------------------------
 # Data
 # ------------------------------------------------------------------------------------------
+
 
 def sequence_sampler_windows(length: int, horizon: int, pad_before: int, pad_after: int) -> np.ndarray:
     """diffusion_policy's SequenceSampler, read from its description: buffer slices padded by
@@ -144,20 +159,22 @@ def test_config_checks():
 
 def test_ema_decay_is_diffusion_policys_warmup():
     assert ema_decay(1, 0.75, 1.0, 0.9999) == 0.0
-    assert ema_decay(1001, 0.75, 1.0, 0.9999) == pytest.approx(1 - 1001 ** -0.75)
-    assert ema_decay(10 ** 9, 0.75, 1.0, 0.9999) == 0.9999
+    assert ema_decay(1001, 0.75, 1.0, 0.9999) == pytest.approx(1 - 1001**-0.75)
+    assert ema_decay(10**9, 0.75, 1.0, 0.9999) == 0.9999
 
 
 # ------------------------------------------------------------------------------------------
 # Schedulers: C++ against diffusers
 # ------------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("schedule", ["squaredcos_cap_v2", "linear", "scaled_linear"])
 def test_schedule_equals_diffusers(schedule):
     cfg = PolicyConfig(beta_schedule=schedule)
     ours = _core.NoiseSchedule(beta_schedule=schedule)
-    np.testing.assert_allclose(ours.alphas_cumprod, cfg.noise_scheduler("ddpm").alphas_cumprod.numpy(),
-                               rtol=0, atol=1e-7)
+    np.testing.assert_allclose(
+        ours.alphas_cumprod, cfg.noise_scheduler("ddpm").alphas_cumprod.numpy(), rtol=0, atol=1e-7
+    )
 
 
 @pytest.mark.parametrize("sampler,steps", [("ddpm", 100), ("ddpm", 20), ("ddim", 10), ("ddim", 7), ("ddim", 100)])
@@ -186,6 +203,7 @@ def test_scheduler_steps_equal_diffusers(sampler, steps):
 # The C++ engine against PyTorch
 # ------------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("kind", ["kp", "dp"])
 def test_denoiser_parity_on_trained_weights(trained, kind):
     path = trained[kind]
@@ -203,8 +221,9 @@ def test_denoiser_parity_on_trained_weights(trained, kind):
             assert np.abs(got - expected).max() <= 1e-4 * max(1.0, scale)
 
 
-@pytest.mark.parametrize("kind,sampler,steps", [("kp", "ddim", 10), ("kp", "ddpm", 100), ("dp", "ddim", 10),
-                                                ("dp", "ddpm", 100)])
+@pytest.mark.parametrize(
+    "kind,sampler,steps", [("kp", "ddim", 10), ("kp", "ddpm", 100), ("dp", "ddim", 10), ("dp", "ddpm", 100)]
+)
 def test_full_chunk_parity_with_given_noise(trained, labelled, kind, sampler, steps):
     path = trained[kind]
     policy, torch_policy = Policy(path), TorchPolicy(path)
@@ -278,6 +297,7 @@ def test_weight_file_checks(trained, tmp_path):
 # Training: resume, time limit
 # ------------------------------------------------------------------------------------------
 
+
 def test_observation_normalisers(labelled, tmp_path):
     from keypose.errors import DatasetError
     from keypose.policy.dataset import OBS_HALF_RANGE_FLOOR, OBS_NORMS
@@ -304,15 +324,30 @@ def test_observation_normalisers(labelled, tmp_path):
     with pytest.raises(DatasetError, match="observation normaliser"):
         load_policy_dataset(labelled[1], obs_norm="zscore")
     with pytest.raises(KeyposeError, match="another observation normaliser"):
-        train_policy(data["minmax"], tmp_path / "x.ckpt", model_config=PolicyConfig(kind="dp", **TINY),
-                     train_config=tiny_train(obs_norm="floor"), progress=False, log=lambda m: None)
+        train_policy(
+            data["minmax"],
+            tmp_path / "x.ckpt",
+            model_config=PolicyConfig(kind="dp", **TINY),
+            train_config=tiny_train(obs_norm="floor"),
+            progress=False,
+            log=lambda m: None,
+        )
 
 
 def test_bf16_autocast_trains_like_fp32(labelled, tmp_path):
     data = load_policy_dataset(labelled[1])
     cfg = PolicyConfig(kind="kp", **TINY)
-    runs = {p: train_policy(data, tmp_path / f"{p}.ckpt", model_config=cfg, train_config=tiny_train(precision=p),
-                            progress=False, log=lambda m: None) for p in ("fp32", "bf16")}
+    runs = {
+        p: train_policy(
+            data,
+            tmp_path / f"{p}.ckpt",
+            model_config=cfg,
+            train_config=tiny_train(precision=p),
+            progress=False,
+            log=lambda m: None,
+        )
+        for p in ("fp32", "bf16")
+    }
     assert runs["bf16"]["train_config"]["precision"] == "bf16"
     fp32, bf16 = ([h["valid_loss"] for h in runs[p]["history"]] for p in ("fp32", "bf16"))
     assert all(np.isfinite(bf16)) and bf16[-1] < bf16[0]
@@ -326,17 +361,41 @@ def test_bf16_autocast_trains_like_fp32(labelled, tmp_path):
 def test_resume_continues_exactly(labelled, tmp_path):
     data = load_policy_dataset(labelled[1])
     cfg = PolicyConfig(kind="kp", **TINY)
-    straight = train_policy(data, tmp_path / "a.ckpt", model_config=cfg, train_config=tiny_train(epochs=3),
-                            progress=False, log=lambda m: None)
-    train_policy(data, tmp_path / "b.ckpt", model_config=cfg, train_config=tiny_train(epochs=1),
-                 progress=False, log=lambda m: None)
+    straight = train_policy(
+        data,
+        tmp_path / "a.ckpt",
+        model_config=cfg,
+        train_config=tiny_train(epochs=3),
+        progress=False,
+        log=lambda m: None,
+    )
+    train_policy(
+        data,
+        tmp_path / "b.ckpt",
+        model_config=cfg,
+        train_config=tiny_train(epochs=1),
+        progress=False,
+        log=lambda m: None,
+    )
     # A run planned for 3 epochs, stopped after 1 by its time limit, then resumed.
-    train_policy(data, tmp_path / "c.ckpt", model_config=cfg, train_config=tiny_train(epochs=3, max_minutes=1e-6),
-                 progress=False, log=lambda m: None)
+    train_policy(
+        data,
+        tmp_path / "c.ckpt",
+        model_config=cfg,
+        train_config=tiny_train(epochs=3, max_minutes=1e-6),
+        progress=False,
+        log=lambda m: None,
+    )
     first = load_policy_checkpoint(tmp_path / "c.ckpt")
     assert first["epoch"] == 1
-    resumed = train_policy(data, tmp_path / "c.ckpt", train_config=tiny_train(epochs=3), resume=tmp_path / "c.ckpt",
-                           progress=False, log=lambda m: None)
+    resumed = train_policy(
+        data,
+        tmp_path / "c.ckpt",
+        train_config=tiny_train(epochs=3),
+        resume=tmp_path / "c.ckpt",
+        progress=False,
+        log=lambda m: None,
+    )
     assert resumed["epoch"] == 3
     for key in ("model", "ema"):
         for name, value in straight[key].items():
@@ -353,15 +412,38 @@ def test_resume_continues_exactly(labelled, tmp_path):
 # Commands
 # ------------------------------------------------------------------------------------------
 
+
 def test_train_export_assess_commands(labelled, tmp_path, capsys, monkeypatch):
     _, labels = labelled
     from keypose.policy import config
 
-    monkeypatch.setitem(config.PRESETS, "cpu", {"model": TINY, "train": {"epochs": 2, "lr": 1e-3, "warmup_steps": 5,
-                                                                         "checkpoint_every": 1}})
+    monkeypatch.setitem(
+        config.PRESETS,
+        "cpu",
+        {"model": TINY, "train": {"epochs": 2, "lr": 1e-3, "warmup_steps": 5, "checkpoint_every": 1}},
+    )
     ckpt = tmp_path / "kp.ckpt"
-    assert cli.main(["train", "policy", str(labels), "--kind", "kp", "-o", str(ckpt), "--quiet",
-                     "--keep-epochs", "1,2", "--device", "cpu", "--batch-size", "64"]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                "policy",
+                str(labels),
+                "--kind",
+                "kp",
+                "-o",
+                str(ckpt),
+                "--quiet",
+                "--keep-epochs",
+                "1,2",
+                "--device",
+                "cpu",
+                "--batch-size",
+                "64",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "trained kp policy: epoch 2/2" in out
     assert (tmp_path / "kp.kpw").is_file() and (tmp_path / "kp.e0001.kpw").is_file()
@@ -377,16 +459,45 @@ def test_train_export_assess_commands(labelled, tmp_path, capsys, monkeypatch):
     assert cli.main(["export", "policy", str(ckpt), "-o", str(tmp_path / "raw.kpw"), "--which", "model"]) == 0
     assert Policy(tmp_path / "raw.kpw").kind == "kp"
     report = tmp_path / "assess.json"
-    assert cli.main(["assess", "policy", str(tmp_path / "kp.kpw"), str(labels), "--plot", str(tmp_path / "chunks.png"),
-                     "--json", str(report), "--quiet"]) == 0
+    assert (
+        cli.main(
+            [
+                "assess",
+                "policy",
+                str(tmp_path / "kp.kpw"),
+                str(labels),
+                "--plot",
+                str(tmp_path / "chunks.png"),
+                "--json",
+                str(report),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     result = json.loads(report.read_text())
     assert result["kind"] == "kp" and result["states"] > 0 and result["overall"]["position_cm"] >= 0
     assert result["parity"]["ddim_max_abs"] < 1e-4 and result["parity"]["ddpm_max_abs"] < 1e-4
     assert (tmp_path / "chunks.png").stat().st_size > 1000
     # Resuming with the wrong kind is a clear error.
     capsys.readouterr()
-    assert cli.main(["train", "policy", str(labels), "--kind", "dp", "-o", str(tmp_path / "dp.ckpt"),
-                     "--resume", str(ckpt), "--quiet"]) != 0
+    assert (
+        cli.main(
+            [
+                "train",
+                "policy",
+                str(labels),
+                "--kind",
+                "dp",
+                "-o",
+                str(tmp_path / "dp.ckpt"),
+                "--resume",
+                str(ckpt),
+                "--quiet",
+            ]
+        )
+        != 0
+    )
     assert "is a kp policy, not dp" in capsys.readouterr().err
 
 
@@ -404,8 +515,12 @@ def test_mode_keyposes_need_tight_and_separate_modes():
     for i in range(30):
         mode = i % 3
         # stage 0 varies freely (a grasp), stage 1 is set by the mode
-        kps = np.stack([keypose(rng.uniform(-0.3, 0.3), rng.uniform(-180, 180)),
-                        keypose(0.1 * mode + rng.normal(0, 0.003), [0, 90, 90][mode] + rng.normal(0, 2))])
+        kps = np.stack(
+            [
+                keypose(rng.uniform(-0.3, 0.3), rng.uniform(-180, 180)),
+                keypose(0.1 * mode + rng.normal(0, 0.003), [0, 90, 90][mode] + rng.normal(0, 2)),
+            ]
+        )
         demos[f"demo_{i}"] = SimpleNamespace(keyposes=kps, attrs={"insertion_mode": mode})
         train.append(f"demo_{i}")
     data = SimpleNamespace(train=train, base=SimpleNamespace(demos=demos))

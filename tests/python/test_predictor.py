@@ -1,11 +1,11 @@
 """Training data from label files, the consistency-training schedules, a tiny training run
 (reproducible, resumable, checkpointed), C++ parity on trained weights, the quality
 measurements and the `keypose train/export/assess predictor` commands."""
+
 from __future__ import annotations
 
-import re
-
 import math
+import re
 from pathlib import Path
 
 import h5py
@@ -16,12 +16,26 @@ import torch
 import keypose
 from keypose import DatasetError, KeyposeError, cli
 from keypose.predictor import Predictor, TorchPredictor, load_training_data
-from keypose.predictor.evaluate import (SQUARE_MODE_HEADINGS, assess_predictor, classify_modes,
-                                        quat_to_matrix, r6d_to_matrix, rotation_angle_deg)
+from keypose.predictor.evaluate import (
+    SQUARE_MODE_HEADINGS,
+    assess_predictor,
+    classify_modes,
+    quat_to_matrix,
+    r6d_to_matrix,
+    rotation_angle_deg,
+)
 from keypose.predictor.model import KeyposeConsistencyModel, PredictorConfig
-from keypose.predictor.training import (TrainConfig, discretisation, karras_sigmas, load_checkpoint,
-                                        lognormal_index_probs, model_from_checkpoint, pseudo_huber,
-                                        target_decay, train_predictor)
+from keypose.predictor.training import (
+    TrainConfig,
+    discretisation,
+    karras_sigmas,
+    load_checkpoint,
+    lognormal_index_probs,
+    model_from_checkpoint,
+    pseudo_huber,
+    target_decay,
+    train_predictor,
+)
 from keypose.sim.synthetic import write_synthetic_dataset
 
 TINY = dict(embed_dim=16, hidden_dim=32, num_blocks=1, fourier_dim=8)
@@ -33,15 +47,23 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 @pytest.fixture(scope="module")
 def labelled(tmp_path_factory) -> tuple[Path, Path]:
     folder = tmp_path_factory.mktemp("predictor")
-    dataset = write_synthetic_dataset(folder / "synthetic.hdf5", n_demos=10, seed=4,
-                                      kinds=("pick_place", "hesitant"))
+    dataset = write_synthetic_dataset(folder / "synthetic.hdf5", n_demos=10, seed=4, kinds=("pick_place", "hesitant"))
     labels = keypose.write_labels(keypose.label(dataset, task="can", progress=False), folder / "labels.hdf5")
     return dataset, labels
 
 
 def tiny_train_config(**kw) -> TrainConfig:
-    base = dict(steps=40, batch_size=64, lr=1e-3, warmup_steps=5, eval_every=20, checkpoint_every=20,
-                eval_max_rows=64, eval_candidates=4, device="cpu")
+    base = dict(
+        steps=40,
+        batch_size=64,
+        lr=1e-3,
+        warmup_steps=5,
+        eval_every=20,
+        checkpoint_every=20,
+        eval_max_rows=64,
+        eval_candidates=4,
+        device="cpu",
+    )
     return TrainConfig(**{**base, **kw})
 
 
@@ -49,14 +71,21 @@ def tiny_train_config(**kw) -> TrainConfig:
 def trained(labelled, tmp_path_factory) -> tuple[Path, dict]:
     _, labels = labelled
     ckpt = tmp_path_factory.mktemp("trained") / "tiny.ckpt"
-    state = train_predictor(labels, ckpt, model_config=PredictorConfig(**TINY),
-                            train_config=tiny_train_config(), progress=False, log=lambda m: None)
+    state = train_predictor(
+        labels,
+        ckpt,
+        model_config=PredictorConfig(**TINY),
+        train_config=tiny_train_config(),
+        progress=False,
+        log=lambda m: None,
+    )
     return ckpt, state
 
 
 # ------------------------------------------------------------------------------------------
 # Data
 # ------------------------------------------------------------------------------------------
+
 
 def test_training_rows_from_labels_and_dataset(labelled):
     dataset, labels = labelled
@@ -72,8 +101,9 @@ def test_training_rows_from_labels_and_dataset(labelled):
     assert data.num_stages == int(stage.max()) + 1 == 4
     with h5py.File(dataset, "r") as f:
         d = f["data/demo_0/obs"]
-        first = np.concatenate([d["object"][0], d["robot0_eef_pos"][0], d["robot0_eef_quat"][0],
-                                d["robot0_gripper_qpos"][0]])
+        first = np.concatenate(
+            [d["object"][0], d["robot0_eef_pos"][0], d["robot0_eef_quat"][0], d["robot0_gripper_qpos"][0]]
+        )
     np.testing.assert_allclose(data.demos["demo_0"].obs[0], first)
     lab = keypose.read_labels(labels)
     np.testing.assert_allclose(data.demos["demo_0"].next_keypose, lab["demos"]["demo_0"]["next_keypose"])
@@ -125,6 +155,7 @@ def test_flagged_demos_are_left_out(labelled, tmp_path):
 # Schedules and the model
 # ------------------------------------------------------------------------------------------
 
+
 def test_ict_schedules():
     total = 8000
     assert discretisation(0, total, 10, 1280) == 11
@@ -161,6 +192,7 @@ def test_boundary_condition_and_bad_config():
 # Training
 # ------------------------------------------------------------------------------------------
 
+
 def test_training_writes_checkpoints_and_is_reproducible(labelled, trained, tmp_path):
     _, labels = labelled
     ckpt, state = trained
@@ -169,8 +201,14 @@ def test_training_writes_checkpoints_and_is_reproducible(labelled, trained, tmp_
     assert saved["step"] == 40 and len(saved["history"]) == 2
     assert all(np.isfinite(h["loss_kp"]) for h in saved["history"])
     assert 0.0 <= saved["history"][-1]["valid_stage_acc"] <= 1.0
-    again = train_predictor(labels, tmp_path / "again.ckpt", model_config=PredictorConfig(**TINY),
-                            train_config=tiny_train_config(), progress=False, log=lambda m: None)
+    again = train_predictor(
+        labels,
+        tmp_path / "again.ckpt",
+        model_config=PredictorConfig(**TINY),
+        train_config=tiny_train_config(),
+        progress=False,
+        log=lambda m: None,
+    )
     for key, value in state["ema"].items():
         assert torch.equal(value, again["ema"][key]), key
 
@@ -178,16 +216,28 @@ def test_training_writes_checkpoints_and_is_reproducible(labelled, trained, tmp_
 def test_resume_continues_where_the_checkpoint_stopped(labelled, trained, tmp_path):
     _, labels = labelled
     ckpt, state = trained
-    cont = train_predictor(labels, tmp_path / "cont.ckpt", train_config=tiny_train_config(steps=50),
-                           resume=ckpt, progress=False, log=lambda m: None)
+    cont = train_predictor(
+        labels,
+        tmp_path / "cont.ckpt",
+        train_config=tiny_train_config(steps=50),
+        resume=ckpt,
+        progress=False,
+        log=lambda m: None,
+    )
     assert cont["step"] == 50 and len(cont["history"]) == 3
 
 
 def test_an_interrupted_run_resumed_equals_an_uninterrupted_one(labelled, tmp_path):
     _, labels = labelled
     config = tiny_train_config(steps=50)
-    whole = train_predictor(labels, tmp_path / "whole.ckpt", model_config=PredictorConfig(**TINY),
-                            train_config=config, progress=False, log=lambda m: None)
+    whole = train_predictor(
+        labels,
+        tmp_path / "whole.ckpt",
+        model_config=PredictorConfig(**TINY),
+        train_config=config,
+        progress=False,
+        log=lambda m: None,
+    )
     calls = []
 
     def stop_at_the_second_evaluation(message):
@@ -197,11 +247,18 @@ def test_an_interrupted_run_resumed_equals_an_uninterrupted_one(labelled, tmp_pa
 
     cut = tmp_path / "cut.ckpt"
     with pytest.raises(KeyboardInterrupt):
-        train_predictor(labels, cut, model_config=PredictorConfig(**TINY), train_config=config,
-                        progress=False, log=stop_at_the_second_evaluation)
+        train_predictor(
+            labels,
+            cut,
+            model_config=PredictorConfig(**TINY),
+            train_config=config,
+            progress=False,
+            log=stop_at_the_second_evaluation,
+        )
     assert load_checkpoint(cut)["step"] == 20
-    resumed = train_predictor(labels, tmp_path / "resumed.ckpt", train_config=config, resume=cut,
-                              progress=False, log=lambda m: None)
+    resumed = train_predictor(
+        labels, tmp_path / "resumed.ckpt", train_config=config, resume=cut, progress=False, log=lambda m: None
+    )
     for key, value in whole["ema"].items():
         assert torch.equal(resumed["ema"][key], value), key
     with pytest.raises(KeyposeError, match="not a keypose predictor checkpoint"):
@@ -217,28 +274,44 @@ def test_an_interrupted_run_resumed_equals_an_uninterrupted_one(labelled, tmp_pa
 def test_resume_refuses_other_data(labelled, trained, tmp_path):
     dataset, _ = labelled
     ckpt, _ = trained
-    fewer = keypose.write_labels(keypose.label(dataset, task="can", demos=[f"demo_{i}" for i in range(8)],
-                                               progress=False), tmp_path / "fewer.hdf5")
+    fewer = keypose.write_labels(
+        keypose.label(dataset, task="can", demos=[f"demo_{i}" for i in range(8)], progress=False),
+        tmp_path / "fewer.hdf5",
+    )
     with pytest.raises(KeyposeError, match=r"cannot resume: the label file \(sha256\) differ"):
-        train_predictor(fewer, tmp_path / "x.ckpt", dataset=dataset,
-                        train_config=tiny_train_config(steps=50), resume=ckpt, progress=False,
-                        log=lambda m: None)
+        train_predictor(
+            fewer,
+            tmp_path / "x.ckpt",
+            dataset=dataset,
+            train_config=tiny_train_config(steps=50),
+            resume=ckpt,
+            progress=False,
+            log=lambda m: None,
+        )
 
 
 @pytest.mark.parametrize("name", ["eval_every", "checkpoint_every"])
 def test_zero_intervals_are_refused(labelled, tmp_path, name):
     _, labels = labelled
     with pytest.raises(KeyposeError, match=f"{name} must be a whole number >= 1, got 0"):
-        train_predictor(labels, tmp_path / "x.ckpt", model_config=PredictorConfig(**TINY),
-                        train_config=tiny_train_config(**{name: 0}), progress=False,
-                        log=lambda m: None)
+        train_predictor(
+            labels,
+            tmp_path / "x.ckpt",
+            model_config=PredictorConfig(**TINY),
+            train_config=tiny_train_config(**{name: 0}),
+            progress=False,
+            log=lambda m: None,
+        )
 
 
-@pytest.mark.parametrize("override, message", [
-    ({"lr": float("nan")}, "lr must be a positive number, got nan"),
-    ({"ema_decay": 1.0}, "ema_decay must be in [0, 1), got 1.0"),
-    ({"s1": 5}, "s1 must be a whole number > s0, got 5"),
-])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ({"lr": float("nan")}, "lr must be a positive number, got nan"),
+        ({"ema_decay": 1.0}, "ema_decay must be in [0, 1), got 1.0"),
+        ({"s1": 5}, "s1 must be a whole number > s0, got 5"),
+    ],
+)
 def test_bad_training_settings_are_refused(override, message):
     with pytest.raises(KeyposeError, match=re.escape(message)):
         tiny_train_config(**override)
@@ -270,6 +343,7 @@ def test_cpp_matches_pytorch_on_trained_weights(trained, tmp_path):
 # Quality measurements
 # ------------------------------------------------------------------------------------------
 
+
 def test_rotation_helpers_and_mode_classifier():
     rng = np.random.default_rng(0)
     q = rng.standard_normal((5, 4))
@@ -280,6 +354,7 @@ def test_rotation_helpers_and_mode_classifier():
     assert np.allclose(rotation_angle_deg(r, r), 0.0, atol=1e-5)
     rz = quat_to_matrix(np.array([0.0, 0.0, np.sin(0.25), np.cos(0.25)]))  # 0.5 rad about z
     assert rotation_angle_deg(rz, np.eye(3)) == pytest.approx(np.degrees(0.5))
+
     # Gripper pointing down with heading psi, nut heading psi + 0.3 in the observation: a
     # candidate with gripper heading h implies nut heading h + 0.3.
     def zrot(a):
@@ -290,8 +365,12 @@ def test_rotation_helpers_and_mode_classifier():
     obs[10:14] = zrot(0.2 + 0.3)
     eef = keypose.sim.synthetic._quat_mul(zrot(0.2), down)
     obs[17:21] = eef
-    cands = np.stack([quat_to_matrix(keypose.sim.synthetic._quat_mul(zrot(SQUARE_MODE_HEADINGS[m] - 0.3), down))
-                      for m in (0, 1, 2, 1)])
+    cands = np.stack(
+        [
+            quat_to_matrix(keypose.sim.synthetic._quat_mul(zrot(SQUARE_MODE_HEADINGS[m] - 0.3), down))
+            for m in (0, 1, 2, 1)
+        ]
+    )
     assert classify_modes(cands[None], obs[None]).tolist() == [[0, 1, 2, 1]]
 
 
@@ -314,11 +393,30 @@ def test_assess_reports_stage_and_pose_errors(labelled, trained, tmp_path):
 # Command line
 # ------------------------------------------------------------------------------------------
 
+
 def test_train_export_assess_commands(labelled, tmp_path, capsys):
     _, labels = labelled
     ckpt = tmp_path / "cli.ckpt"
-    args = ["train", "predictor", str(labels), "-o", str(ckpt), "--steps", "20", "--embed-dim", "16",
-            "--hidden-dim", "32", "--blocks", "1", "--batch-size", "32", "--eval-every", "10", "--quiet"]
+    args = [
+        "train",
+        "predictor",
+        str(labels),
+        "-o",
+        str(ckpt),
+        "--steps",
+        "20",
+        "--embed-dim",
+        "16",
+        "--hidden-dim",
+        "32",
+        "--blocks",
+        "1",
+        "--batch-size",
+        "32",
+        "--eval-every",
+        "10",
+        "--quiet",
+    ]
     assert cli.main(args) == 0
     out = capsys.readouterr().out
     assert "wrote" in out and ckpt.exists() and ckpt.with_suffix(".kpw").exists()
@@ -327,8 +425,24 @@ def test_train_export_assess_commands(labelled, tmp_path, capsys):
     assert cli.main(["export", "predictor", str(ckpt), "-o", str(weights), "--confidence-sigma", "0.5"]) == 0
     assert Predictor(weights).header["consistency"]["confidence_sigma"] == 0.5
     report = tmp_path / "quality.json"
-    assert cli.main(["assess", "predictor", str(weights), str(labels), "--candidates", "4", "--stride", "10",
-                     "--json", str(report), "--quiet"]) == 0
+    assert (
+        cli.main(
+            [
+                "assess",
+                "predictor",
+                str(weights),
+                str(labels),
+                "--candidates",
+                "4",
+                "--stride",
+                "10",
+                "--json",
+                str(report),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert "most confident" in capsys.readouterr().out and report.exists()
 
 
@@ -342,8 +456,10 @@ def test_commands_report_bad_input(labelled, tmp_path, capsys):
     bad.write_bytes(b"garbage")
     assert cli.main(["assess", "predictor", str(bad), str(labels)]) == 2
     assert "wrong magic" in capsys.readouterr().err
-    assert cli.main(["train", "predictor", str(labels), "-o", str(tmp_path / "c.ckpt"), "--embed-dim", "0",
-                     "--quiet"]) == 2
+    assert (
+        cli.main(["train", "predictor", str(labels), "-o", str(tmp_path / "c.ckpt"), "--embed-dim", "0", "--quiet"])
+        == 2
+    )
     assert "embed_dim must be positive" in capsys.readouterr().err
     clash = tmp_path / "model.kpw"
     assert cli.main(["train", "predictor", str(labels), "-o", str(clash), "--quiet"]) == 2

@@ -1,4 +1,5 @@
 """Progress: bars on a terminal, one line per stage in a log."""
+
 from __future__ import annotations
 
 import subprocess
@@ -29,8 +30,11 @@ def test_the_label_command_logs_no_bar_frames(tmp_path):
     from keypose.sim.synthetic import write_synthetic_dataset
 
     data = write_synthetic_dataset(tmp_path / "d.hdf5", n_demos=3, seed=1, kinds=("pick_place",))
-    run = subprocess.run([sys.executable, "-m", "keypose.cli", "label", str(data), "--task", "can",
-                          "-o", str(tmp_path / "l.hdf5")], capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "keypose.cli", "label", str(data), "--task", "can", "-o", str(tmp_path / "l.hdf5")],
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 0, run.stderr
     assert "\r" not in run.stderr
     assert [line.split(":")[0] for line in run.stderr.splitlines()] == ["reading", "labelling"]

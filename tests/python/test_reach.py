@@ -1,12 +1,10 @@
 """Reachability maps: C++ kinematics against Python MuJoCo, queries against numpy, the file
 format against an independent reader, composition against robosuite, and bad input."""
+
 from __future__ import annotations
 
 import json
-import os
 import struct
-import subprocess
-import sys
 import zlib
 from pathlib import Path
 
@@ -14,7 +12,6 @@ import numpy as np
 import pytest
 
 import keypose
-
 import keypose.reach as reach
 from keypose.cli import main as cli_main
 
@@ -33,8 +30,9 @@ def arm():
 
 @pytest.fixture(scope="module")
 def small_map(arm, tmp_path_factory):
-    m = reach.build(model=arm, resolution=0.1, orientation_steps=3, samples=100_000,
-                    ik_rounds=4, seed=3, threads=1, progress=False)
+    m = reach.build(
+        model=arm, resolution=0.1, orientation_steps=3, samples=100_000, ik_rounds=4, seed=3, threads=1, progress=False
+    )
     path = tmp_path_factory.mktemp("maps") / "arm.kpreach"
     m.save(path)
     return m, path
@@ -116,8 +114,14 @@ def test_composed_model_reproduces_robosuite(panda_square):
     """The composed file puts the grip site where robosuite's own scene does."""
     import robosuite as suite
 
-    env = suite.make("NutAssemblySquare", robots="Panda", gripper_types="PandaGripper",
-                     has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False)
+    env = suite.make(
+        "NutAssemblySquare",
+        robots="Panda",
+        gripper_types="PandaGripper",
+        has_renderer=False,
+        has_offscreen_renderer=False,
+        use_camera_obs=False,
+    )
     try:
         env.reset()
         sim = env.sim
@@ -132,8 +136,7 @@ def test_composed_model_reproduces_robosuite(panda_square):
             sim.forward()
             pos, quat = panda_square.fk(q)
             np.testing.assert_allclose(pos, sim.data.get_site_xpos(site), atol=1e-9)
-            np.testing.assert_allclose(quat_xyzw_to_matrix(quat),
-                                       sim.data.get_site_xmat(site), atol=1e-9)
+            np.testing.assert_allclose(quat_xyzw_to_matrix(quat), sim.data.get_site_xmat(site), atol=1e-9)
     finally:
         env.close()
 
@@ -383,17 +386,15 @@ def test_interpolated_query_at_cell_centres(small_map):
 
 
 def test_build_is_deterministic(arm):
-    kwargs = dict(model=arm, resolution=0.1, orientation_steps=2, samples=20_000, ik_rounds=2,
-                  seed=9, progress=False)
+    kwargs = dict(model=arm, resolution=0.1, orientation_steps=2, samples=20_000, ik_rounds=2, seed=9, progress=False)
     a = reach.build(threads=1, **kwargs)
     b = reach.build(threads=2, **kwargs)
     np.testing.assert_array_equal(a.cells, b.cells)
     assert a.phases and a.phases[0]["name"] == "sampling"
     # Bounds so large that the cell count would wrap a 64-bit integer: an error, not a crash.
-    huge = [-2.0 ** 19, -2.0 ** 19, -2.0 ** 12, 2.0 ** 19, 2.0 ** 19, 2.0 ** 12]
+    huge = [-(2.0**19), -(2.0**19), -(2.0**12), 2.0**19, 2.0**19, 2.0**12]
     with pytest.raises(reach.ReachError, match="cells is too many"):
-        reach.build(model=arm, resolution=1.0, orientation_steps=8, bounds=huge, samples=10,
-                    progress=False)
+        reach.build(model=arm, resolution=1.0, orientation_steps=8, bounds=huge, samples=10, progress=False)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -414,7 +415,7 @@ def read_map_independently(path):
         nonlocal offset
         (n,) = struct.unpack_from("<I", data, offset)
         offset += 4
-        s = data[offset:offset + n].decode()
+        s = data[offset : offset + n].decode()
         offset += n
         return s
 
@@ -448,7 +449,7 @@ def read_map_independently(path):
     seeds = np.frombuffer(data, dtype="<u2", count=reached * dof, offset=offset).reshape(reached, dof)
     assert offset + 2 * seeds.size + 4 == len(data)
     h["seeds"] = lower + (upper - lower) * seeds / 65535.0
-    return h, cells.reshape(tuple(h["dims"]) + (4 * n ** 3,))
+    return h, cells.reshape(tuple(h["dims"]) + (4 * n**3,))
 
 
 def test_file_format_matches_the_documentation(small_map):
@@ -471,14 +472,17 @@ def test_file_format_matches_the_documentation(small_map):
         back.cells[0, 0, 0, 0] = 1  # the view is read-only
 
 
-@pytest.mark.parametrize("damage, message", [
-    (lambda b: b[: len(b) // 2], "truncated"),
-    (lambda b: b[:12], "truncated"),
-    (lambda b: b[:100] + bytes([b[100] ^ 1]) + b[101:], "checksum"),
-    (lambda b: b"XPREACHM" + b[8:], "wrong magic"),
-    (lambda b: b[:8] + struct.pack("<I", 7) + b[12:], "format version 7"),
-    (lambda b: b + b"\0", "unexpected bytes"),
-])
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (lambda b: b[: len(b) // 2], "truncated"),
+        (lambda b: b[:12], "truncated"),
+        (lambda b: b[:100] + bytes([b[100] ^ 1]) + b[101:], "checksum"),
+        (lambda b: b"XPREACHM" + b[8:], "wrong magic"),
+        (lambda b: b[:8] + struct.pack("<I", 7) + b[12:], "format version 7"),
+        (lambda b: b + b"\0", "unexpected bytes"),
+    ],
+)
 def test_bad_map_files(small_map, tmp_path, damage, message):
     _, path = small_map
     bad = tmp_path / "bad.kpreach"
@@ -579,9 +583,28 @@ def test_bad_poses(small_map, arm):
 
 def test_cli_build_info_plot(tmp_path, capsys):
     out = tmp_path / "arm.kpreach"
-    assert cli_main(["reach", "build", "--mjcf", str(ARM), "-o", str(out), "--samples", "20000",
-                     "--ik-rounds", "2", "--orientation-steps", "2", "--resolution", "0.1",
-                     "--quiet"]) == 0
+    assert (
+        cli_main(
+            [
+                "reach",
+                "build",
+                "--mjcf",
+                str(ARM),
+                "-o",
+                str(out),
+                "--samples",
+                "20000",
+                "--ik-rounds",
+                "2",
+                "--orientation-steps",
+                "2",
+                "--resolution",
+                "0.1",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert out.exists()
     assert cli_main(["reach", "info", str(out)]) == 0
     text = capsys.readouterr().out
@@ -595,8 +618,12 @@ def test_cli_build_info_plot(tmp_path, capsys):
     assert cli_main(["reach", "plot", str(out), "-o", str(png), "--z", "5"]) == 2
     assert "outside the map" in capsys.readouterr().err
     report = tmp_path / "evaluate.json"
-    assert cli_main(["reach", "evaluate", str(out), "--mjcf", str(ARM), "--poses", "300",
-                     "--quiet", "--json", str(report)]) == 0
+    assert (
+        cli_main(
+            ["reach", "evaluate", str(out), "--mjcf", str(ARM), "--poses", "300", "--quiet", "--json", str(report)]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "300 poses" in text and all(f"  {rule} " in text for rule in reach.QUERY_MODES)
     cells = json.loads(report.read_text())["random (uniform)"]
@@ -610,6 +637,5 @@ def test_cli_errors(tmp_path, capsys):
     bad.write_bytes(b"nonsense")
     assert cli_main(["reach", "info", str(bad)]) == 2
     assert "truncated" in capsys.readouterr().err
-    assert cli_main(["reach", "build", "--robot", "Nobody", "--task", "square", "-o",
-                     str(tmp_path / "x")]) == 2
+    assert cli_main(["reach", "build", "--robot", "Nobody", "--task", "square", "-o", str(tmp_path / "x")]) == 2
     assert "unknown robot" in capsys.readouterr().err

@@ -1,5 +1,6 @@
 """The closed loop: the 10-D to 7-D action conversion against the scripted demos' own actions,
 evaluation seeds, and short episodes of every method in robosuite with tiny trained networks."""
+
 from __future__ import annotations
 
 import json
@@ -11,20 +12,31 @@ from scipy.spatial.transform import Rotation
 
 import keypose
 from keypose import KeyposeError, reach
+from keypose.commands.train import _export as export_predictor_checkpoint
+from keypose.layout import EEF_QUAT
 from keypose.policy import Policy, PolicyConfig, load_policy_dataset
 from keypose.policy.export import export_checkpoint
 from keypose.policy.training import PolicyTrainConfig, train_policy
 from keypose.predictor import Predictor
 from keypose.predictor.model import PredictorConfig
 from keypose.predictor.training import TrainConfig, model_from_checkpoint, train_predictor
-from keypose.commands.train import _export as export_predictor_checkpoint
 from keypose.robomimic import RobomimicDataset
 from keypose.sim import env as simenv
 from keypose.sim.generate import generate
-from keypose.transfer.rollout import (EEF_QUAT, HOME_ANGLE_TOLERANCE, HOME_POSITION_TOLERANCE, Planner,
-                                      action_to_env, canonical_quaternion, copy_objects, drive_home, episode_seed,
-                                      home_pose,
-                                      obs_vector, quaternion_reference, run_episode)
+from keypose.transfer.rollout import (
+    HOME_ANGLE_TOLERANCE,
+    HOME_POSITION_TOLERANCE,
+    Planner,
+    action_to_env,
+    canonical_quaternion,
+    copy_objects,
+    drive_home,
+    episode_seed,
+    home_pose,
+    obs_vector,
+    quaternion_reference,
+    run_episode,
+)
 
 
 @pytest.fixture(scope="module")
@@ -38,19 +50,36 @@ def can(tmp_path_factory):
     policies = {}
     pdata = load_policy_dataset(labels)
     for kind in ("dp", "kp"):
-        state = train_policy(pdata, root / f"{kind}.ckpt", model_config=PolicyConfig(kind=kind, n_layer=1, n_emb=16,
-                                                                                       n_head=2),
-                             train_config=PolicyTrainConfig(epochs=1, batch_size=64, warmup_steps=1, device="cpu"),
-                             progress=False, log=lambda m: None)
+        state = train_policy(
+            pdata,
+            root / f"{kind}.ckpt",
+            model_config=PolicyConfig(kind=kind, n_layer=1, n_emb=16, n_head=2),
+            train_config=PolicyTrainConfig(epochs=1, batch_size=64, warmup_steps=1, device="cpu"),
+            progress=False,
+            log=lambda m: None,
+        )
         policies[kind] = Policy(export_checkpoint(state, root / f"{kind}.kpw"))
-    state = train_predictor(labels, root / "pred.ckpt",
-                            model_config=PredictorConfig(embed_dim=16, hidden_dim=32, num_blocks=1, fourier_dim=8),
-                            train_config=TrainConfig(steps=5, batch_size=32, warmup_steps=1, eval_every=5,
-                                                     checkpoint_every=5, device="cpu"),
-                            progress=False, log=lambda m: None)
+    state = train_predictor(
+        labels,
+        root / "pred.ckpt",
+        model_config=PredictorConfig(embed_dim=16, hidden_dim=32, num_blocks=1, fourier_dim=8),
+        train_config=TrainConfig(
+            steps=5, batch_size=32, warmup_steps=1, eval_every=5, checkpoint_every=5, device="cpu"
+        ),
+        progress=False,
+        log=lambda m: None,
+    )
     export_predictor_checkpoint(model_from_checkpoint(state), state, root / "pred.kpw")
-    panda = reach.build("Panda", "can", resolution=0.1, orientation_steps=3, samples=100_000, ik_rounds=1,
-                        progress=False, cache_dir=str(root / "cache"))
+    panda = reach.build(
+        "Panda",
+        "can",
+        resolution=0.1,
+        orientation_steps=3,
+        samples=100_000,
+        ik_rounds=1,
+        progress=False,
+        cache_dir=str(root / "cache"),
+    )
     return {"data": data, "policies": policies, "predictor": Predictor(root / "pred.kpw"), "map": panda}
 
 
@@ -133,8 +162,16 @@ def test_another_arm_starts_where_the_panda_starts(can):
     assert angle <= HOME_ANGLE_TOLERANCE
     # The object was not touched: it is where the Panda's reset put it.
     np.testing.assert_allclose(obs["object"][7:10], simenv.observe(panda)["object"][7:10], atol=1e-3)
-    result = run_episode(ur5e, Planner("dp", can["policies"]["dp"]), task="can", robot="UR5e", seed=0, episode=2,
-                         max_steps=9, home_env=panda)
+    result = run_episode(
+        ur5e,
+        Planner("dp", can["policies"]["dp"]),
+        task="can",
+        robot="UR5e",
+        seed=0,
+        episode=2,
+        max_steps=9,
+        home_env=panda,
+    )
     assert result.homing_steps == steps and result.steps == 9
 
 
@@ -151,8 +188,24 @@ def test_eval_command_logs_caches_and_resumes(can, tmp_path, capsys):
     from keypose import cli
 
     out = tmp_path / "episodes.jsonl"
-    base = ["eval", "--task", "can", "--robot", "Panda", "--method", "kp", "--policy", str(can["policies"]["kp"].path),
-            "--predictor", str(can["predictor"].path), "--max-steps", "9", "-o", str(out), "--quiet"]
+    base = [
+        "eval",
+        "--task",
+        "can",
+        "--robot",
+        "Panda",
+        "--method",
+        "kp",
+        "--policy",
+        str(can["policies"]["kp"].path),
+        "--predictor",
+        str(can["predictor"].path),
+        "--max-steps",
+        "9",
+        "-o",
+        str(out),
+        "--quiet",
+    ]
     args = base + ["--episodes", "2", "--workers", "2", "--summary", str(tmp_path / "summary.json")]
     assert cli.main(args) == 0
     rows = [json.loads(line) for line in out.read_text().splitlines()]
@@ -191,7 +244,6 @@ def test_eval_command_logs_caches_and_resumes(can, tmp_path, capsys):
     assert "policy_sha256 differ" in capsys.readouterr().err
 
 
-
 def test_event_poses_are_the_site_poses_at_the_ground_truth_events(can):
     import h5py
 
@@ -214,8 +266,19 @@ def test_filmstrip_renders_the_evaluated_episode(can, tmp_path, capsys):
     from keypose import cli
 
     png = tmp_path / "strip.png"
-    base = ["eval", "--task", "can", "--robot", "Panda", "--method", "dp", "--policy",
-            str(can["policies"]["dp"].path), "--max-steps", "5"]
+    base = [
+        "eval",
+        "--task",
+        "can",
+        "--robot",
+        "Panda",
+        "--method",
+        "dp",
+        "--policy",
+        str(can["policies"]["dp"].path),
+        "--max-steps",
+        "5",
+    ]
     assert cli.main(base + ["--filmstrip", str(png), "--quiet"]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "can Panda dp episode 0: not lifted after 5 steps" in capsys.readouterr().out
@@ -255,10 +318,26 @@ def test_experiment_table_aggregates_checkpoints(tmp_path):
     for epoch, successes in outcomes.items():
         path = exp.episodes_log("can", "UR5e", "kp+reach", 0, epoch)
         path.parent.mkdir(parents=True, exist_ok=True)
-        rows = [EpisodeResult("can", "UR5e", "kp+reach", 0, e, 0, bool(ok), 100, 13, 0.5, 0.25, None,
-                              StageTimes(predictor=0.1, filter=0.1, policy=0.3, simulation=5.0),
-                              0.1 if ok else 0.01, outcome_of(bool(ok), 0.1 if ok else 0.01)).to_dict()
-                for e, ok in enumerate(successes)]
+        rows = [
+            EpisodeResult(
+                "can",
+                "UR5e",
+                "kp+reach",
+                0,
+                e,
+                0,
+                bool(ok),
+                100,
+                13,
+                0.5,
+                0.25,
+                None,
+                StageTimes(predictor=0.1, filter=0.1, policy=0.3, simulation=5.0),
+                0.1 if ok else 0.01,
+                outcome_of(bool(ok), 0.1 if ok else 0.01),
+            ).to_dict()
+            for e, ok in enumerate(successes)
+        ]
         path.write_text("".join(json.dumps(r) + "\n" for r in rows))
     cell = exp.table()[("can", "UR5e", "kp+reach")]
     assert cell["checkpoints"] == 3 and cell["episodes"] == 12
@@ -279,41 +358,44 @@ def test_experiment_stages_create_their_output_folders(tmp_path):
     from keypose.transfer.experiment import PRESETS, Experiment
 
     exp = Experiment(tmp_path / "fresh", PRESETS["cpu"], tasks=("can",))
-    exp._cli(["demos", "--task", "can", "-n", "1", "--seed", "0", "-o", str(exp.data("can")),
-              "--workers", "1", "--quiet"])
+    exp._cli(
+        ["demos", "--task", "can", "-n", "1", "--seed", "0", "-o", str(exp.data("can")), "--workers", "1", "--quiet"]
+    )
     with RobomimicDataset(exp.data("can")) as ds:
         assert ds.demo_names == ["demo_0"]
 
 
 def test_grasp_probe_on_the_experts_own_actions():
-    """The probe, fed a scripted Square demo's actions replayed from its seed, finds the first
-    closing where the actions first close, with the fingers on the handle and across it, the
-    lift after the demo's true detach, and no observation outside the demo's own range."""
+    """The probe on a scripted Square demo replayed from its seed: the fingers count as closed
+    where the recorded opening first fell 1 cm below the start (a few steps after the closing
+    command), on the handle and across it; the lift comes after the demo's true detach; no
+    observation lies outside the demo's own range."""
+    from keypose.layout import GRIPPER_QPOS, OBJECT_Z
     from keypose.predictor.dataset import MinMax
     from keypose.sim.episode import Recorder, attempt_seeds
     from keypose.sim.expert import ExpertConfig
-    from keypose.transfer.rollout import OBJECT_Z, GraspProbe
+    from keypose.transfer.rollout import CLOSED_BY, GraspProbe
 
     recorder = Recorder("square", config=ExpertConfig.preset("ph"))
     demo = next(e for e in (recorder.record(3, a) for a in range(6)) if e.success)
     env = recorder.env
-    obs = obs_vector(simenv.reset(env, attempt_seeds(3, demo.attempt)[0]))
-    rows = [obs]
-    for action in demo.actions[:-1]:
+    recorded = np.concatenate(
+        [demo.obs[key].reshape(len(demo.actions), -1)[:, :width] for key, width in keypose.layout.OBS_KEYS], axis=1
+    )
+    rows = [obs_vector(simenv.reset(env, attempt_seeds(3, demo.attempt)[0]))]
+    probe = GraspProbe(env, "square", MinMax.fit(recorded, 1e-6))
+    probe.observe(-1, rows[0], 0.0)
+    for step, action in enumerate(demo.actions[:-1]):
         env.step(action)
         rows.append(obs_vector(simenv.observe(env)))
-    rows = np.stack(rows)
-    recorded = np.concatenate([demo.obs[key].reshape(len(rows), -1)[:, :width] for key, width in
-                               keypose.predictor.OBS_KEYS], axis=1)
-    np.testing.assert_allclose(rows, recorded, atol=1e-9)  # the replay is the demo
-    simenv.reset(env, attempt_seeds(3, demo.attempt)[0])
-    probe = GraspProbe(env, "square", MinMax.fit(rows, 1e-6))
-    for step, action in enumerate(demo.actions):
-        env.step(action)
-        now = obs_vector(simenv.observe(env))
-        probe.observe(step, rows[min(step + 1, len(rows) - 1)], float(action[-1]), float(now[OBJECT_Z] - rows[0][OBJECT_Z]))
+        probe.observe(step, rows[-1], float(rows[-1][OBJECT_Z] - rows[0][OBJECT_Z]))
+    np.testing.assert_allclose(np.stack(rows), recorded, atol=1e-9)  # the replay is the demo
     facts = probe.facts()
-    assert facts["close_step"] == int(np.flatnonzero(demo.actions[:, -1] > 0)[0])
+    width = recorded[:, GRIPPER_QPOS][:, 0] - recorded[:, GRIPPER_QPOS][:, 1]
+    closed = int(np.flatnonzero(width <= width[0] - CLOSED_BY)[0])  # row r follows step r - 1
+    assert facts["close_step"] == closed - 1
+    command = int(np.flatnonzero(demo.actions[:, -1] > 0)[0])
+    assert command <= facts["close_step"] <= command + 10
     assert facts["close_offset"] < 0.02 and facts["close_angle_deg"] < 8.0
     assert demo.events["detach"][0] <= facts["lift_step"] < demo.events["release"][0]
     assert 0.999 < facts["max_abs_obs"] <= 1.0 + 1e-9

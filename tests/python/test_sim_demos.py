@@ -1,4 +1,5 @@
 """Scripted demonstrations in real robosuite: file format, ground truth, replay, reproducibility."""
+
 from __future__ import annotations
 
 import json
@@ -18,8 +19,14 @@ from keypose.sim.expert import ExpertConfig  # noqa: E402
 from keypose.sim.generate import generate  # noqa: E402
 from keypose.sim.rotations import rotvec_to_mat  # noqa: E402
 
-OBS_DIMS = {"object": 14, "robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_eef_quat_site": 4,
-            "robot0_gripper_qpos": 2, "robot0_joint_pos": 7}
+OBS_DIMS = {
+    "object": 14,
+    "robot0_eef_pos": 3,
+    "robot0_eef_quat": 4,
+    "robot0_eef_quat_site": 4,
+    "robot0_gripper_qpos": 2,
+    "robot0_joint_pos": 7,
+}
 
 
 @pytest.fixture(scope="module")
@@ -74,9 +81,9 @@ def test_actions_abs10_matches_actions(datasets, task):
     np.testing.assert_array_equal(abs10[:, 9], actions[:, 6])
     # The 6-D rotation, written out: the first two columns of the commanded rotation.
     commanded = rotvec_to_mat(actions[:, 3:6])
-    np.testing.assert_allclose(abs10[:, 3:9],
-                               np.concatenate([commanded[:, :, 0], commanded[:, :, 1]], axis=1),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        abs10[:, 3:9], np.concatenate([commanded[:, :, 0], commanded[:, :, 1]], axis=1), atol=1e-9
+    )
     # Commands track the grip site: a target is never far from where the site is.
     with h5py.File(datasets[task], "r") as f:
         site = f["data/demo_0/obs/robot0_eef_pos"][()]
@@ -123,8 +130,7 @@ def test_states_reproduce_observations(datasets, task):
             again = simenv.observe(env)
             for key in OBS_DIMS:
                 # robosuite computes quaternions in float32: agreement to its rounding.
-                np.testing.assert_allclose(again[key], obs[key][t], atol=2e-6,
-                                           err_msg=f"{key} at frame {t}")
+                np.testing.assert_allclose(again[key], obs[key][t], atol=2e-6, err_msg=f"{key} at frame {t}")
         with pytest.raises(simenv.SimError, match="shape"):
             simenv.set_state(env, states[0][:-1])
     finally:
@@ -168,9 +174,28 @@ def test_parallel_workers_write_the_same_file(tmp_path):
     serial = tmp_path / "serial.hdf5"
     parallel = tmp_path / "parallel.hdf5"
     generate("can", 2, seed=11, out=serial, workers=1, progress=False)
-    result = subprocess.run([sys.executable, "-m", "keypose.cli", "demos", "--task", "can",
-                             "-n", "2", "--seed", "11", "--workers", "2", "--quiet",
-                             "-o", str(parallel)], capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "keypose.cli",
+            "demos",
+            "--task",
+            "can",
+            "-n",
+            "2",
+            "--seed",
+            "11",
+            "--workers",
+            "2",
+            "--quiet",
+            "-o",
+            str(parallel),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     assert "expert success rate" in result.stdout
     # robosuite's start-up warnings (macro file, robosuite_models, mink) stay out of the output,
@@ -183,8 +208,12 @@ def test_parallel_workers_write_the_same_file(tmp_path):
                 np.testing.assert_array_equal(a["data"][name][key][()], b["data"][name][key][()])
             assert dict(a["data"][name].attrs)["attempt"] == dict(b["data"][name].attrs)["attempt"]
     # An existing output is never overwritten without --force.
-    again = subprocess.run([sys.executable, "-m", "keypose.cli", "demos", "--task", "can", "-n", "1",
-                            "-o", str(parallel)], capture_output=True, text=True, timeout=120)
+    again = subprocess.run(
+        [sys.executable, "-m", "keypose.cli", "demos", "--task", "can", "-n", "1", "-o", str(parallel)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert again.returncode == 2 and "exists" in again.stderr
 
 
@@ -193,8 +222,7 @@ def test_writer_failure_leaves_nothing(tmp_path):
     out = tmp_path / "out.hdf5"
     out.write_bytes(b"previous")
     with pytest.raises(KeyposeError):
-        generate("can", 1, seed=0, out=out, workers=1, progress=False,
-                 config=ExpertConfig(max_steps=5), max_attempts=1)
+        generate("can", 1, seed=0, out=out, workers=1, progress=False, config=ExpertConfig(max_steps=5), max_attempts=1)
     assert out.read_bytes() == b"previous"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.hdf5"]
 
@@ -203,8 +231,8 @@ def test_writer_failure_leaves_nothing(tmp_path):
 def test_scripted_demos_load_in_the_labeller(datasets, task):
     """The labeller reads the files; its events line up with the ground truth within a few frames."""
     try:
-        from keypose.sim.accuracy import label_accuracy
         import keypose.labelling  # noqa: F401  (needs the compiled core)
+        from keypose.sim.accuracy import label_accuracy
     except ImportError as error:
         pytest.skip(f"labeller not importable: {error}")
     report = label_accuracy(datasets[task], task, progress=False)
@@ -221,8 +249,7 @@ def test_presets_and_their_checks():
     ph = ExpertConfig.preset("ph", retry_prob=0.5)
     assert ph.hesitation_prob == 0.0 and ph.grasp_side == "pose" and ph.retry_prob == 0.5
     assert ExpertConfig.preset("mh") == ExpertConfig()
-    for bad in ({"grasp_side": "left"}, {"tempo": (0.9, 0.5)}, {"pause_scale": -1.0},
-                {"hesitation_prob": 1.5}):
+    for bad in ({"grasp_side": "left"}, {"tempo": (0.9, 0.5)}, {"pause_scale": -1.0}, {"hesitation_prob": 1.5}):
         with pytest.raises(KeyposeError, match=next(iter(bad))):
             ExpertConfig(**bad)
     with pytest.raises(KeyposeError, match="preset"):
@@ -241,8 +268,10 @@ def test_ph_grasps_each_nut_pose_from_one_side():
     recorder = Recorder("square")
     simenv.reset(recorder.env, 1)
     scene = Scene(recorder.env, "square")
-    experts = {side: [SquareExpert(scene, np.random.default_rng(s), ExpertConfig(grasp_side=side))
-                      for s in (0, 1)] for side in ("mode", "pose")}
+    experts = {
+        side: [SquareExpert(scene, np.random.default_rng(s), ExpertConfig(grasp_side=side)) for s in (0, 1)]
+        for side in ("mode", "pose")
+    }
     mixed = 0
     for yaw in np.radians(np.arange(-180.0, 180.0, 7.5)):
         sides = {}

@@ -1,4 +1,5 @@
 """`keypose render`: frames re-rendered offscreen from saved states, stamped with their index."""
+
 from __future__ import annotations
 
 import json
@@ -19,16 +20,16 @@ def _cli(*args, timeout=300):
     env = dict(os.environ)
     env.setdefault("MUJOCO_GL", "osmesa")  # software rendering works on any machine
     env.setdefault("PYOPENGL_PLATFORM", env["MUJOCO_GL"])
-    return subprocess.run([sys.executable, "-m", "keypose.cli", *args], capture_output=True,
-                          text=True, timeout=timeout, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "keypose.cli", *args], capture_output=True, text=True, timeout=timeout, env=env
+    )
 
 
 def test_render_writes_stamped_frames(tmp_path):
     dataset = tmp_path / "can.hdf5"
     generate("can", 1, seed=5, out=dataset, workers=1, progress=False)
     out = tmp_path / "frames"
-    result = _cli("render", str(dataset), "--demo", "0", "--fps", "0.5", "--size", "96",
-                  "--quiet", "-o", str(out))
+    result = _cli("render", str(dataset), "--demo", "0", "--fps", "0.5", "--size", "96", "--quiet", "-o", str(out))
     assert result.returncode == 0, result.stderr
     manifest = json.loads((out / "frames.json").read_text())
     frames = manifest["frames"]

@@ -1,14 +1,15 @@
 """Pieces of the demonstration generator that need no simulator."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from keypose.errors import KeyposeError
+from keypose.geometry import quat_to_matrix as quat_to_mat
 from keypose.sim.expert import ExpertConfig, Tremor, crawl, minimum_jerk
 from keypose.sim.groundtruth import ground_truth
 from keypose.sim.render import sample_frames
-from keypose.geometry import quat_to_matrix as quat_to_mat
 from keypose.sim.rotations import mat_to_quat, wrap_angle
 from keypose.sim.writer import split_names
 
@@ -75,7 +76,7 @@ def test_tremor_is_small_and_slow():
     tremor = Tremor(np.random.default_rng(0), rms=6e-4, rot_rms=0.003)
     t = np.arange(0, 60, 0.05)
     shake = np.array([tremor(x)[0] for x in t])
-    np.testing.assert_allclose(np.sqrt((shake ** 2).mean(axis=0)), 6e-4, rtol=0.25)
+    np.testing.assert_allclose(np.sqrt((shake**2).mean(axis=0)), 6e-4, rtol=0.25)
     spectrum = np.abs(np.fft.rfft(shake[:, 0]))
     freq = np.fft.rfftfreq(len(t), 0.05)
     assert freq[np.argmax(spectrum)] <= 2.0

@@ -1,12 +1,12 @@
 """Each stage of the C++ segmentation alone against the oracle's stage on random inputs."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from keypose import _core
-
 import oracle
+from keypose import _core
 
 
 def random_labels(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -16,7 +16,7 @@ def random_labels(rng: np.random.Generator, n: int) -> np.ndarray:
         t = 0
         while t < n:
             length = int(rng.integers(1, 60))
-            labels[t:t + length, axis] = rng.integers(-1, 2)
+            labels[t : t + length, axis] = rng.integers(-1, 2)
             t += length
     return labels
 
@@ -26,9 +26,12 @@ def test_moving_average(width):
     rng = np.random.default_rng(width)
     for n in (1, 19, 20, 21, 300):
         v = rng.normal(size=(n, 3))
-        np.testing.assert_allclose(_core.moving_average_same(v, width),
-                                   oracle.averaged_velocity(v, 2 * width + width % 2),
-                                   rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(
+            _core.moving_average_same(v, width),
+            oracle.averaged_velocity(v, 2 * width + width % 2),
+            rtol=1e-12,
+            atol=1e-14,
+        )
 
 
 def test_axis_labels():

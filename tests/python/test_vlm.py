@@ -1,6 +1,7 @@
 """The VLM step over real HTTP: a chat-completions server on loopback, started here, replays
 recorded answers (well-formed, fenced, truncated, wrong schema, hallucinated frames, 429, 500,
 slow) to the real client; no mocks."""
+
 from __future__ import annotations
 
 import base64
@@ -18,9 +19,19 @@ import pytest
 import keypose
 from keypose import cli
 from keypose.sim.synthetic import write_synthetic_dataset
-from keypose.vlm import (ChatClient, ResponseCache, SampledFrames, TaskContext, VLMError,
-                         analyze_demo, extract_json, parse_answer, prompt_text,
-                         sample_frame_indices, shipped_context)
+from keypose.vlm import (
+    ChatClient,
+    ResponseCache,
+    SampledFrames,
+    TaskContext,
+    VLMError,
+    analyze_demo,
+    extract_json,
+    parse_answer,
+    prompt_text,
+    sample_frame_indices,
+    shipped_context,
+)
 
 COUNT = 12  # images per analysis in these tests
 
@@ -37,20 +48,31 @@ class ReplayServer:
             def do_POST(self):  # noqa: N802 (http.server's naming)
                 length = int(self.headers.get("Content-Length", 0))
                 raw = self.rfile.read(length)
-                server.requests.append({"path": self.path, "headers": dict(self.headers),
-                                        "body": json.loads(raw)})
-                step = server.script.pop(0) if server.script else {
-                    "status": 500, "raw": '{"error": {"message": "no recorded answer left"}}'}
+                server.requests.append({"path": self.path, "headers": dict(self.headers), "body": json.loads(raw)})
+                step = (
+                    server.script.pop(0)
+                    if server.script
+                    else {"status": 500, "raw": '{"error": {"message": "no recorded answer left"}}'}
+                )
                 time.sleep(step.get("delay", 0.0))
                 if "raw" in step:
                     payload = step["raw"].encode()
                 else:
-                    payload = json.dumps({
-                        "id": f"chatcmpl-{len(server.requests)}", "object": "chat.completion",
-                        "model": step.get("model", server.requests[-1]["body"]["model"]),
-                        "choices": [{"index": 0, "finish_reason": step.get("finish", "stop"),
-                                     "message": {"role": "assistant", "content": step["content"]}}],
-                        "usage": {"prompt_tokens": 1000, "completion_tokens": 200}}).encode()
+                    payload = json.dumps(
+                        {
+                            "id": f"chatcmpl-{len(server.requests)}",
+                            "object": "chat.completion",
+                            "model": step.get("model", server.requests[-1]["body"]["model"]),
+                            "choices": [
+                                {
+                                    "index": 0,
+                                    "finish_reason": step.get("finish", "stop"),
+                                    "message": {"role": "assistant", "content": step["content"]},
+                                }
+                            ],
+                            "usage": {"prompt_tokens": 1000, "completion_tokens": 200},
+                        }
+                    ).encode()
                 try:
                     self.send_response(step.get("status", 200))
                     for key, value in step.get("headers", {}).items():
@@ -67,8 +89,7 @@ class ReplayServer:
 
         self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
         self.httpd.daemon_threads = True
-        self.thread = threading.Thread(target=self.httpd.serve_forever,
-                                       kwargs={"poll_interval": 0.02}, daemon=True)
+        self.thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True)
         self.thread.start()
         self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
 
@@ -77,8 +98,7 @@ class ReplayServer:
         return self
 
     def fail(self, status: int, message: str = "busy", **step) -> "ReplayServer":
-        self.script.append({"status": status, "raw": json.dumps({"error": {"message": message}}),
-                            **step})
+        self.script.append({"status": status, "raw": json.dumps({"error": {"message": message}}), **step})
         return self
 
     def close(self) -> None:
@@ -95,8 +115,9 @@ def server():
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
-    return write_synthetic_dataset(tmp_path_factory.mktemp("vlm") / "demos.hdf5", n_demos=3,
-                                   seed=5, kinds=("pick_place", "regrasp", "hesitant"))
+    return write_synthetic_dataset(
+        tmp_path_factory.mktemp("vlm") / "demos.hdf5", n_demos=3, seed=5, kinds=("pick_place", "regrasp", "hesitant")
+    )
 
 
 @pytest.fixture(autouse=True)
@@ -113,23 +134,37 @@ def client_for(server: ReplayServer, tmp_path: Path, **options) -> ChatClient:
 
 def answer_for(k: dict) -> str:
     """A well-formed answer (sampled-frame numbers) with the frames of ``k``."""
-    return json.dumps({
-        "subtask1": {
-            "targeting": {"start": 0, "end": k["grasp"], "description": "reach for the nut handle"},
-            "interaction": {"start": k["grasp"], "end": k["detach"],
-                            "description": "close on the handle and lift",
-                            "connections": [[["robot", "nut"], "grasp", k["grasp"]],
-                                            [["nut", "table"], "detach", k["detach"]]]}},
-        "subtask2": {
-            "targeting": {"start": k["detach"], "end": k["interact"],
-                          "description": "carry the nut over the peg"},
-            "interaction": {"start": k["interact"], "end": k["release"],
-                            "description": "lower the nut onto the peg and open",
-                            "connections": [[["nut", "peg"], "interact", k["interact"]],
-                                            [["robot", "nut"], "release", k["release"]]]},
-            "result": {"start": k["release"], "end": k["land"],
-                       "description": "the nut drops around the peg",
-                       "connections": [[["nut", "peg"], "land", k["land"]]]}}})
+    return json.dumps(
+        {
+            "subtask1": {
+                "targeting": {"start": 0, "end": k["grasp"], "description": "reach for the nut handle"},
+                "interaction": {
+                    "start": k["grasp"],
+                    "end": k["detach"],
+                    "description": "close on the handle and lift",
+                    "connections": [[["robot", "nut"], "grasp", k["grasp"]], [["nut", "table"], "detach", k["detach"]]],
+                },
+            },
+            "subtask2": {
+                "targeting": {"start": k["detach"], "end": k["interact"], "description": "carry the nut over the peg"},
+                "interaction": {
+                    "start": k["interact"],
+                    "end": k["release"],
+                    "description": "lower the nut onto the peg and open",
+                    "connections": [
+                        [["nut", "peg"], "interact", k["interact"]],
+                        [["robot", "nut"], "release", k["release"]],
+                    ],
+                },
+                "result": {
+                    "start": k["release"],
+                    "end": k["land"],
+                    "description": "the nut drops around the peg",
+                    "connections": [[["nut", "peg"], "land", k["land"]]],
+                },
+            },
+        }
+    )
 
 
 GOOD = dict(grasp=3, detach=4, interact=7, release=8, land=9)
@@ -175,8 +210,10 @@ def test_well_formed_answer_gives_trajectory_frames(server, dataset, tmp_path):
 
 
 def test_fenced_answer_with_prose_and_thinking(server, dataset, tmp_path):
-    text = ("<think>The gripper closes around image 3, so...</think>\nHere is the workflow:\n"
-            f"```json\n{answer_for(GOOD)}\n```\nLet me know if you need anything else.")
+    text = (
+        "<think>The gripper closes around image 3, so...</think>\nHere is the workflow:\n"
+        f"```json\n{answer_for(GOOD)}\n```\nLet me know if you need anything else."
+    )
     server.answer(text)
     analysis = analyze(dataset, client_for(server, tmp_path))
     assert analysis.workflow.events[0].frame == analysis.sampled.frames[3]
@@ -207,28 +244,42 @@ def test_unusable_answer_is_sent_back_and_the_repair_is_used(server, dataset, tm
     assert again.answer.cached and len(server.requests) == 2
 
 
-@pytest.mark.parametrize("mutate, message", [
-    (lambda d: d["subtask1"]["interaction"]["connections"][0].insert(0, "robot"),
-     "answer.subtask1.interaction.connections[0]: "),
-    (lambda d: d["subtask1"].pop("targeting"), "'targeting' is a required property"),
-    (lambda d: d.update({"summary": "a pick and place"}),
-     "VLM answer: unknown key 'summary'; expected subtask1, subtask2, ..."),
-    (lambda d: d["subtask1"]["interaction"].update({"objects": ["nut"]}),
-     "VLM answer.subtask1.interaction: unknown key 'objects'; expected start, end, description, "
-     "connections"),
-    (lambda d: d["subtask2"]["interaction"].update({"start": "late"}),
-     "answer.subtask2.interaction.start: 'late' is not of type 'integer'"),
-    (lambda d: d["subtask1"]["interaction"]["connections"][0].__setitem__(1, "pinch"),
-     "unknown primitive 'pinch'"),
-    (lambda d: d["subtask1"]["interaction"]["connections"][1][0].__setitem__(1, "counter"),
-     "entity 'counter' is not in the task context (robot, nut, table, peg)"),
-    (lambda d: d["subtask2"]["interaction"]["connections"][1].__setitem__(2, 2),
-     "events out of time order: release at frame 2 (subtask2.interaction) comes after interact"),
-    (lambda d: d["subtask2"]["result"]["connections"][0].__setitem__(2, 57),
-     "answer.subtask2.result.connections[0]: frame 57 was never shown (the images are "
-     "numbered 0 to 11)"),
-    (lambda d: d.update({"subtask3": d.pop("subtask2")}), "subtasks must be numbered 1..2"),
-])
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (
+            lambda d: d["subtask1"]["interaction"]["connections"][0].insert(0, "robot"),
+            "answer.subtask1.interaction.connections[0]: ",
+        ),
+        (lambda d: d["subtask1"].pop("targeting"), "'targeting' is a required property"),
+        (
+            lambda d: d.update({"summary": "a pick and place"}),
+            "VLM answer: unknown key 'summary'; expected subtask1, subtask2, ...",
+        ),
+        (
+            lambda d: d["subtask1"]["interaction"].update({"objects": ["nut"]}),
+            "VLM answer.subtask1.interaction: unknown key 'objects'; expected start, end, description, connections",
+        ),
+        (
+            lambda d: d["subtask2"]["interaction"].update({"start": "late"}),
+            "answer.subtask2.interaction.start: 'late' is not of type 'integer'",
+        ),
+        (lambda d: d["subtask1"]["interaction"]["connections"][0].__setitem__(1, "pinch"), "unknown primitive 'pinch'"),
+        (
+            lambda d: d["subtask1"]["interaction"]["connections"][1][0].__setitem__(1, "counter"),
+            "entity 'counter' is not in the task context (robot, nut, table, peg)",
+        ),
+        (
+            lambda d: d["subtask2"]["interaction"]["connections"][1].__setitem__(2, 2),
+            "events out of time order: release at frame 2 (subtask2.interaction) comes after interact",
+        ),
+        (
+            lambda d: d["subtask2"]["result"]["connections"][0].__setitem__(2, 57),
+            "answer.subtask2.result.connections[0]: frame 57 was never shown (the images are numbered 0 to 11)",
+        ),
+        (lambda d: d.update({"subtask3": d.pop("subtask2")}), "subtasks must be numbered 1..2"),
+    ],
+)
 def test_bad_answers_are_rejected_naming_the_entry(server, dataset, tmp_path, mutate, message):
     document = json.loads(answer_for(GOOD))
     mutate(document)
@@ -268,8 +319,11 @@ def test_persistent_500_gives_up_with_the_reason(server, dataset, tmp_path):
 
 def test_client_errors_are_not_retried_and_hint_at_the_fix(server, dataset, tmp_path):
     server.fail(401, "invalid api key")
-    with pytest.raises(VLMError, match=r"HTTP 401: invalid api key; the server wants an API key: "
-                                       r"set \$KEYPOSE_VLM_API_KEY"):
+    with pytest.raises(
+        VLMError,
+        match=r"HTTP 401: invalid api key; the server wants an API key: "
+        r"set \$KEYPOSE_VLM_API_KEY",
+    ):
         analyze(dataset, client_for(server, tmp_path))
     server.fail(404, "model not found")
     with pytest.raises(VLMError, match="check the base URL"):
@@ -288,8 +342,11 @@ def test_unreachable_server_is_a_clear_error(dataset, tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # closed when the block ends: nobody listens there
     client = ChatClient(f"http://127.0.0.1:{port}/v1", retries=1, backoff=0.01, verbose=False)
-    with pytest.raises(VLMError, match=r"cannot connect .*is the server running\? .*"
-                                       r"\(gave up after 2 attempts\)"):
+    with pytest.raises(
+        VLMError,
+        match=r"cannot connect .*is the server running\? .*"
+        r"\(gave up after 2 attempts\)",
+    ):
         analyze(dataset, client)
 
 
@@ -335,8 +392,7 @@ def test_base_url_and_model_from_the_environment(server, monkeypatch):
     assert client.url == server.url + "/chat/completions"
     assert client.model == "qwen3-vl-235b-a22b-thinking"
     monkeypatch.delenv("KEYPOSE_VLM_BASE_URL")
-    with pytest.raises(VLMError, match="no VLM server configured: pass --base-url or set "
-                                       "KEYPOSE_VLM_BASE_URL"):
+    with pytest.raises(VLMError, match="no VLM server configured: pass --base-url or set KEYPOSE_VLM_BASE_URL"):
         ChatClient()
     with pytest.raises(VLMError, match="must start with http"):
         ChatClient("localhost:8000/v1")
@@ -345,10 +401,29 @@ def test_base_url_and_model_from_the_environment(server, monkeypatch):
 def test_cli_analyze_then_label_every_demo(server, dataset, tmp_path, capsys):
     server.answer(answer_for(GOOD))
     workflow = tmp_path / "workflow.json"
-    code = cli.main(["analyze", str(dataset), "--demo", "0", "--task", "square", "-o",
-                     str(workflow), "--base-url", server.url, "--num-frames", str(COUNT),
-                     "--images", "schematic", "--size", "64", "--cache-dir",
-                     str(tmp_path / "cache"), "--quiet"])
+    code = cli.main(
+        [
+            "analyze",
+            str(dataset),
+            "--demo",
+            "0",
+            "--task",
+            "square",
+            "-o",
+            str(workflow),
+            "--base-url",
+            server.url,
+            "--num-frames",
+            str(COUNT),
+            "--images",
+            "schematic",
+            "--size",
+            "64",
+            "--cache-dir",
+            str(tmp_path / "cache"),
+            "--quiet",
+        ]
+    )
     out = capsys.readouterr().out
     assert code == 0, out
     assert "image 3 -> frame" in out and f"wrote {workflow}" in out
@@ -357,18 +432,24 @@ def test_cli_analyze_then_label_every_demo(server, dataset, tmp_path, capsys):
     assert document["meta"]["frame_labels"] == "sampled"
     assert len(document["meta"]["frames"]) == COUNT
     # Refuses to overwrite without --force; the cached answer serves the second run.
-    assert cli.main(["analyze", str(dataset), "-o", str(workflow), "--task", "square",
-                     "--base-url", server.url]) == 2
+    assert cli.main(["analyze", str(dataset), "-o", str(workflow), "--task", "square", "--base-url", server.url]) == 2
     assert "exists; pass --force" in capsys.readouterr().err
     labels = tmp_path / "labels.hdf5"
-    assert cli.main(["label", str(dataset), "--task", "square", "--workflow", str(workflow),
-                     "-o", str(labels), "--quiet"]) == 0
+    assert (
+        cli.main(["label", str(dataset), "--task", "square", "--workflow", str(workflow), "-o", str(labels), "--quiet"])
+        == 0
+    )
     out = capsys.readouterr().out
     assert "labelled 3 demos" in out
     stored = keypose.read_labels(labels)
     assert stored["workflow"]["meta"]["reference_demo"] == "demo_0"
     assert [e["primitive"] for e in stored["demos"]["demo_1"]["events"]] == [
-        "grasp", "detach", "interact", "release", "land"]
+        "grasp",
+        "detach",
+        "interact",
+        "release",
+        "land",
+    ]
 
 
 def test_cli_errors_are_one_line(dataset, tmp_path, capsys):
@@ -376,29 +457,51 @@ def test_cli_errors_are_one_line(dataset, tmp_path, capsys):
     assert code == 2
     err = capsys.readouterr().err
     assert err.startswith("keypose analyze: error: no VLM server configured")
-    assert cli.main(["analyze", str(dataset), "--demo", "9", "--task", "square",
-                     "--print-prompt"]) == 2
+    assert cli.main(["analyze", str(dataset), "--demo", "9", "--task", "square", "--print-prompt"]) == 2
     assert "no demo 'demo_9' (it has 3: demo_0, demo_1, demo_2)" in capsys.readouterr().err
     assert cli.main(["analyze", str(dataset), "--task", "tool_hang", "--print-prompt"]) == 2
     assert "no shipped task context for 'tool_hang'" in capsys.readouterr().err
-    assert cli.main(["analyze", str(tmp_path / "missing.hdf5"), "--task", "square",
-                     "--print-prompt"]) == 2
+    assert cli.main(["analyze", str(tmp_path / "missing.hdf5"), "--task", "square", "--print-prompt"]) == 2
     assert capsys.readouterr().err.strip().endswith("missing.hdf5: no such file")
-    assert cli.main(["analyze", str(dataset), "--task", "square", "--images", "render",
-                     "--print-prompt"]) == 2
+    assert cli.main(["analyze", str(dataset), "--task", "square", "--images", "render", "--print-prompt"]) == 2
     assert "cannot re-render" in capsys.readouterr().err
 
 
 def test_cli_print_prompt_needs_no_server(dataset, tmp_path, capsys):
     context = tmp_path / "context.json"
-    context.write_text(json.dumps({
-        "task": "stack", "description": "Stack the red cube on the green cube.",
-        "objects": ["red cube"], "surfaces": ["table", "green cube"],
-        "notes": "The cubes are 5 cm wide."}))
+    context.write_text(
+        json.dumps(
+            {
+                "task": "stack",
+                "description": "Stack the red cube on the green cube.",
+                "objects": ["red cube"],
+                "surfaces": ["table", "green cube"],
+                "notes": "The cubes are 5 cm wide.",
+            }
+        )
+    )
     saved = tmp_path / "frames"
-    assert cli.main(["analyze", str(dataset), "--context", str(context), "--print-prompt",
-                     "--fps", "1", "--images", "schematic", "--size", "64",
-                     "--save-frames", str(saved), "--quiet"]) == 0
+    assert (
+        cli.main(
+            [
+                "analyze",
+                str(dataset),
+                "--context",
+                str(context),
+                "--print-prompt",
+                "--fps",
+                "1",
+                "--images",
+                "schematic",
+                "--size",
+                "64",
+                "--save-frames",
+                str(saved),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "Task: Stack the red cube on the green cube." in out
     assert '"red cube"' in out and "The cubes are 5 cm wide." in out
@@ -414,8 +517,11 @@ def test_sampled_frames_conversion():
     # The authors' slip: reading image number 3 as 3 / 20 s of the 20 Hz demo gives frame 3.
     assert sampled.to_trajectory(3, "x") != 3
     assert len(frames) == 25
-    with pytest.raises(keypose.WorkflowError, match=r"frame 25 was never shown \(the images are "
-                                                    r"numbered 0 to 24\)"):
+    with pytest.raises(
+        keypose.WorkflowError,
+        match=r"frame 25 was never shown \(the images are "
+        r"numbered 0 to 24\)",
+    ):
         sampled.to_trajectory(len(frames), "x")
     trajectory = SampledFrames(frames, 95, labels="trajectory")
     assert trajectory.to_trajectory(13, "x") == 13
@@ -431,9 +537,13 @@ def test_extract_json_edge_cases():
     assert extract_json('Sure! {"a": 1} trailing') == {"a": 1}
     assert extract_json('```\n{"b": 2}\n```') == {"b": 2}
     assert extract_json('```python\nx = {}\n```\n```json\n{"c": 3}\n```') == {"c": 3}
-    for text, message in [("", "empty"), ("no json here", "no JSON object"),
-                          ('{"a": [1, 2', "incomplete"), ("<think>still thinking", "<think>"),
-                          ('{"a": 1,, "b": 2}', "not valid JSON")]:
+    for text, message in [
+        ("", "empty"),
+        ("no json here", "no JSON object"),
+        ('{"a": [1, 2', "incomplete"),
+        ("<think>still thinking", "<think>"),
+        ('{"a": 1,, "b": 2}', "not valid JSON"),
+    ]:
         with pytest.raises(keypose.WorkflowError, match=message):
             extract_json(text)
 
@@ -453,8 +563,7 @@ def test_task_context_validation(tmp_path):
     with pytest.raises(keypose.WorkflowError, match="unknown key"):
         TaskContext.from_dict({"description": "x", "objects": ["a"], "surfaces": [], "colour": 1})
     with pytest.raises(keypose.WorkflowError, match="alias 'thing' points to 'b'"):
-        TaskContext.from_dict({"description": "x", "objects": ["a"], "surfaces": [],
-                               "aliases": {"thing": "b"}})
+        TaskContext.from_dict({"description": "x", "objects": ["a"], "surfaces": [], "aliases": {"thing": "b"}})
     with pytest.raises(keypose.WorkflowError, match="appear twice: a"):
         TaskContext.from_dict({"description": "x", "objects": ["a"], "surfaces": ["A"]})
     bad = tmp_path / "bad.json"
@@ -489,8 +598,9 @@ def test_images_from_the_dataset_and_from_a_render_folder(tmp_path):
     frames = [0, 10, 20, n - 1]
     for t in frames:
         Image.new("RGB", (40, 40), (t % 256, 0, 0)).save(folder / f"frame_{t:05d}.png")
-    (folder / "frames.json").write_text(json.dumps(
-        {"demo": "demo_0", "frames": frames, "files": [f"frame_{t:05d}.png" for t in frames]}))
+    (folder / "frames.json").write_text(
+        json.dumps({"demo": "demo_0", "frames": frames, "files": [f"frame_{t:05d}.png" for t in frames]})
+    )
     shown = demo_images(path, "demo_0", frames_dir=folder, progress=False)
     assert shown.sampled.labels == "trajectory" and list(shown.sampled.frames) == frames
     text = prompt_text(shipped_context("square"), shown.sampled)
@@ -542,8 +652,7 @@ def test_slow_drip_and_huge_answers_are_bounded(dataset, tmp_path):
     class Drip(socketserver.BaseRequestHandler):
         def handle(self):
             self.request.recv(65536)
-            self.request.sendall(b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\n"
-                                 b"Content-Length: 100000\r\n\r\n")
+            self.request.sendall(b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: 100000\r\n\r\n")
             for _ in range(200):  # a byte every 0.05 s: each read is quick, the whole is not
                 try:
                     self.request.sendall(b" ")
@@ -555,8 +664,7 @@ def test_slow_drip_and_huge_answers_are_bounded(dataset, tmp_path):
     drip.daemon_threads = True
     threading.Thread(target=drip.serve_forever, daemon=True).start()
     try:
-        client = ChatClient(f"http://127.0.0.1:{drip.server_address[1]}/v1", timeout=0.5,
-                            retries=0, verbose=False)
+        client = ChatClient(f"http://127.0.0.1:{drip.server_address[1]}/v1", timeout=0.5, retries=0, verbose=False)
         start = time.monotonic()
         with pytest.raises(VLMError, match="no answer within 0.5 s"):
             client.complete([{"role": "user", "content": "hi"}])

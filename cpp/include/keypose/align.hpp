@@ -39,8 +39,7 @@ struct GripperAssignment {
 //! Which interval each grasp and release takes by the alignment of section 3a; other
 //! primitives get -1. `n` is the number of frames of the demo. Problems (events given nothing,
 //! timing conflicts) are appended to `problems`.
-GripperAssignment align_gripper_events(const Workflow& workflow, const GripperTimeline& gripper,
-                                       int n, const AlignConfig& config,
-                                       std::vector<std::string>& problems);
+GripperAssignment align_gripper_events(const Workflow& workflow, const GripperTimeline& gripper, int n,
+                                       const AlignConfig& config, std::vector<std::string>& problems);
 
 }  // namespace keypose

@@ -31,9 +31,8 @@ MotionTimeline segment_motion(const Trajectory3View& positions, const SegmentCon
 //! corrections (opening within correction_window frames of the closing's end with fewer than
 //! correction_min_moving frames of fast timeline intervals between) are dropped. Openings
 //! before the first closing are dropped, unless there is no closing at all.
-GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
-                                 const std::vector<double>& command, const MotionTimeline& motion,
-                                 const GripperConfig& config);
+GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos, const std::vector<double>& command,
+                                 const MotionTimeline& motion, const GripperConfig& config);
 
 //! The authors' event correction. workflow == nullptr is auto mode (a grasp per closing and a
 //! release per opening); otherwise the workflow's events, already sorted by frame, keep their
@@ -46,7 +45,6 @@ std::vector<Event> correct_events(const Workflow* workflow, const MotionTimeline
 
 //! Indices of the events that become keyposes: those inside the demo that are grasps or
 //! releases (auto mode) or marked authors_keypose in the workflow.
-std::vector<int> keypose_events(const Workflow* workflow, const std::vector<Event>& events,
-                                int num_frames);
+std::vector<int> keypose_events(const Workflow* workflow, const std::vector<Event>& events, int num_frames);
 
 }  // namespace keypose::authors

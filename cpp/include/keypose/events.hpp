@@ -60,13 +60,13 @@ struct EventConfig {
   //! land where it comes down to its final height and, with goal_height > 0, interact where
   //! it first comes within reach of its goal; the hand-only rules otherwise.
   bool object_events = true;
-  double object_lift = 0.0002;          //!< rise of the lowest point above its height at the grasp (m)
-  int object_rise_frames = 5;           //!< frames over which the rise must continue
-  double object_rise = 0.001;           //!< further rise within those frames (m)
-  double object_rest_tolerance = 0.003; //!< height above its final one of a landed object (m)
-  double goal_height = 0.0;  //!< height above its final place at which the object meets its
-                             //!< goal (m; Square: 0.13, the peg top over the resting nut); 0: off
-  double goal_radius = 0.04; //!< horizontal distance from its final place within which (m)
+  double object_lift = 0.0002;           //!< rise of the lowest point above its height at the grasp (m)
+  int object_rise_frames = 5;            //!< frames over which the rise must continue
+  double object_rise = 0.001;            //!< further rise within those frames (m)
+  double object_rest_tolerance = 0.003;  //!< height above its final one of a landed object (m)
+  double goal_height = 0.0;              //!< height above its final place at which the object meets its
+                                         //!< goal (m; Square: 0.13, the peg top over the resting nut); 0: off
+  double goal_radius = 0.04;             //!< horizontal distance from its final place within which (m)
   //! The object as a box of these half-extents along its own axes, about its centre (m;
   //! Square: 0.04375, 0.04375, 0.01, the nut's ring): its lowest point is
   //! z - sum_i half_i |R(2, i)|, which detach and interact follow (a tilting object's centre
@@ -103,9 +103,8 @@ std::vector<int> ordinal_assignment(const Workflow& workflow, const GripperTimel
 //! takes (interval_of, one entry per workflow event, -1: none; such events stay unmatched
 //! without a further problem). Pass 2 and the strictly-increasing pass append their problems.
 std::vector<Event> resolve_events(const Workflow& workflow, const MotionTimeline& motion,
-                                  const GripperTimeline& gripper,
-                                  const std::vector<int>& interval_of, const EventConfig& config,
-                                  std::vector<std::string>& problems,
+                                  const GripperTimeline& gripper, const std::vector<int>& interval_of,
+                                  const EventConfig& config, std::vector<std::string>& problems,
                                   const ObjectTrack& object = ObjectTrack());
 
 //! "grasp #2": the primitive and its 1-based number among the workflow's events of that

@@ -29,16 +29,16 @@ struct GripperConfig {
   double moving_speed = 0.05;      //!< end-effector speed of a moving frame (m/s)
   double closed_width = 0.02;      //!< final width below which a still gripper is closed (m)
   // Real-robot options.
-  bool merge_hiccups = false;      //!< close / brief open / close becomes one closing
-  int hiccup_max_open = 5;         //!< longest brief opening of a hiccup (frames)
-  bool merge_idle_gaps = false;    //!< same-kind intervals across an idle gap merge
-  int idle_gap_max = 60;           //!< longest idle gap (frames)
-  double idle_reversal_max = 0.001;  //!< largest width reversal inside an idle gap (m)
-  bool keep_large_short = false;   //!< keep a short closing that moves the fingers far
+  bool merge_hiccups = false;             //!< close / brief open / close becomes one closing
+  int hiccup_max_open = 5;                //!< longest brief opening of a hiccup (frames)
+  bool merge_idle_gaps = false;           //!< same-kind intervals across an idle gap merge
+  int idle_gap_max = 60;                  //!< longest idle gap (frames)
+  double idle_reversal_max = 0.001;       //!< largest width reversal inside an idle gap (m)
+  bool keep_large_short = false;          //!< keep a short closing that moves the fingers far
   double large_short_min_travel = 0.005;  //!< width change that keeps a short closing (m)
-  bool mask_setpoint_frames = false;  //!< mask per frame against a continuous set-point
-  bool snap_to_command = true;     //!< start intervals where the binary command switched
-                                   //!< (false: the first finger motion, as the authors)
+  bool mask_setpoint_frames = false;      //!< mask per frame against a continuous set-point
+  bool snap_to_command = true;            //!< start intervals where the binary command switched
+                                          //!< (false: the first finger motion, as the authors)
 };
 
 struct GripperInterval {
@@ -49,10 +49,10 @@ struct GripperInterval {
 };
 
 struct GripperTimeline {
-  std::vector<double> width;               //!< (T,) finger opening q[:,0] - q[:,1] (m)
-  std::vector<GripperMotion> frame_labels; //!< (T,) after the command mask and the gap fill
-  std::vector<GripperInterval> intervals;  //!< closings and openings in time order
-  bool final_closed = false;               //!< closed at the last frame (command, else width)
+  std::vector<double> width;                //!< (T,) finger opening q[:,0] - q[:,1] (m)
+  std::vector<GripperMotion> frame_labels;  //!< (T,) after the command mask and the gap fill
+  std::vector<GripperInterval> intervals;   //!< closings and openings in time order
+  bool final_closed = false;                //!< closed at the last frame (command, else width)
   // What the filters removed, for the reason of a demo left with no interval.
   int raw_intervals = 0;        //!< closings and openings before the filters
   int dropped_short = 0;        //!< closings shorter than min_closing
@@ -71,9 +71,7 @@ std::string no_interval_reason(const GripperTimeline& gripper);
 
 //! The timeline of one demo. gripper_qpos is (T, 2); command has T values or is empty (no
 //! mask); speed has T values (end-effector speed, m/s) used by the correction rule.
-GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos,
-                                 const std::vector<double>& command,
-                                 const std::vector<double>& speed,
-    const GripperConfig& config);
+GripperTimeline gripper_timeline(const GripperQposView& gripper_qpos, const std::vector<double>& command,
+                                 const std::vector<double>& speed, const GripperConfig& config);
 
 }  // namespace keypose

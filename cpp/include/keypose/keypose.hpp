@@ -40,10 +40,10 @@ QuatMatrix r6d_to_quats(const R6dMatrix& r6d);
 
 //! Keyposes of one demo and the per-step stage.
 struct Keyposes {
-  KeyposeMatrix poses;           //!< (K, 11)
-  QuatMatrix quats;              //!< (K, 4) xyzw
-  RowMatrix joint_pos;           //!< (K, J); J = 0 without joint positions
-  std::vector<int> stage;        //!< (T,) index of the next keypose, clipped to K - 1
+  KeyposeMatrix poses;                            //!< (K, 11)
+  QuatMatrix quats;                               //!< (K, 4) xyzw
+  RowMatrix joint_pos;                            //!< (K, J); J = 0 without joint positions
+  std::vector<int> stage;                         //!< (T,) index of the next keypose, clipped to K - 1
   Eigen::Matrix<double, 1, kKeyposeDim> initial;  //!< pose of frame 0: stage 0's previous one
 };
 
@@ -53,10 +53,8 @@ struct Keyposes {
 KeyposeMatrix neighbour_keyposes(const Keyposes& keyposes, bool previous);
 
 //! The 11-D pose of frame t: [eef_pos (m), 6-D rotation of eef_quat (xyzw), gripper_qpos (m)].
-Eigen::Matrix<double, 1, kKeyposeDim> pose_vector(const Trajectory3View& eef_pos,
-                                                  const QuatView& eef_quat,
-                                                  const GripperQposView& gripper_qpos,
-                                                  Eigen::Index t);
+Eigen::Matrix<double, 1, kKeyposeDim> pose_vector(const Trajectory3View& eef_pos, const QuatView& eef_quat,
+                                                  const GripperQposView& gripper_qpos, Eigen::Index t);
 
 //! Keyposes at the given frames (non-decreasing, inside the demo; equal frames occur only
 //! when clipped events pile up on the last frame), with the per-step stage and neighbours.
@@ -71,8 +69,8 @@ Keyposes extract_keyposes(const std::vector<int>& frames, const Trajectory3View&
 //! the core and the bindings uses it; inline because batched queries call it once per pose.
 inline bool is_zero_quaternion(const double* q_xyzw) {
   constexpr double kMin = 1e-12;
-  return std::fabs(q_xyzw[0]) < kMin && std::fabs(q_xyzw[1]) < kMin &&
-         std::fabs(q_xyzw[2]) < kMin && std::fabs(q_xyzw[3]) < kMin;
+  return std::fabs(q_xyzw[0]) < kMin && std::fabs(q_xyzw[1]) < kMin && std::fabs(q_xyzw[2]) < kMin &&
+         std::fabs(q_xyzw[3]) < kMin;
 }
 
 //! Statistics over the stacked keyposes of all demos; at least one row.

@@ -19,7 +19,7 @@ struct DemoInput {
   Eigen::Map<const Trajectory3> eef_pos{nullptr, 0, 3};       //!< (T, 3) m
   Eigen::Map<const QuatMatrix> eef_quat{nullptr, 0, 4};       //!< (T, 4) xyzw
   Eigen::Map<const GripperQpos> gripper_qpos{nullptr, 0, 2};  //!< (T, 2) m
-  std::vector<double> gripper_command;                         //!< (T,) or empty
+  std::vector<double> gripper_command;                        //!< (T,) or empty
   Eigen::Map<const RowMatrix> joint_pos{nullptr, 0, 0};       //!< (T, J), J may be 0
   Eigen::Map<const Trajectory3> object_pos{nullptr, 0, 3};    //!< (T, 3) m, or 0 rows: none
   Eigen::Map<const QuatMatrix> object_quat{nullptr, 0, 4};    //!< (T, 4) xyzw, or 0 rows: none
@@ -29,9 +29,8 @@ struct DemoInput {
 enum class Rules : std::int8_t { Keypose = 0, Authors = 1 };
 
 //! A DemoInput viewing matrices the caller owns (they must outlive it); joint_pos may be empty.
-DemoInput demo_input(const Trajectory3& eef_pos, const QuatMatrix& eef_quat,
-                     const GripperQpos& gripper_qpos, std::vector<double> gripper_command = {},
-                     const RowMatrix& joint_pos = RowMatrix());
+DemoInput demo_input(const Trajectory3& eef_pos, const QuatMatrix& eef_quat, const GripperQpos& gripper_qpos,
+                     std::vector<double> gripper_command = {}, const RowMatrix& joint_pos = RowMatrix());
 
 struct LabelConfig {
   Rules rules = Rules::Keypose;  //!< Authors: matching, align and events are not used

@@ -59,9 +59,9 @@ struct ModelInfo {
   std::vector<std::string> joints;
   std::array<double, 7> base_pose{};  //!< base position (m) and xyzw quaternion, world frame
   bool has_base_pose = false;
-  std::array<double, 6> bounds{};     //!< workspace box: lo xyz then hi xyz (m)
+  std::array<double, 6> bounds{};  //!< workspace box: lo xyz then hi xyz (m)
   bool has_bounds = false;
-  std::vector<double> home;           //!< a reference configuration (rad), maybe empty
+  std::vector<double> home;  //!< a reference configuration (rad), maybe empty
 };
 
 struct ModelData;  // private: the MuJoCo model and the collision objects
@@ -110,7 +110,8 @@ class RobotModel {
   //! tolerances and kAnchorMargin. The range is measured at load
   //! time (the extremes of 100,000 configurations within the limits, refined by a local
   //! search), not proven: the margin covers a search that stopped short of the true extreme.
-  bool site_pose_out_of_reach(const Frame& site, double position_tolerance, double orientation_tolerance) const;
+  bool site_pose_out_of_reach(const Frame& site, double position_tolerance,
+                              double orientation_tolerance) const;
   //! That measured range of the anchor's distance (m).
   double anchor_min_distance() const;
   double anchor_max_distance() const;
@@ -128,10 +129,10 @@ class RobotModel {
 //! Damped-least-squares IK options.
 struct IkOptions {
   int max_iterations = 60;
-  double damping = 0.05;          //!< lambda of (J J^T + lambda^2 I)
+  double damping = 0.05;                //!< lambda of (J J^T + lambda^2 I)
   double position_tolerance = 1e-3;     //!< m
   double orientation_tolerance = 0.01;  //!< rad
-  double max_step = 0.3;          //!< largest joint step per iteration (rad, infinity norm)
+  double max_step = 0.3;                //!< largest joint step per iteration (rad, infinity norm)
   //! Give up when the error (m + 0.2 m/rad) after an iteration exceeds this share of the error
   //! two iterations before (from the fourth iteration on); 0 never gives up early.
   double stall_ratio = 0.0;
@@ -140,7 +141,7 @@ struct IkOptions {
 
 struct IkResult {
   bool success = false;
-  std::vector<double> q;  //!< the final configuration (also on failure)
+  std::vector<double> q;         //!< the final configuration (also on failure)
   double position_error = 0;     //!< m
   double orientation_error = 0;  //!< rad
   int iterations = 0;
@@ -175,9 +176,18 @@ class OrientationGrid {
     const double a3 = q_xyzw[3] < 0 ? -q_xyzw[3] : q_xyzw[3];
     int k = 0;
     double m = a0;
-    if (a1 > m) { k = 1; m = a1; }
-    if (a2 > m) { k = 2; m = a2; }
-    if (a3 > m) { k = 3; m = a3; }
+    if (a1 > m) {
+      k = 1;
+      m = a1;
+    }
+    if (a2 > m) {
+      k = 2;
+      m = a2;
+    }
+    if (a3 > m) {
+      k = 3;
+      m = a3;
+    }
     const double inv = 1.0 / q_xyzw[k];
     int idx = k;
     for (int i = 0; i < 4; ++i) {
@@ -238,7 +248,7 @@ struct MapHeader {
   std::uint64_t fk_samples = 0;
   int ik_rounds = 0;
   double build_seconds = 0;
-  std::string notes;                  //!< free text (JSON) from the caller, e.g. versions
+  std::string notes;  //!< free text (JSON) from the caller, e.g. versions
   std::uint64_t voxels() const { return std::uint64_t(dims[0]) * dims[1] * dims[2]; }
 };
 
@@ -253,19 +263,19 @@ inline IkOptions build_ik_defaults() {
 
 //! Build options.
 struct BuildOptions {
-  double resolution = 0.05;                      //!< voxel edge (m)
-  std::array<double, 6> bounds{};                //!< lo xyz, hi xyz (m); the grid covers it
-  int orientation_n = 8;                         //!< OrientationGrid n
+  double resolution = 0.05;        //!< voxel edge (m)
+  std::array<double, 6> bounds{};  //!< lo xyz, hi xyz (m); the grid covers it
+  int orientation_n = 8;           //!< OrientationGrid n
   //! Defaults chosen to build a map within 120 s on 2 cores (docs/reach.md, "Building"); Python
   //! reads them from here (keypose.reach.BUILD_DEFAULTS).
-  std::uint64_t fk_samples = 4'000'000;          //!< random configurations in phase 1
-  int ik_rounds = 30;                            //!< frontier-filling rounds of phase 2
-  int ik_seeds = 2;                              //!< neighbour seeds tried per frontier cell
-  int ik_attempts = 2;                           //!< rounds in which one cell may be tried
+  std::uint64_t fk_samples = 4'000'000;  //!< random configurations in phase 1
+  int ik_rounds = 30;                    //!< frontier-filling rounds of phase 2
+  int ik_seeds = 2;                      //!< neighbour seeds tried per frontier cell
+  int ik_attempts = 2;                   //!< rounds in which one cell may be tried
   //! Phase 2 aims IK at any point of a cell (true: the cell is reachable when some pose in it
   //! is) or at its centre (false: when the centre is).
   bool any_point = true;
-  int threads = 0;                               //!< OpenMP threads; 0: the default
+  int threads = 0;  //!< OpenMP threads; 0: the default
   std::uint64_t seed = 0;
   IkOptions ik = build_ik_defaults();
   std::string notes;
@@ -320,7 +330,7 @@ inline IkOptions exact_ik_defaults() {
 
 //! Options of ReachMap::query_exact.
 struct ExactOptions {
-  int seeds = 12;     //!< warm starts tried per pose: the cell's own, then reached neighbours'
+  int seeds = 12;  //!< warm starts tried per pose: the cell's own, then reached neighbours'
   IkOptions ik = exact_ik_defaults();
   //! Seeds tried for a pose whose own cell the build never reached (from its neighbours).
   int unreached_seeds = 2;
@@ -334,7 +344,7 @@ struct ExactOptions {
   //! Answer "no" without IK for a pose beyond the arm's stretch
   //! (RobotModel::site_pose_out_of_reach at the IK's tolerances).
   bool reach_check = true;
-  int threads = 1;    //!< OpenMP threads over the poses
+  int threads = 1;  //!< OpenMP threads over the poses
 };
 
 class ReachMap {
@@ -354,16 +364,16 @@ class ReachMap {
   //! (the cell passes `rule` and its score is >= min_score, 1..127) and score (s / 127; 0
   //! outside the grid); either output may be null. Throws ReachError naming the first
   //! non-finite pose or zero quaternion.
-  void query(const double* pos, const double* quat, std::size_t n, std::uint8_t* reachable,
-             float* score, int min_score = 1, CellRule rule = CellRule::any) const;
+  void query(const double* pos, const double* quat, std::size_t n, std::uint8_t* reachable, float* score,
+             int min_score = 1, CellRule rule = CellRule::any) const;
   //! Batched query with 6-D multilinear interpolation: the centre bit of the cells
   //! around each pose (the 8 voxel centres around its position times the 8 bin centres around
   //! its orientation on its cube face; clamped at the grid's faces and the cube-face seams) is
   //! interpolated; score is that value in [0, 1] and reachable is score >= threshold. Poses
   //! outside the grid are unreachable with score 0. Slower than query(), more accurate
   //! (docs/reach.md, "Accuracy").
-  void query_interpolated(const double* pos, const double* quat, std::size_t n,
-                          std::uint8_t* reachable, float* score, double threshold = 0.5) const;
+  void query_interpolated(const double* pos, const double* quat, std::size_t n, std::uint8_t* reachable,
+                          float* score, double threshold = 0.5) const;
   //! Exact batched query: a pose is reachable when DLS IK from the stored configurations of
   //! its cell and of the cell's reached neighbours (CellSeeds; up to options.seeds) puts the
   //! site at the pose, collision-free, within options.ik's tolerances; a pose outside the grid,
@@ -408,8 +418,8 @@ struct BuildPhase {
 //! samples; phase 2 fills, round by round, cells next to reached ones with DLS IK towards any
 //! pose in the cell; phase 3 runs IK to each reached cell's centre pose (the centre bits);
 //! phase 4 scores cells. Deterministic for a seed, whatever the thread count.
-ReachMap build_map(const RobotModel& robot, const BuildOptions& options,
-                   const Progress& progress = {}, std::vector<BuildPhase>* phases = nullptr);
+ReachMap build_map(const RobotModel& robot, const BuildOptions& options, const Progress& progress = {},
+                   std::vector<BuildPhase>* phases = nullptr);
 
 //! Multi-start IK for n poses (checked by check_poses): from seeds[i] (n x dof, or null: none)
 //! then `restarts` random starts of pose_rng_seed(seed, i). Writes success[i] and the final
@@ -421,10 +431,9 @@ void solve_ik_batch(const RobotModel& robot, const double* pos, const double* qu
 //! Ground truth for evaluation: a careful multi-start IK (many random restarts, collision
 //! checked) for each of n poses. Writes 1 when a collision-free configuration within limits
 //! reaches the pose within the tolerances of `options`.
-void ground_truth(const RobotModel& robot, const double* pos, const double* quat, std::size_t n,
-                  int restarts, std::uint64_t seed, const IkOptions& options,
-                  std::uint8_t* reachable, const Progress& progress = {});
-
+void ground_truth(const RobotModel& robot, const double* pos, const double* quat, std::size_t n, int restarts,
+                  std::uint64_t seed, const IkOptions& options, std::uint8_t* reachable,
+                  const Progress& progress = {});
 
 //! Every batched function's pose check: throws ReachError naming pose i when a position or
 //! quaternion component is NaN or infinite, or the quaternion is zero (is_zero_quaternion).

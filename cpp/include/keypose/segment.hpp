@@ -21,17 +21,17 @@ using Trajectory3View = Eigen::Ref<const Trajectory3>;
 using Signature = std::array<std::int8_t, 3>;
 
 struct SegmentConfig {
-  int window = 41;                 //!< Savitzky-Golay window w (frames)
-  int polyorder = 2;               //!< Savitzky-Golay polynomial order
+  int window = 41;                                   //!< Savitzky-Golay window w (frames)
+  int polyorder = 2;                                 //!< Savitzky-Golay polynomial order
   std::array<double, 3> theta{0.035, 0.015, 0.030};  //!< velocity thresholds per axis (m/s)
-  double velocity_interval = 0.05; //!< seconds each position difference is divided by
-  int min_segment = 20;            //!< shortest kept axis run / subtle run (frames)
-  int min_boundary_gap = 10;       //!< closest allowed merged boundaries (frames)
-  double stable_fraction = 0.6;    //!< share of 0 labels that makes an axis stable in a segment
-  int subtle_half_window = 50;     //!< half width of the subtle-motion window (frames)
+  double velocity_interval = 0.05;                   //!< seconds each position difference is divided by
+  int min_segment = 20;                              //!< shortest kept axis run / subtle run (frames)
+  int min_boundary_gap = 10;                         //!< closest allowed merged boundaries (frames)
+  double stable_fraction = 0.6;        //!< share of 0 labels that makes an axis stable in a segment
+  int subtle_half_window = 50;         //!< half width of the subtle-motion window (frames)
   double subtle_range_fraction = 0.1;  //!< trigger, as a share of the axis' working range
-  int onset_window = 9;            //!< Savitzky-Golay window of the onset speed (frames)
-  double frame_interval = 0.05;    //!< recording interval of the demo (s), for the onset speed
+  int onset_window = 9;                //!< Savitzky-Golay window of the onset speed (frames)
+  double frame_interval = 0.05;        //!< recording interval of the demo (s), for the onset speed
 };
 
 //! True when no axis moves.
@@ -87,8 +87,7 @@ AxisLabels label_axes(const Trajectory3& averaged, const std::array<double, 3>& 
 std::vector<int> merge_boundaries(const AxisLabels& labels, int min_segment, int min_gap);
 
 //! Step 7: segments between boundaries with dominant labels; equal neighbours merged.
-std::vector<MotionInterval> segment_signatures(const AxisLabels& labels,
-                                               const std::vector<int>& boundaries,
+std::vector<MotionInterval> segment_signatures(const AxisLabels& labels, const std::vector<int>& boundaries,
                                                double stable_fraction);
 
 //! Step 8: segments combined into motion phases.
@@ -96,7 +95,7 @@ std::vector<MotionInterval> combine_phases(const std::vector<MotionInterval>& se
 
 //! The full double-layer segmentation of one demo.
 struct MotionTimeline {
-  Trajectory3 smoothed;                  //!< (T, 3) m
+  Trajectory3 smoothed;  //!< (T, 3) m
   // The velocities are recomputed on request, as velocities(smoothed, velocity_interval) and
   // moving_average_same(that, average_width): few callers read them.
   double velocity_interval = 0.05;       //!< s

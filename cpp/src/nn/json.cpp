@@ -108,17 +108,25 @@ class JsonParser {
   std::string error_;
 };
 
-Json Json::parse(std::string_view text, const std::string& what) { return JsonParser(what).parse(text); }
+Json Json::parse(std::string_view text, const std::string& what) {
+  return JsonParser(what).parse(text);
+}
 
 namespace {
 const char* type_name(Json::Type t) {
   switch (t) {
-    case Json::Type::Null: return "null";
-    case Json::Type::Bool: return "a boolean";
-    case Json::Type::Number: return "a number";
-    case Json::Type::String: return "a string";
-    case Json::Type::Array: return "an array";
-    case Json::Type::Object: return "an object";
+    case Json::Type::Null:
+      return "null";
+    case Json::Type::Bool:
+      return "a boolean";
+    case Json::Type::Number:
+      return "a number";
+    case Json::Type::String:
+      return "a string";
+    case Json::Type::Array:
+      return "an array";
+    case Json::Type::Object:
+      return "an object";
   }
   return "?";
 }

@@ -47,7 +47,9 @@ typedef std::int32_t vi8 __attribute__((vector_size(32)));
 typedef std::int32_t vi16 __attribute__((vector_size(64)));
 
 template <typename V>
-constexpr int lanes_of() { return static_cast<int>(sizeof(V) / sizeof(float)); }
+constexpr int lanes_of() {
+  return static_cast<int>(sizeof(V) / sizeof(float));
+}
 template <typename V>
 KP_INLINE V loadv(const float* p) {
   V v;
@@ -55,7 +57,9 @@ KP_INLINE V loadv(const float* p) {
   return v;
 }
 template <typename V>
-KP_INLINE void storev(float* p, V v) { std::memcpy(p, &v, sizeof(v)); }
+KP_INLINE void storev(float* p, V v) {
+  std::memcpy(p, &v, sizeof(v));
+}
 template <typename V>
 KP_INLINE V splat(float c) {
   const V zero = {};
@@ -84,9 +88,15 @@ KP_INLINE V pow2i_vec(V n) {
   std::memcpy(&r, &bits, sizeof(r));
   return r;
 }
-KP_INLINE vf4 pow2i(vf4 n) { return pow2i_vec<vf4, vi4>(n); }
-KP_INLINE vf8 pow2i(vf8 n) { return pow2i_vec<vf8, vi8>(n); }
-KP_INLINE vf16 pow2i(vf16 n) { return pow2i_vec<vf16, vi16>(n); }
+KP_INLINE vf4 pow2i(vf4 n) {
+  return pow2i_vec<vf4, vi4>(n);
+}
+KP_INLINE vf8 pow2i(vf8 n) {
+  return pow2i_vec<vf8, vi8>(n);
+}
+KP_INLINE vf16 pow2i(vf16 n) {
+  return pow2i_vec<vf16, vi16>(n);
+}
 
 // exp(x) for float: Cephes' polynomial on [-ln2/2, ln2/2] with a two-part ln2, about 1 ulp for
 // x in [-87.3, 88.7] (the input is clamped to that range). One template over float and the
@@ -141,15 +151,21 @@ KP_INLINE V gelu_fast(V x) {
 // for the baseline and take the level's vectors through a mismatched calling convention).
 struct Silu {
   template <typename T>
-  KP_INLINE T operator()(T v) const { return silu_fast(v); }
+  KP_INLINE T operator()(T v) const {
+    return silu_fast(v);
+  }
 };
 struct Mish {
   template <typename T>
-  KP_INLINE T operator()(T v) const { return mish_fast(v); }
+  KP_INLINE T operator()(T v) const {
+    return mish_fast(v);
+  }
 };
 struct Gelu {
   template <typename T>
-  KP_INLINE T operator()(T v) const { return gelu_fast(v); }
+  KP_INLINE T operator()(T v) const {
+    return gelu_fast(v);
+  }
 };
 
 // f over a contiguous run: vector body, scalar tail.
@@ -164,13 +180,17 @@ KP_INLINE void map_run(float* x, std::int64_t n, F f) {
 template <typename V>
 KP_INLINE void activate_run(Activation a, float* x, std::int64_t n) {
   switch (a) {
-    case Activation::Identity: return;
+    case Activation::Identity:
+      return;
     case Activation::ReLU:
       for (std::int64_t i = 0; i < n; ++i) x[i] = x[i] > 0.0f ? x[i] : 0.0f;
       return;
-    case Activation::SiLU: return map_run<V>(x, n, Silu{});
-    case Activation::Mish: return map_run<V>(x, n, Mish{});
-    case Activation::GELU: return map_run<V>(x, n, Gelu{});
+    case Activation::SiLU:
+      return map_run<V>(x, n, Silu{});
+    case Activation::Mish:
+      return map_run<V>(x, n, Mish{});
+    case Activation::GELU:
+      return map_run<V>(x, n, Gelu{});
   }
 }
 
@@ -186,8 +206,8 @@ KP_INLINE void activate_run(Activation a, float* x, std::int64_t n) {
 constexpr int kPrefetchRows = 16;
 
 template <typename V, int MR, int NC>
-KP_INLINE void micro_tile(const float* x, int ldx, const float* wt, int j0, const float* bias, float* y, int ldy,
-                          int K, int ncols, bool accumulate) {
+KP_INLINE void micro_tile(const float* x, int ldx, const float* wt, int j0, const float* bias, float* y,
+                          int ldy, int K, int ncols, bool accumulate) {
   constexpr int L = lanes_of<V>();
   static_assert(kPanel % L == 0, "a vector must not straddle two weight panels");
   // Vector c of the tile reads columns j0 + c L .. of its panel: one contiguous stream per panel.
@@ -222,7 +242,8 @@ KP_INLINE void micro_tile(const float* x, int ldx, const float* wt, int j0, cons
     for (int r = 0; r < MR; ++r) {
       float* yr = y + static_cast<std::ptrdiff_t>(r) * ldy;
 #pragma GCC unroll 4
-      for (int c = 0; c < NC; ++c) storev(yr + c * L, accumulate ? acc[r][c] + loadv<V>(yr + c * L) : acc[r][c]);
+      for (int c = 0; c < NC; ++c)
+        storev(yr + c * L, accumulate ? acc[r][c] + loadv<V>(yr + c * L) : acc[r][c]);
     }
   } else {
     alignas(64) float tile[NC * L];
@@ -235,8 +256,8 @@ KP_INLINE void micro_tile(const float* x, int ldx, const float* wt, int j0, cons
 }
 
 template <typename V, int MR, int NCMAX>
-KP_INLINE void micro_rows(int nc, const float* x, int ldx, const float* wt, int j0, const float* bias, float* y,
-                          int ldy, int K, int ncols, bool accumulate) {
+KP_INLINE void micro_rows(int nc, const float* x, int ldx, const float* wt, int j0, const float* bias,
+                          float* y, int ldy, int K, int ncols, bool accumulate) {
   if constexpr (NCMAX >= 4) {
     if (nc >= 4) return micro_tile<V, MR, 4>(x, ldx, wt, j0, bias, y, ldy, K, ncols, accumulate);
   }
@@ -248,8 +269,8 @@ KP_INLINE void micro_rows(int nc, const float* x, int ldx, const float* wt, int 
 }
 
 template <typename V, int MR, int NCMAX>
-KP_INLINE void linear_body(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy, int M, int K,
-                           int N, bool accumulate) {
+KP_INLINE void linear_body(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy,
+                           int M, int K, int N, bool accumulate) {
   constexpr int L = lanes_of<V>();
   // Column blocks outermost: one K x (NCMAX * L) block of W stays in cache while every row
   // block uses it, so the weights stream from memory once per call.
@@ -264,12 +285,23 @@ KP_INLINE void linear_body(const float* x, int ldx, const float* wt, const float
     const float* xp = x + static_cast<std::ptrdiff_t>(i0) * ldx;
     float* yp = y + static_cast<std::ptrdiff_t>(i0) * ldy + j0;
     switch (M - i0) {
-      case 0: break;
-      case 1: micro_rows<V, 1, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate); break;
-      case 2: micro_rows<V, 2, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate); break;
-      case 3: micro_rows<V, 3, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate); break;
-      case 4: micro_rows<V, 4, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate); break;
-      default: micro_rows<V, 5, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate); break;
+      case 0:
+        break;
+      case 1:
+        micro_rows<V, 1, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate);
+        break;
+      case 2:
+        micro_rows<V, 2, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate);
+        break;
+      case 3:
+        micro_rows<V, 3, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate);
+        break;
+      case 4:
+        micro_rows<V, 4, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate);
+        break;
+      default:
+        micro_rows<V, 5, NCMAX>(nc, xp, ldx, wt, j0, bias, yp, ldy, K, ncols, accumulate);
+        break;
     }
   }
 }
@@ -301,8 +333,8 @@ KP_INLINE void row_moments(const float* xr, int N, float eps, float* mean_out, f
 }
 
 template <typename V>
-KP_INLINE void film_norm_act_body(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy,
-                                  int M, int N, float eps, Activation act) {
+KP_INLINE void film_norm_act_body(const float* x, int ldx, const float* scale1, const float* shift, float* y,
+                                  int ldy, int M, int N, float eps, Activation act) {
   for (int m = 0; m < M; ++m) {
     const float* xr = x + static_cast<std::ptrdiff_t>(m) * ldx;
     float* yr = y + static_cast<std::ptrdiff_t>(m) * ldy;
@@ -314,8 +346,8 @@ KP_INLINE void film_norm_act_body(const float* x, int ldx, const float* scale1, 
 }
 
 template <typename V>
-KP_INLINE void layer_norm_body(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy,
-                               int M, int N, float eps) {
+KP_INLINE void layer_norm_body(const float* x, int ldx, const float* gamma, const float* beta, float* y,
+                               int ldy, int M, int N, float eps) {
   constexpr int L = lanes_of<V>();
   const int nv = N / L * L;
   for (int m = 0; m < M; ++m) {
@@ -356,8 +388,9 @@ KP_INLINE void axpy_run(float w, const float* x, float* y, int n) {
 }
 
 template <typename V>
-KP_INLINE void attention_body(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out,
-                              int ldo, int Tq, int Tk, int heads, int head_dim, const int* key_limit) {
+KP_INLINE void attention_body(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv,
+                              float* out, int ldo, int Tq, int Tk, int heads, int head_dim,
+                              const int* key_limit) {
   const float scale = 1.0f / std::sqrt(static_cast<float>(head_dim));
   std::vector<float> p(static_cast<std::size_t>(Tk));
   for (int h = 0; h < heads; ++h) {
@@ -378,18 +411,24 @@ KP_INLINE void attention_body(const float* q, int ldq, const float* k, int ldk, 
       const float inv = 1.0f / total;
       float* oi = out + static_cast<std::ptrdiff_t>(i) * ldo + c0;
       std::fill(oi, oi + head_dim, 0.0f);
-      for (int j = 0; j < nk; ++j) axpy_run<V>(p[j] * inv, v + static_cast<std::ptrdiff_t>(j) * ldv + c0, oi, head_dim);
+      for (int j = 0; j < nk; ++j)
+        axpy_run<V>(p[j] * inv, v + static_cast<std::ptrdiff_t>(j) * ldv + c0, oi, head_dim);
     }
   }
 }
 
 double act_ref(Activation a, double x) {
   switch (a) {
-    case Activation::Identity: return x;
-    case Activation::ReLU: return x > 0.0 ? x : 0.0;
-    case Activation::SiLU: return x / (1.0 + std::exp(-x));
-    case Activation::Mish: return x * std::tanh(std::log1p(std::exp(x)));
-    case Activation::GELU: return 0.5 * x * (1.0 + std::erf(x / std::sqrt(2.0)));
+    case Activation::Identity:
+      return x;
+    case Activation::ReLU:
+      return x > 0.0 ? x : 0.0;
+    case Activation::SiLU:
+      return x / (1.0 + std::exp(-x));
+    case Activation::Mish:
+      return x * std::tanh(std::log1p(std::exp(x)));
+    case Activation::GELU:
+      return 0.5 * x * (1.0 + std::erf(x / std::sqrt(2.0)));
   }
   return x;
 }
@@ -421,26 +460,31 @@ KP_INLINE double fma_chains(std::int64_t iterations, float seed, double* flops) 
 // level's vector type and tile, picked at run time (simd_level) or by name (the tests).
 // ----------------------------------------------------------------------------------------
 
-#define KP_DEFINE_LEVEL(NAME, TARGET, V, MR, NC, CHAINS)                                                        \
-  TARGET void NAME##_linear(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy, int M, \
-                            int K, int N, bool accumulate) {                                                       \
-    linear_body<V, MR, NC>(x, ldx, wt, bias, y, ldy, M, K, N, accumulate);                                         \
-  }                                                                                                                \
-  TARGET void NAME##_activate(Activation a, float* x, std::int64_t n) { activate_run<V>(a, x, n); }               \
-  TARGET void NAME##_layer_norm(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, \
-                                int M, int N, float eps) {                                                         \
-    layer_norm_body<V>(x, ldx, gamma, beta, y, ldy, M, N, eps);                                                    \
-  }                                                                                                                \
-  TARGET void NAME##_film_norm_act(const float* x, int ldx, const float* scale1, const float* shift, float* y,     \
-                                   int ldy, int M, int N, float eps, Activation act) {                             \
-    film_norm_act_body<V>(x, ldx, scale1, shift, y, ldy, M, N, eps, act);                                          \
-  }                                                                                                                \
-  TARGET void NAME##_attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv,         \
-                               float* out, int ldo, int Tq, int Tk, int heads, int head_dim, const int* limit) {   \
-    attention_body<V>(q, ldq, k, ldk, v, ldv, out, ldo, Tq, Tk, heads, head_dim, limit);                           \
-  }                                                                                                                \
-  TARGET double NAME##_fma(std::int64_t n, float seed, double* flops) { return fma_chains<V, CHAINS>(n, seed, flops); } \
-  const KernelSet NAME##_kernels = {NAME##_linear,        NAME##_activate,  NAME##_layer_norm,                      \
+#define KP_DEFINE_LEVEL(NAME, TARGET, V, MR, NC, CHAINS)                                                    \
+  TARGET void NAME##_linear(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy, \
+                            int M, int K, int N, bool accumulate) {                                         \
+    linear_body<V, MR, NC>(x, ldx, wt, bias, y, ldy, M, K, N, accumulate);                                  \
+  }                                                                                                         \
+  TARGET void NAME##_activate(Activation a, float* x, std::int64_t n) {                                     \
+    activate_run<V>(a, x, n);                                                                               \
+  }                                                                                                         \
+  TARGET void NAME##_layer_norm(const float* x, int ldx, const float* gamma, const float* beta, float* y,   \
+                                int ldy, int M, int N, float eps) {                                         \
+    layer_norm_body<V>(x, ldx, gamma, beta, y, ldy, M, N, eps);                                             \
+  }                                                                                                         \
+  TARGET void NAME##_film_norm_act(const float* x, int ldx, const float* scale1, const float* shift,        \
+                                   float* y, int ldy, int M, int N, float eps, Activation act) {            \
+    film_norm_act_body<V>(x, ldx, scale1, shift, y, ldy, M, N, eps, act);                                   \
+  }                                                                                                         \
+  TARGET void NAME##_attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv,   \
+                               float* out, int ldo, int Tq, int Tk, int heads, int head_dim,                \
+                               const int* limit) {                                                          \
+    attention_body<V>(q, ldq, k, ldk, v, ldv, out, ldo, Tq, Tk, heads, head_dim, limit);                    \
+  }                                                                                                         \
+  TARGET double NAME##_fma(std::int64_t n, float seed, double* flops) {                                     \
+    return fma_chains<V, CHAINS>(n, seed, flops);                                                           \
+  }                                                                                                         \
+  const KernelSet NAME##_kernels = {NAME##_linear,        NAME##_activate,  NAME##_layer_norm,              \
                                     NAME##_film_norm_act, NAME##_attention, NAME##_fma};
 
 #if KP_HAVE_LEVELS
@@ -455,10 +499,11 @@ std::string cpu_simd_level() {
   // The levels are compiled as arch=x86-64-v3 / v4, which may also use BMI1/2 (and AVX512CD):
   // a CPU or VM that hides one of them gets the lower level.
   __builtin_cpu_init();
-  const bool v3 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("bmi") &&
-                  __builtin_cpu_supports("bmi2");
+  const bool v3 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
+                  __builtin_cpu_supports("bmi") && __builtin_cpu_supports("bmi2");
   if (v3 && __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
-      __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("avx512cd"))
+      __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl") &&
+      __builtin_cpu_supports("avx512cd"))
     return "avx512";
   if (v3) return "avx2";
   return "baseline";
@@ -479,7 +524,8 @@ const KernelSet& active() {
 // Public entry points
 // ------------------------------------------------------------------------------------------
 
-void linear_ref(const float* x, int ldx, const float* w, const float* b, float* y, int ldy, int M, int K, int N) {
+void linear_ref(const float* x, int ldx, const float* w, const float* b, float* y, int ldy, int M, int K,
+                int N) {
   for (int m = 0; m < M; ++m) {
     for (int n = 0; n < N; ++n) {
       double acc = b ? b[n] : 0.0;
@@ -494,8 +540,8 @@ void linear_ref(const float* x, int ldx, const float* w, const float* b, float* 
 
 PackedLinear pack_linear(const float* w, const float* b, int out, int in) {
   if (out < 1 || in < 1) {
-    throw std::invalid_argument("pack_linear: a linear layer needs positive sizes, got out " + std::to_string(out) +
-                                ", in " + std::to_string(in));
+    throw std::invalid_argument("pack_linear: a linear layer needs positive sizes, got out " +
+                                std::to_string(out) + ", in " + std::to_string(in));
   }
   PackedLinear p;
   p.in = in;
@@ -505,7 +551,8 @@ PackedLinear pack_linear(const float* w, const float* b, int out, int in) {
   p.bias.assign(static_cast<std::size_t>(padded), 0.0f);
   for (int n = 0; n < out; ++n) {
     float* panel = p.wt.data() + static_cast<std::size_t>(n / kPanel) * in * kPanel + n % kPanel;
-    for (int k = 0; k < in; ++k) panel[static_cast<std::size_t>(k) * kPanel] = w[static_cast<std::size_t>(n) * in + k];
+    for (int k = 0; k < in; ++k)
+      panel[static_cast<std::size_t>(k) * kPanel] = w[static_cast<std::size_t>(n) * in + k];
     if (b) p.bias[static_cast<std::size_t>(n)] = b[n];
   }
   return p;
@@ -548,16 +595,22 @@ Activation activation_from_name(const std::string& name) {
   if (name == "silu") return Activation::SiLU;
   if (name == "mish") return Activation::Mish;
   if (name == "gelu") return Activation::GELU;
-  throw std::invalid_argument("unknown activation '" + name + "' (expected silu, mish, gelu, relu or identity)");
+  throw std::invalid_argument("unknown activation '" + name +
+                              "' (expected silu, mish, gelu, relu or identity)");
 }
 
 const char* activation_name(Activation a) {
   switch (a) {
-    case Activation::Identity: return "identity";
-    case Activation::ReLU: return "relu";
-    case Activation::SiLU: return "silu";
-    case Activation::Mish: return "mish";
-    case Activation::GELU: return "gelu";
+    case Activation::Identity:
+      return "identity";
+    case Activation::ReLU:
+      return "relu";
+    case Activation::SiLU:
+      return "silu";
+    case Activation::Mish:
+      return "mish";
+    case Activation::GELU:
+      return "gelu";
   }
   return "?";
 }
@@ -570,8 +623,8 @@ void activate_ref(Activation a, float* x, std::int64_t n) {
   for (std::int64_t i = 0; i < n; ++i) x[i] = static_cast<float>(act_ref(a, x[i]));
 }
 
-void layer_norm_ref(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M, int N,
-                    float eps) {
+void layer_norm_ref(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M,
+                    int N, float eps) {
   for (int m = 0; m < M; ++m) {
     const float* xr = x + static_cast<std::ptrdiff_t>(m) * ldx;
     float* yr = y + static_cast<std::ptrdiff_t>(m) * ldy;
@@ -591,8 +644,8 @@ void layer_norm_ref(const float* x, int ldx, const float* gamma, const float* be
   }
 }
 
-void layer_norm(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M, int N,
-                float eps) {
+void layer_norm(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M,
+                int N, float eps) {
   if (M <= 0 || N <= 0) return;
   active().layer_norm(x, ldx, gamma, beta, y, ldy, M, N, eps);
 }
@@ -603,20 +656,20 @@ void check_attention_sizes(int Tq, int Tk, int heads, int head_dim, const int* k
   }
   for (int i = 0; key_limit && i < Tq; ++i) {
     if (key_limit[i] < 1 || key_limit[i] > Tk) {
-      throw std::invalid_argument("attention: query " + std::to_string(i) + " sees " + std::to_string(key_limit[i]) +
-                                  " keys; must be 1.." + std::to_string(Tk));
+      throw std::invalid_argument("attention: query " + std::to_string(i) + " sees " +
+                                  std::to_string(key_limit[i]) + " keys; must be 1.." + std::to_string(Tk));
     }
   }
 }
 
-void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo, int Tq,
-               int Tk, int heads, int head_dim, const int* key_limit) {
+void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo,
+               int Tq, int Tk, int heads, int head_dim, const int* key_limit) {
   check_attention_sizes(Tq, Tk, heads, head_dim, key_limit);
   active().attention(q, ldq, k, ldk, v, ldv, out, ldo, Tq, Tk, heads, head_dim, key_limit);
 }
 
-void attention_ref(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo,
-                   int Tq, int Tk, int heads, int head_dim, const int* key_limit) {
+void attention_ref(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out,
+                   int ldo, int Tq, int Tk, int heads, int head_dim, const int* key_limit) {
   check_attention_sizes(Tq, Tk, heads, head_dim, key_limit);
   // The textbook form: scores for every key, -infinity where masked, softmax, weighted sum.
   std::vector<double> score(static_cast<std::size_t>(Tk));
@@ -637,7 +690,8 @@ void attention_ref(const float* q, int ldq, const float* k, int ldk, const float
       for (int d = 0; d < head_dim; ++d) {
         double acc = 0.0;
         for (int j = 0; j < Tk; ++j) {
-          acc += std::exp(score[j] - top) / total * v[static_cast<std::ptrdiff_t>(j) * ldv + h * head_dim + d];
+          acc +=
+              std::exp(score[j] - top) / total * v[static_cast<std::ptrdiff_t>(j) * ldv + h * head_dim + d];
         }
         out[static_cast<std::ptrdiff_t>(i) * ldo + h * head_dim + d] = static_cast<float>(acc);
       }
@@ -645,14 +699,14 @@ void attention_ref(const float* q, int ldq, const float* k, int ldk, const float
   }
 }
 
-void film_norm_act(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy, int M, int N,
-                   float eps, Activation act) {
+void film_norm_act(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy, int M,
+                   int N, float eps, Activation act) {
   if (M <= 0 || N <= 0) return;
   active().film_norm_act(x, ldx, scale1, shift, y, ldy, M, N, eps, act);
 }
 
-void film_norm_act_ref(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy, int M,
-                       int N, float eps, Activation act) {
+void film_norm_act_ref(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy,
+                       int M, int N, float eps, Activation act) {
   layer_norm_ref(x, ldx, nullptr, nullptr, y, ldy, M, N, eps);
   for (int m = 0; m < M; ++m) {
     float* yr = y + static_cast<std::ptrdiff_t>(m) * ldy;
@@ -687,7 +741,8 @@ double measure_fma_peak_gflops(double seconds) {
 }
 
 double measure_linear_gflops(int M, int K, int N, double seconds) {
-  std::vector<float> x(static_cast<std::size_t>(M) * K), w(static_cast<std::size_t>(N) * K), y(static_cast<std::size_t>(M) * N);
+  std::vector<float> x(static_cast<std::size_t>(M) * K), w(static_cast<std::size_t>(N) * K),
+      y(static_cast<std::size_t>(M) * N);
   for (std::size_t i = 0; i < x.size(); ++i) x[i] = static_cast<float>((i * 7919) % 1000) * 1e-3f - 0.5f;
   for (std::size_t i = 0; i < w.size(); ++i) w[i] = static_cast<float>((i * 104729) % 1000) * 1e-3f - 0.5f;
   const PackedLinear p = pack_linear(w.data(), nullptr, N, K);
@@ -716,7 +771,8 @@ std::string simd_level() {
     if (asked == nullptr || best == "portable") return best;
     const std::string a = asked;
     const std::vector<std::string> order = {"baseline", "avx2", "avx512"};
-    const auto want = std::find(order.begin(), order.end(), a), have = std::find(order.begin(), order.end(), best);
+    const auto want = std::find(order.begin(), order.end(), a),
+               have = std::find(order.begin(), order.end(), best);
     return want != order.end() && want <= have ? a : best;
   }();
   return level;

@@ -26,9 +26,11 @@ void Linear::forward(const float* x, int ldx, float* y, int ldy, int M, bool ref
 void Linear::forward_accumulate(const float* x, int ldx, float* y, int ldy, int M, bool reference) const {
   if (reference) {
     std::vector<float> tmp(static_cast<std::size_t>(M) * out);
-    kernels::linear_ref(x, ldx, weight.data(), bias.empty() ? nullptr : bias.data(), tmp.data(), out, M, in, out);
+    kernels::linear_ref(x, ldx, weight.data(), bias.empty() ? nullptr : bias.data(), tmp.data(), out, M, in,
+                        out);
     for (int m = 0; m < M; ++m) {
-      for (int n = 0; n < out; ++n) y[static_cast<std::ptrdiff_t>(m) * ldy + n] += tmp[static_cast<std::size_t>(m) * out + n];
+      for (int n = 0; n < out; ++n)
+        y[static_cast<std::ptrdiff_t>(m) * ldy + n] += tmp[static_cast<std::size_t>(m) * out + n];
     }
   } else {
     kernels::linear_accumulate(x, ldx, packed, y, ldy, M);
@@ -79,8 +81,10 @@ void Mlp::forward(const float* x, int ldx, Tensor& y, Tensor& scratch, int M, bo
     out.resize({M, l.out});
     l.forward(in, ld, out.data(), l.out, M, reference);
     if (!last) {
-      if (reference) kernels::activate_ref(activation, out.data(), out.numel());
-      else kernels::activate(activation, out.data(), out.numel());
+      if (reference)
+        kernels::activate_ref(activation, out.data(), out.numel());
+      else
+        kernels::activate(activation, out.data(), out.numel());
     }
     in = out.data();
     ld = l.out;

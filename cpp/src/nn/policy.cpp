@@ -54,13 +54,17 @@ struct DiffusionPolicy::Workspace {
   Tensor x, h, qkv, att, q, ff, mem_in, mem_hidden;
 };
 
-DiffusionPolicy DiffusionPolicy::load(const std::string& path) { return DiffusionPolicy(read_weight_file(path)); }
+DiffusionPolicy DiffusionPolicy::load(const std::string& path) {
+  return DiffusionPolicy(read_weight_file(path));
+}
 
-DiffusionPolicy::DiffusionPolicy(const WeightFile& file) : header_text_(file.header_text), source_(file.source) {
+DiffusionPolicy::DiffusionPolicy(const WeightFile& file)
+    : header_text_(file.header_text), source_(file.source) {
   try {
     const Json& h = file.header;
     const std::string model = h.at("model").as_string();
-    if (model != kPolicyModel) throw std::runtime_error("header.model is \"" + model + "\", not a " + kPolicyModel);
+    if (model != kPolicyModel)
+      throw std::runtime_error("header.model is \"" + model + "\", not a " + kPolicyModel);
     const Json& a = h.at("architecture");
     const std::string kind = a.at("kind").as_string();
     if (kind != "dp" && kind != "kp") throw std::runtime_error(a.path() + ".kind must be \"dp\" or \"kp\"");
@@ -85,12 +89,14 @@ DiffusionPolicy::DiffusionPolicy(const WeightFile& file) : header_text_(file.hea
       throw std::runtime_error(a.path() + ": n_obs_steps - 1 + n_action_steps exceeds the horizon");
     }
     if (a.at("cond_dim").as_int() != arch_.cond_dim()) {
-      throw std::runtime_error(a.path() + ".cond_dim is " + std::to_string(a.at("cond_dim").as_int()) + ", expected " +
-                               std::to_string(arch_.cond_dim()) + " for kind \"" + kind + "\"");
+      throw std::runtime_error(a.path() + ".cond_dim is " + std::to_string(a.at("cond_dim").as_int()) +
+                               ", expected " + std::to_string(arch_.cond_dim()) + " for kind \"" + kind +
+                               "\"");
     }
     for (const char* key : {"activation", "encoder_activation"}) {
       const std::string want = std::string(key) == "activation" ? "gelu" : "mish";
-      if (a.at(key).as_string() != want) throw std::runtime_error(a.path() + "." + key + " must be \"" + want + "\"");
+      if (a.at(key).as_string() != want)
+        throw std::runtime_error(a.path() + "." + key + " must be \"" + want + "\"");
     }
     if (!a.at("causal_attn").as_bool()) throw std::runtime_error(a.path() + ".causal_attn must be true");
 
@@ -101,8 +107,10 @@ DiffusionPolicy::DiffusionPolicy(const WeightFile& file) : header_text_(file.hea
     schedule_.beta_schedule = s.at("beta_schedule").as_string();
     schedule_.clip_sample = s.at("clip_sample").as_bool();
     schedule_.clip_sample_range = s.at("clip_sample_range").as_number();
-    if (s.at("prediction_type").as_string() != "epsilon" || s.at("variance_type").as_string() != "fixed_small") {
-      throw std::runtime_error(s.path() + ": only prediction_type \"epsilon\" with variance_type \"fixed_small\"");
+    if (s.at("prediction_type").as_string() != "epsilon" ||
+        s.at("variance_type").as_string() != "fixed_small") {
+      throw std::runtime_error(s.path() +
+                               ": only prediction_type \"epsilon\" with variance_type \"fixed_small\"");
     }
     try {
       schedule_.compute();
@@ -112,8 +120,8 @@ DiffusionPolicy::DiffusionPolicy(const WeightFile& file) : header_text_(file.hea
     // The header carries diffusers' own schedule: a mismatch means another formula.
     const std::vector<double> stored = s.at("alphas_cumprod").as_numbers();
     if (stored.size() != schedule_.alphas_cumprod.size()) {
-      throw std::runtime_error(s.path() + ".alphas_cumprod holds " + std::to_string(stored.size()) + " values, expected " +
-                               std::to_string(schedule_.alphas_cumprod.size()));
+      throw std::runtime_error(s.path() + ".alphas_cumprod holds " + std::to_string(stored.size()) +
+                               " values, expected " + std::to_string(schedule_.alphas_cumprod.size()));
     }
     for (std::size_t i = 0; i < stored.size(); ++i) {
       if (!(std::fabs(stored[i] - schedule_.alphas_cumprod[i]) <= 1e-6)) {
@@ -177,8 +185,8 @@ DiffusionPolicy::DiffusionPolicy(const WeightFile& file) : header_text_(file.hea
   for (int t = 0; t < schedule_.num_train_timesteps; ++t) {
     time_memory(t, row.data(), ws, false);
     for (int l = 0; l < arch_.n_layer; ++l) {
-      layers_[static_cast<std::size_t>(l)].cross_kv.forward(row.data(), E, time_kv_[static_cast<std::size_t>(l)].row(t),
-                                                            2 * E, 1, false);
+      layers_[static_cast<std::size_t>(l)].cross_kv.forward(
+          row.data(), E, time_kv_[static_cast<std::size_t>(l)].row(t), 2 * E, 1, false);
     }
   }
 }
@@ -193,7 +201,8 @@ double DiffusionPolicy::flops_per_step() const {
 // Memory
 // ------------------------------------------------------------------------------------------
 
-void DiffusionPolicy::encode_memory(const float* in, int rows, float* out, Workspace& ws, bool reference) const {
+void DiffusionPolicy::encode_memory(const float* in, int rows, float* out, Workspace& ws,
+                                    bool reference) const {
   const int E = arch_.n_emb;
   ws.mem_hidden.resize({rows, 4 * E});
   enc1_.forward(in, E, ws.mem_hidden.data(), 4 * E, rows, reference);
@@ -213,7 +222,8 @@ void DiffusionPolicy::time_memory(int t, float* memory, Workspace& ws, bool refe
   encode_memory(ws.mem_in.data(), 1, memory, ws, reference);
 }
 
-void DiffusionPolicy::observation_memory(const float* cond, float* memory, Workspace& ws, bool reference) const {
+void DiffusionPolicy::observation_memory(const float* cond, float* memory, Workspace& ws,
+                                         bool reference) const {
   const int E = arch_.n_emb, To = arch_.n_obs_steps;
   ws.mem_in.resize({To, E});
   cond_obs_emb_.forward(cond, arch_.cond_dim(), ws.mem_in.data(), E, To, reference);
@@ -223,7 +233,8 @@ void DiffusionPolicy::observation_memory(const float* cond, float* memory, Works
   encode_memory(ws.mem_in.data(), To, memory, ws, reference);
 }
 
-void DiffusionPolicy::memory_kv(const float* memory, int batch, std::vector<Tensor>& kv, bool reference) const {
+void DiffusionPolicy::memory_kv(const float* memory, int batch, std::vector<Tensor>& kv,
+                                bool reference) const {
   const int E = arch_.n_emb, S = 1 + arch_.n_obs_steps;
   kv.resize(layers_.size());
   for (std::size_t l = 0; l < layers_.size(); ++l) {
@@ -236,8 +247,8 @@ void DiffusionPolicy::memory_kv(const float* memory, int batch, std::vector<Tens
 // The denoiser
 // ------------------------------------------------------------------------------------------
 
-void DiffusionPolicy::decoder(const float* x_in, int batch, const std::vector<Tensor>& kv, float* eps, Workspace& ws,
-                              bool reference) const {
+void DiffusionPolicy::decoder(const float* x_in, int batch, const std::vector<Tensor>& kv, float* eps,
+                              Workspace& ws, bool reference) const {
   const int E = arch_.n_emb, H = arch_.horizon, S = 1 + arch_.n_obs_steps, M = batch * H;
   const int heads = arch_.n_head, dh = E / heads;
   auto attention = reference ? kernels::attention_ref : kernels::attention;
@@ -259,8 +270,8 @@ void DiffusionPolicy::decoder(const float* x_in, int batch, const std::vector<Te
     L.self_qkv.forward(ws.h.data(), E, ws.qkv.data(), 3 * E, M, reference);
     for (int b = 0; b < batch; ++b) {
       const float* q = ws.qkv.row(static_cast<std::int64_t>(b) * H);
-      attention(q, 3 * E, q + E, 3 * E, q + 2 * E, 3 * E, ws.att.row(static_cast<std::int64_t>(b) * H), E, H, H, heads,
-                dh, self_limit_.data());
+      attention(q, 3 * E, q + E, 3 * E, q + 2 * E, 3 * E, ws.att.row(static_cast<std::int64_t>(b) * H), E, H,
+                H, heads, dh, self_limit_.data());
     }
     L.self_out.forward_accumulate(ws.att.data(), E, ws.x.data(), E, M, reference);
 
@@ -286,7 +297,8 @@ void DiffusionPolicy::decoder(const float* x_in, int batch, const std::vector<Te
   head_.forward(ws.h.data(), E, eps, arch_.action_dim, M, reference);
 }
 
-Tensor DiffusionPolicy::predict_noise(const float* x, int timestep, const float* cond, int batch, bool reference) const {
+Tensor DiffusionPolicy::predict_noise(const float* x, int timestep, const float* cond, int batch,
+                                      bool reference) const {
   if (batch < 1) throw std::invalid_argument("predict_noise: batch must be positive");
   if (timestep < 0 || timestep >= schedule_.num_train_timesteps) {
     throw std::invalid_argument("predict_noise: timestep " + std::to_string(timestep) + " outside 0.." +
@@ -329,7 +341,8 @@ void DiffusionPolicy::condition(const double* obs, const double* keypose, int ba
 }
 
 void DiffusionPolicy::run_chunks(const float* cond, int batch, Sampler sampler, int steps, const float* noise,
-                                 const float* step_noise, std::int64_t step_stride, float* out, bool reference) const {
+                                 const float* step_noise, std::int64_t step_stride, float* out,
+                                 bool reference) const {
   const int E = arch_.n_emb, To = arch_.n_obs_steps, S = 1 + To, C = arch_.cond_dim();
   const std::int64_t chunk = static_cast<std::int64_t>(arch_.horizon) * arch_.action_dim;
   const std::vector<int> ts = schedule_.timesteps(steps);
@@ -362,9 +375,9 @@ void DiffusionPolicy::run_chunks(const float* cond, int batch, Sampler sampler, 
   std::memcpy(out, x.data(), sizeof(float) * static_cast<std::size_t>(batch * chunk));
 }
 
-PolicyChunk DiffusionPolicy::sample_with_noise(const double* obs, const double* keypose, int batch, Sampler sampler,
-                                               int steps, const float* noise, const float* step_noise,
-                                               bool reference) const {
+PolicyChunk DiffusionPolicy::sample_with_noise(const double* obs, const double* keypose, int batch,
+                                               Sampler sampler, int steps, const float* noise,
+                                               const float* step_noise, bool reference) const {
   if (batch < 1) throw std::invalid_argument("sample: batch must be positive");
   if (sampler == Sampler::DDPM && step_noise == nullptr && steps > 1) {
     throw std::invalid_argument("sample: the DDPM sampler needs the noise of every step");
@@ -383,7 +396,8 @@ PolicyChunk DiffusionPolicy::sample_with_noise(const double* obs, const double* 
   workers = std::max(1, std::min(batch, threads_ > 0 ? threads_ : omp_get_max_threads()));
 #endif
   if (workers == 1) {
-    run_chunks(cond.data(), batch, sampler, steps, noise, sn, batch * chunk, result.normalised.data(), reference);
+    run_chunks(cond.data(), batch, sampler, steps, noise, sn, batch * chunk, result.normalised.data(),
+               reference);
   } else {
     std::vector<std::string> errors(static_cast<std::size_t>(workers));
 #pragma omp parallel for num_threads(workers) schedule(static, 1)
@@ -391,8 +405,9 @@ PolicyChunk DiffusionPolicy::sample_with_noise(const double* obs, const double* 
       const int b0 = static_cast<int>(static_cast<std::int64_t>(batch) * w / workers);
       const int b1 = static_cast<int>(static_cast<std::int64_t>(batch) * (w + 1) / workers);
       try {
-        run_chunks(cond.data() + static_cast<std::ptrdiff_t>(b0) * To * C, b1 - b0, sampler, steps, noise + b0 * chunk,
-                   sn ? sn + b0 * chunk : nullptr, batch * chunk, result.normalised.data() + b0 * chunk, reference);
+        run_chunks(cond.data() + static_cast<std::ptrdiff_t>(b0) * To * C, b1 - b0, sampler, steps,
+                   noise + b0 * chunk, sn ? sn + b0 * chunk : nullptr, batch * chunk,
+                   result.normalised.data() + b0 * chunk, reference);
       } catch (const std::exception& e) {
         errors[static_cast<std::size_t>(w)] = e.what();
       }
@@ -410,8 +425,8 @@ PolicyChunk DiffusionPolicy::sample_with_noise(const double* obs, const double* 
   return result;
 }
 
-PolicyChunk DiffusionPolicy::sample(const double* obs, const double* keypose, int batch, Sampler sampler, int steps,
-                                    std::uint64_t seed, bool reference) const {
+PolicyChunk DiffusionPolicy::sample(const double* obs, const double* keypose, int batch, Sampler sampler,
+                                    int steps, std::uint64_t seed, bool reference) const {
   if (batch < 1) throw std::invalid_argument("sample: batch must be positive");
   schedule_.timesteps(steps);
   const std::int64_t chunk = static_cast<std::int64_t>(arch_.horizon) * arch_.action_dim;
@@ -423,7 +438,8 @@ PolicyChunk DiffusionPolicy::sample(const double* obs, const double* keypose, in
     const std::uint64_t base = static_cast<std::uint64_t>(b) * (static_cast<std::uint64_t>(steps) + 1);
     gaussian_noise(seed, base, noise.data() + b * chunk, static_cast<std::size_t>(chunk));
     for (int s = 0; s < steps && !step_noise.empty(); ++s) {
-      gaussian_noise(seed, base + 1 + s, step_noise.data() + (static_cast<std::int64_t>(s) * batch + b) * chunk,
+      gaussian_noise(seed, base + 1 + s,
+                     step_noise.data() + (static_cast<std::int64_t>(s) * batch + b) * chunk,
                      static_cast<std::size_t>(chunk));
     }
   }

@@ -27,8 +27,8 @@ MinMax minmax_from_json(const Json& j, std::size_t dim) {
   }
   for (std::size_t d = 0; d < dim; ++d) {
     if (!std::isfinite(s.low[d]) || !std::isfinite(s.high[d]) || s.high[d] < s.low[d]) {
-      throw std::runtime_error(j.path() + ": channel " + std::to_string(d) + " has low " + std::to_string(s.low[d]) +
-                               " and high " + std::to_string(s.high[d]));
+      throw std::runtime_error(j.path() + ": channel " + std::to_string(d) + " has low " +
+                               std::to_string(s.low[d]) + " and high " + std::to_string(s.high[d]));
     }
   }
   if (!(s.min_range > 0.0)) throw std::runtime_error(j.path() + ".min_range must be positive");
@@ -42,8 +42,12 @@ double ConsistencyParams::c_skip(double sigma) const {
 double ConsistencyParams::c_out(double sigma) const {
   return (sigma - sigma_min) * sigma_data / std::sqrt(sigma * sigma + sigma_data * sigma_data);
 }
-double ConsistencyParams::c_in(double sigma) const { return 1.0 / std::sqrt(sigma * sigma + sigma_data * sigma_data); }
-double ConsistencyParams::c_noise(double sigma) const { return noise_embed_scale * std::log(sigma); }
+double ConsistencyParams::c_in(double sigma) const {
+  return 1.0 / std::sqrt(sigma * sigma + sigma_data * sigma_data);
+}
+double ConsistencyParams::c_noise(double sigma) const {
+  return noise_embed_scale * std::log(sigma);
+}
 
 void gaussian_noise(std::uint64_t seed, std::uint64_t stream, float* out, std::size_t n) {
   using detail::splitmix64;
@@ -71,13 +75,16 @@ struct KeyposePredictor::Workspace {
 struct KeyposePredictor::Conditioning {
   std::vector<Tensor> scale1;  // per block, (H,)
   std::vector<Tensor> shift;
-  Tensor ones, zeros;          // the final layer norm: no modulation
+  Tensor ones, zeros;  // the final layer norm: no modulation
   float c_skip = 0, c_out = 0, c_in = 0;
 };
 
-KeyposePredictor KeyposePredictor::load(const std::string& path) { return KeyposePredictor(read_weight_file(path)); }
+KeyposePredictor KeyposePredictor::load(const std::string& path) {
+  return KeyposePredictor(read_weight_file(path));
+}
 
-KeyposePredictor::KeyposePredictor(const WeightFile& file) : header_text_(file.header_text), source_(file.source) {
+KeyposePredictor::KeyposePredictor(const WeightFile& file)
+    : header_text_(file.header_text), source_(file.source) {
   try {
     const Json& h = file.header;
     const std::string model = h.at("model").as_string();
@@ -97,7 +104,8 @@ KeyposePredictor::KeyposePredictor(const WeightFile& file) : header_text_(file.h
     arch_.embed_dim = positive("embed_dim");
     arch_.hidden_dim = positive("hidden_dim");
     arch_.num_blocks = static_cast<int>(a.at("num_blocks").as_int());
-    if (arch_.num_blocks < 0 || arch_.num_blocks > 64) throw std::runtime_error(a.path() + ".num_blocks out of range");
+    if (arch_.num_blocks < 0 || arch_.num_blocks > 64)
+      throw std::runtime_error(a.path() + ".num_blocks out of range");
     arch_.fourier_dim = positive("fourier_dim");
     if (arch_.fourier_dim % 2 != 0 || arch_.fourier_dim < 2) {
       throw std::runtime_error(a.path() + ".fourier_dim must be even and >= 2");
@@ -125,7 +133,8 @@ KeyposePredictor::KeyposePredictor(const WeightFile& file) : header_text_(file.h
     cm_.confidence_sigma = c.at("confidence_sigma").as_number();
     if (!(cm_.sigma_min > 0 && cm_.sigma_max > cm_.sigma_min && cm_.sigma_data > 0 &&
           cm_.confidence_sigma > cm_.sigma_min && cm_.confidence_sigma <= cm_.sigma_max)) {
-      throw std::runtime_error(c.path() + ": need 0 < sigma_min < confidence_sigma <= sigma_max and sigma_data > 0");
+      throw std::runtime_error(c.path() +
+                               ": need 0 < sigma_min < confidence_sigma <= sigma_max and sigma_data > 0");
     }
     const Json& n = h.at("normaliser");
     obs_stats_ = minmax_from_json(n.at("observation"), static_cast<std::size_t>(arch_.obs_dim));
@@ -196,8 +205,10 @@ void KeyposePredictor::condition(const float* h_obs, double sigma, const float* 
   const int E = arch_.embed_dim, H = arch_.hidden_dim;
   ws.cond.resize({1, E});
   for (int j = 0; j < E; ++j) ws.cond[j] = h_obs[j] + h_sigma[j];
-  if (reference) kernels::activate_ref(arch_.activation, ws.cond.data(), E);
-  else kernels::activate(arch_.activation, ws.cond.data(), E);
+  if (reference)
+    kernels::activate_ref(arch_.activation, ws.cond.data(), E);
+  else
+    kernels::activate(arch_.activation, ws.cond.data(), E);
   c.scale1.resize(static_cast<std::size_t>(arch_.num_blocks));
   c.shift.resize(static_cast<std::size_t>(arch_.num_blocks));
   ws.film_out.resize({1, 2 * H});
@@ -222,8 +233,8 @@ void KeyposePredictor::condition(const float* h_obs, double sigma, const float* 
   c.c_in = static_cast<float>(cm_.c_in(sigma));
 }
 
-void KeyposePredictor::consistency_fn(const float* x, int n, double /*sigma*/, const Conditioning& c, float* out,
-                                      Workspace& ws, bool reference) const {
+void KeyposePredictor::consistency_fn(const float* x, int n, double /*sigma*/, const Conditioning& c,
+                                      float* out, Workspace& ws, bool reference) const {
   const int H = arch_.hidden_dim, D = arch_.keypose_dim;
   const float eps = arch_.layer_norm_eps;
   ws.x.resize({n, D});
@@ -234,11 +245,11 @@ void KeyposePredictor::consistency_fn(const float* x, int n, double /*sigma*/, c
   for (int b = 0; b < arch_.num_blocks; ++b) {
     const auto bi = static_cast<std::size_t>(b);
     if (reference) {
-      kernels::film_norm_act_ref(ws.h.data(), H, c.scale1[bi].data(), c.shift[bi].data(), ws.y.data(), H, n, H, eps,
-                                 arch_.activation);
+      kernels::film_norm_act_ref(ws.h.data(), H, c.scale1[bi].data(), c.shift[bi].data(), ws.y.data(), H, n,
+                                 H, eps, arch_.activation);
     } else {
-      kernels::film_norm_act(ws.h.data(), H, c.scale1[bi].data(), c.shift[bi].data(), ws.y.data(), H, n, H, eps,
-                             arch_.activation);
+      kernels::film_norm_act(ws.h.data(), H, c.scale1[bi].data(), c.shift[bi].data(), ws.y.data(), H, n, H,
+                             eps, arch_.activation);
     }
     block_linear_[bi].forward_accumulate(ws.y.data(), H, ws.h.data(), H, n, reference);
   }
@@ -246,19 +257,21 @@ void KeyposePredictor::consistency_fn(const float* x, int n, double /*sigma*/, c
     kernels::film_norm_act_ref(ws.h.data(), H, c.ones.data(), c.zeros.data(), ws.y.data(), H, n, H, eps,
                                arch_.activation);
   } else {
-    kernels::film_norm_act(ws.h.data(), H, c.ones.data(), c.zeros.data(), ws.y.data(), H, n, H, eps, arch_.activation);
+    kernels::film_norm_act(ws.h.data(), H, c.ones.data(), c.zeros.data(), ws.y.data(), H, n, H, eps,
+                           arch_.activation);
   }
   ws.f.resize({n, D});
   out_proj_.forward(ws.y.data(), H, ws.f.data(), D, n, reference);
-  for (std::int64_t i = 0; i < static_cast<std::int64_t>(n) * D; ++i) out[i] = c.c_skip * x[i] + c.c_out * ws.f[i];
+  for (std::int64_t i = 0; i < static_cast<std::int64_t>(n) * D; ++i)
+    out[i] = c.c_skip * x[i] + c.c_out * ws.f[i];
 }
 
 void KeyposePredictor::check_obs(const double* obs, int batch) const {
   if (batch < 1) throw std::invalid_argument("predictor: need at least one observation");
   for (std::int64_t i = 0; i < static_cast<std::int64_t>(batch) * arch_.obs_dim; ++i) {
     if (!std::isfinite(obs[i])) {
-      throw std::invalid_argument("predictor: observation " + std::to_string(i / arch_.obs_dim) + ", column " +
-                                  std::to_string(i % arch_.obs_dim) + " is not finite");
+      throw std::invalid_argument("predictor: observation " + std::to_string(i / arch_.obs_dim) +
+                                  ", column " + std::to_string(i % arch_.obs_dim) + " is not finite");
     }
   }
 }
@@ -337,8 +350,8 @@ Prediction KeyposePredictor::sample_with_noise(const double* obs, int batch, int
     // Confidence: re-noise to sigma_c, denoise once, measure how far the candidate moved.
     const float* eb = eps + b * per_obs;
     for (std::int64_t i = 0; i < per_obs; ++i) x_t[i] = x_hat[i] + sigma_c * eb[i];
-    condition(ws.h_obs.data(), cm_.confidence_sigma, (reference ? h_sigma_conf_ref_ : h_sigma_conf_).data(), cond,
-              ws, reference);
+    condition(ws.h_obs.data(), cm_.confidence_sigma, (reference ? h_sigma_conf_ref_ : h_sigma_conf_).data(),
+              cond, ws, reference);
     ws.x_tilde.resize({candidates, D});
     consistency_fn(x_t.data(), candidates, cm_.confidence_sigma, cond, ws.x_tilde.data(), ws, reference);
     float* conf = p.confidence.row(b);
@@ -353,7 +366,8 @@ Prediction KeyposePredictor::sample_with_noise(const double* obs, int batch, int
     std::vector<double> world(static_cast<std::size_t>(per_obs));
     denormalise_keyposes(x_hat, world.data(), candidates);
     float* out = p.keyposes.row(b);
-    for (std::int64_t i = 0; i < per_obs; ++i) out[i] = static_cast<float>(world[static_cast<std::size_t>(i)]);
+    for (std::int64_t i = 0; i < per_obs; ++i)
+      out[i] = static_cast<float>(world[static_cast<std::size_t>(i)]);
   });
   return p;
 }

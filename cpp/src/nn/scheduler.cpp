@@ -12,7 +12,9 @@ Sampler sampler_from_name(const std::string& name) {
   throw std::invalid_argument("unknown sampler '" + name + "' (expected ddpm or ddim)");
 }
 
-const char* sampler_name(Sampler s) { return s == Sampler::DDPM ? "ddpm" : "ddim"; }
+const char* sampler_name(Sampler s) {
+  return s == Sampler::DDPM ? "ddpm" : "ddim";
+}
 
 void NoiseSchedule::compute() {
   const int T = num_train_timesteps;
@@ -27,7 +29,8 @@ void NoiseSchedule::compute() {
       return c * c;
     };
     for (int i = 0; i < T; ++i) {
-      const double b = 1.0 - alpha_bar(static_cast<double>(i + 1) / T) / alpha_bar(static_cast<double>(i) / T);
+      const double b =
+          1.0 - alpha_bar(static_cast<double>(i + 1) / T) / alpha_bar(static_cast<double>(i) / T);
       betas[static_cast<std::size_t>(i)] = static_cast<float>(std::min(b, 0.999));
     }
   } else if (beta_schedule == "linear" || beta_schedule == "scaled_linear") {
@@ -52,8 +55,8 @@ void NoiseSchedule::compute() {
 
 std::vector<int> NoiseSchedule::timesteps(int steps) const {
   if (steps < 1 || steps > num_train_timesteps) {
-    throw std::invalid_argument("sampling steps must be in 1.." + std::to_string(num_train_timesteps) + ", got " +
-                                std::to_string(steps));
+    throw std::invalid_argument("sampling steps must be in 1.." + std::to_string(num_train_timesteps) +
+                                ", got " + std::to_string(steps));
   }
   const int ratio = num_train_timesteps / steps;
   std::vector<int> t(static_cast<std::size_t>(steps));
@@ -61,8 +64,8 @@ std::vector<int> NoiseSchedule::timesteps(int steps) const {
   return t;
 }
 
-void NoiseSchedule::step(Sampler sampler, const float* eps, int t, int prev_t, const float* sample, const float* noise,
-                         float* out, std::int64_t n) const {
+void NoiseSchedule::step(Sampler sampler, const float* eps, int t, int prev_t, const float* sample,
+                         const float* noise, float* out, std::int64_t n) const {
   if (t < 0 || t >= num_train_timesteps || prev_t >= t || prev_t < -1) {
     throw std::invalid_argument("scheduler step: bad timesteps t " + std::to_string(t) + ", prev " +
                                 std::to_string(prev_t));

@@ -40,7 +40,8 @@ std::int64_t Tensor::dim(int i) const {
   const int r = rank();
   const int k = i < 0 ? i + r : i;
   if (k < 0 || k >= r) {
-    throw std::out_of_range("tensor of shape " + shape_string(shape_) + " has no dimension " + std::to_string(i));
+    throw std::out_of_range("tensor of shape " + shape_string(shape_) + " has no dimension " +
+                            std::to_string(i));
   }
   return shape_[static_cast<std::size_t>(k)];
 }
@@ -59,7 +60,9 @@ void Tensor::reshape(const Shape& shape) {
   shape_ = shape;
 }
 
-void Tensor::fill(float value) { std::fill(data_.begin(), data_.end(), value); }
+void Tensor::fill(float value) {
+  std::fill(data_.begin(), data_.end(), value);
+}
 
 void Tensor::require_shape(const Shape& expected, const std::string& what) const {
   if (shape_ != expected) {

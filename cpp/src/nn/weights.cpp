@@ -53,7 +53,8 @@ WeightFile parse_weight_bytes(const std::string& bytes, const std::string& sourc
   }
   // Version 2 adds the header's CRC-32 to the prefix.
   const std::size_t prefix = file.version == 1 ? 20 : 24;
-  if (size < prefix) throw fail("truncated (" + std::to_string(size) + " bytes, shorter than the fixed prefix)");
+  if (size < prefix)
+    throw fail("truncated (" + std::to_string(size) + " bytes, shorter than the fixed prefix)");
   const std::uint64_t header_bytes = read_le(raw + 12, 8);
   if (header_bytes > kMaxHeaderBytes || prefix + header_bytes > size) {
     throw fail("truncated or corrupt: header of " + std::to_string(header_bytes) + " bytes in a file of " +
@@ -79,26 +80,29 @@ WeightFile parse_weight_bytes(const std::string& bytes, const std::string& sourc
     const Json& h = file.header;
     if (!h.is_object()) throw std::runtime_error("header: expected a JSON object");
     if (h.at("format").as_string() != "keypose-weights") {
-      throw std::runtime_error("header.format: expected \"keypose-weights\", got \"" + h.at("format").as_string() +
-                               "\"");
+      throw std::runtime_error("header.format: expected \"keypose-weights\", got \"" +
+                               h.at("format").as_string() + "\"");
     }
     const std::int64_t data_bytes = h.at("data_bytes").as_int();
     if (data_bytes < 0) throw std::runtime_error("header.data_bytes is negative");
     const std::uint64_t expected_size = data_offset + static_cast<std::uint64_t>(data_bytes);
     if (size != expected_size) {
-      throw std::runtime_error((size < expected_size ? "truncated: " : "size mismatch: ") + std::to_string(size) +
-                               " bytes, the header describes " + std::to_string(expected_size));
+      throw std::runtime_error((size < expected_size ? "truncated: " : "size mismatch: ") +
+                               std::to_string(size) + " bytes, the header describes " +
+                               std::to_string(expected_size));
     }
     // The padding to the data offset is covered by no checksum: it must be the writer's zeros.
     for (std::uint64_t i = prefix + header_bytes; i < data_offset; ++i) {
-      if (raw[i] != 0) throw std::runtime_error("corrupt: non-zero padding byte at offset " + std::to_string(i));
+      if (raw[i] != 0)
+        throw std::runtime_error("corrupt: non-zero padding byte at offset " + std::to_string(i));
     }
     const unsigned char* data = raw + data_offset;
     const auto stored_crc = static_cast<std::uint32_t>(h.at("data_crc32").as_int());
     const std::uint32_t actual_crc = crc32(data, static_cast<std::size_t>(data_bytes));
     if (stored_crc != actual_crc) {
-      throw std::runtime_error("checksum mismatch: the data section is corrupt (CRC-32 " + std::to_string(actual_crc) +
-                               ", header says " + std::to_string(stored_crc) + ")");
+      throw std::runtime_error("checksum mismatch: the data section is corrupt (CRC-32 " +
+                               std::to_string(actual_crc) + ", header says " + std::to_string(stored_crc) +
+                               ")");
     }
     const bool little = host_is_little_endian();
     for (const Json& t : h.at("tensors").as_array()) {
@@ -148,12 +152,13 @@ WeightFile parse_weight_bytes(const std::string& bytes, const std::string& sourc
 const Tensor& WeightRegistry::get(const std::string& name, const Shape& shape) {
   auto it = file_.tensors.find(name);
   if (it == file_.tensors.end()) {
-    throw WeightFileError(file_.source + ": missing tensor '" + name + "' (expected shape " + shape_string(shape) +
-                          ")");
+    throw WeightFileError(file_.source + ": missing tensor '" + name + "' (expected shape " +
+                          shape_string(shape) + ")");
   }
   if (it->second.shape() != shape) {
-    throw WeightFileError(file_.source + ": tensor '" + name + "' has shape " + shape_string(it->second.shape()) +
-                          ", the architecture in the header needs " + shape_string(shape));
+    throw WeightFileError(file_.source + ": tensor '" + name + "' has shape " +
+                          shape_string(it->second.shape()) + ", the architecture in the header needs " +
+                          shape_string(shape));
   }
   if (used_.insert(name).second) parameters_ += it->second.numel();
   return it->second;

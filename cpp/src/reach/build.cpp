@@ -14,9 +14,9 @@ namespace keypose::reach {
 
 namespace {
 
-constexpr std::uint64_t kChunk = 1 << 14;     // FK samples per deterministic work unit
-constexpr std::uint64_t kRoundChunks = 128;   // work units between merges and progress calls
-constexpr std::size_t kIkBatch = 1 << 14;     // frontier cells between progress calls
+constexpr std::uint64_t kChunk = 1 << 14;    // FK samples per deterministic work unit
+constexpr std::uint64_t kRoundChunks = 128;  // work units between merges and progress calls
+constexpr std::size_t kIkBatch = 1 << 14;    // frontier cells between progress calls
 
 struct Grid {
   std::array<double, 3> origin{};
@@ -39,14 +39,15 @@ struct Grid {
   //! Centre of a cell: voxel centre (m) and orientation-bin centre (xyzw).
   void centre(const OrientationGrid& og, std::int64_t c, double* pos, double* quat) const {
     const std::int64_t voxel = c / bins;
-    const std::int64_t idx[3] = {voxel / (dims[2] * dims[1]), (voxel / dims[2]) % dims[1],
-                                 voxel % dims[2]};
+    const std::int64_t idx[3] = {voxel / (dims[2] * dims[1]), (voxel / dims[2]) % dims[1], voxel % dims[2]};
     for (int a = 0; a < 3; ++a) pos[a] = origin[a] + (idx[a] + 0.5) * res;
     og.centre(static_cast<int>(c % bins), quat);
   }
 };
 
-int thread_count(int requested) { return requested > 0 ? requested : omp_get_max_threads(); }
+int thread_count(int requested) {
+  return requested > 0 ? requested : omp_get_max_threads();
+}
 
 }  // namespace
 
@@ -58,8 +59,8 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
   auto record = [&](const std::string& name, std::uint64_t work) {
     const auto now = std::chrono::steady_clock::now();
     if (phases) {
-      phases->push_back({name, work, reached_total,
-                         std::chrono::duration<double>(now - phase_start).count()});
+      phases->push_back(
+          {name, work, reached_total, std::chrono::duration<double>(now - phase_start).count()});
     }
     phase_start = now;
   };
@@ -67,8 +68,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
     throw ReachError("build: resolution must be a positive number of metres");
   }
   for (int a = 0; a < 3; ++a) {
-    if (!std::isfinite(o.bounds[a]) || !std::isfinite(o.bounds[a + 3]) ||
-        !(o.bounds[a + 3] > o.bounds[a])) {
+    if (!std::isfinite(o.bounds[a]) || !std::isfinite(o.bounds[a + 3]) || !(o.bounds[a + 3] > o.bounds[a])) {
       throw ReachError("build: bounds must be finite with lo < hi on every axis");
     }
   }
@@ -89,7 +89,8 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
   }
   const double cell_count = voxels * og.count();
   if (!(cell_count <= static_cast<double>(std::int64_t(1) << 31))) {
-    throw ReachError("build: " + std::to_string(cell_count) + " cells is too many (coarser "
+    throw ReachError("build: " + std::to_string(cell_count) +
+                     " cells is too many (coarser "
                      "resolution, fewer orientation steps or smaller bounds)");
   }
   for (int a = 0; a < 3; ++a) g.dims[a] = static_cast<std::int64_t>(extents[a]);
@@ -123,8 +124,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
     const std::uint64_t last = std::min(chunks, first + kRoundChunks);
     std::vector<std::vector<Hit>> hits(last - first);
 #pragma omp parallel for schedule(dynamic, 1) num_threads(threads)
-    for (std::int64_t c = static_cast<std::int64_t>(first); c < static_cast<std::int64_t>(last);
-         ++c) {
+    for (std::int64_t c = static_cast<std::int64_t>(first); c < static_cast<std::int64_t>(last); ++c) {
       keypose::detail::Rng rng(o.seed, static_cast<std::uint64_t>(c));
       const std::uint64_t begin = static_cast<std::uint64_t>(c) * kChunk;
       const std::uint64_t end = std::min(o.fk_samples, begin + kChunk);
@@ -191,8 +191,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
         std::vector<std::int64_t> nb(max_nb);
         std::vector<double> seed(dof);
 #pragma omp for schedule(dynamic, 64)
-        for (std::int64_t f = static_cast<std::int64_t>(first); f < static_cast<std::int64_t>(last);
-             ++f) {
+        for (std::int64_t f = static_cast<std::int64_t>(first); f < static_cast<std::int64_t>(last); ++f) {
           const std::int64_t c = frontier[f];
           double pos[3], quat[4];
           g.centre(og, c, pos, quat);
@@ -257,8 +256,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
     {
       std::vector<double> seed(dof);
 #pragma omp for schedule(dynamic, 64)
-      for (std::int64_t f = static_cast<std::int64_t>(first); f < static_cast<std::int64_t>(last);
-           ++f) {
+      for (std::int64_t f = static_cast<std::int64_t>(first); f < static_cast<std::int64_t>(last); ++f) {
         const std::int64_t c = reached_cells[f];
         if (centre[c]) continue;
         double pos[3], quat[4];
@@ -270,8 +268,8 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
         if (r.success) {
           centre[c] = 1;
           // Keep the centre's configuration: a better seed for the neighbours' second try.
-          for (int i = 0; i < dof; ++i) configs[static_cast<std::size_t>(config_of[c]) * dof + i] =
-              static_cast<float>(r.q[i]);
+          for (int i = 0; i < dof; ++i)
+            configs[static_cast<std::size_t>(config_of[c]) * dof + i] = static_cast<float>(r.q[i]);
         }
       }
     }
@@ -347,8 +345,7 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
   h.base_pose = info.base_pose;
   h.origin = g.origin;
   h.resolution = g.res;
-  h.dims = {static_cast<int>(g.dims[0]), static_cast<int>(g.dims[1]),
-            static_cast<int>(g.dims[2])};
+  h.dims = {static_cast<int>(g.dims[0]), static_cast<int>(g.dims[1]), static_cast<int>(g.dims[2])};
   h.orientation_scheme = 1;
   h.orientation_n = o.orientation_n;
   h.seed = o.seed;
@@ -364,22 +361,20 @@ ReachMap build_map(const RobotModel& robot, const BuildOptions& o, const Progres
     const float* q = &configs[static_cast<std::size_t>(config_of[c]) * dof];
     for (int i = 0; i < dof; ++i) seeds.q.push_back(seeds.quantise(i, q[i]));
   }
-  h.build_seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  h.build_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return ReachMap(std::move(h), std::move(cells), std::move(seeds));
 }
 
-void ground_truth(const RobotModel& robot, const double* pos, const double* quat, std::size_t n,
-                  int restarts, std::uint64_t seed, const IkOptions& options,
-                  std::uint8_t* reachable, const Progress& progress) {
+void ground_truth(const RobotModel& robot, const double* pos, const double* quat, std::size_t n, int restarts,
+                  std::uint64_t seed, const IkOptions& options, std::uint8_t* reachable,
+                  const Progress& progress) {
   check_poses(pos, quat, n);
   constexpr std::size_t kBatch = 256;
   if (progress) progress("ground truth", 0, n);
   for (std::size_t first = 0; first < n; first += kBatch) {
     const std::size_t last = std::min(n, first + kBatch);
 #pragma omp parallel for schedule(dynamic, 1)
-    for (std::int64_t i = static_cast<std::int64_t>(first); i < static_cast<std::int64_t>(last);
-         ++i) {
+    for (std::int64_t i = static_cast<std::int64_t>(first); i < static_cast<std::int64_t>(last); ++i) {
       const Frame target = pose_frame(pos + 3 * i, quat + 4 * i);
       const IkResult r = solve_ik_multistart(robot, target, {}, restarts, pose_rng_seed(seed, i), options);
       reachable[i] = r.success ? 1 : 0;

@@ -31,8 +31,7 @@ void on_face(int k, const double* t, double* q) {
 
 OrientationGrid::OrientationGrid(int n) : n_(n) {
   if (n < 1 || n > 32) {
-    throw ReachError("orientation grid: steps per axis must be in [1, 32], got " +
-                     std::to_string(n));
+    throw ReachError("orientation grid: steps per axis must be in [1, 32], got " + std::to_string(n));
   }
   const double step = 2 * kQuarterPi / n;
   for (int j = 1; j < n; ++j) edges_.push_back(std::tan(-kQuarterPi + j * step));

@@ -29,8 +29,12 @@ Vec3 log_rotation(const Mat3& R) {
 class DampedStep {
  public:
   DampedStep(const RobotModel& robot, const IkOptions& o)
-      : J(6, robot.dof()), lo_(robot.lower()), hi_(robot.upper()), o_(o),
-        lambda2_(o.damping * o.damping), dq_(robot.dof()) {}
+      : J(6, robot.dof()),
+        lo_(robot.lower()),
+        hi_(robot.upper()),
+        o_(o),
+        lambda2_(o.damping * o.damping),
+        dq_(robot.dof()) {}
 
   //! q clamped to the joint limits.
   void clamp(std::vector<double>& q) const {
@@ -80,8 +84,7 @@ class DampedStep {
 
 }  // namespace
 
-IkResult solve_ik(const RobotModel& robot, const Frame& target, const double* seed,
-                  const IkOptions& o) {
+IkResult solve_ik(const RobotModel& robot, const Frame& target, const double* seed, const IkOptions& o) {
   DampedStep stepper(robot, o);
   IkResult r;
   r.q.assign(seed, seed + robot.dof());
@@ -94,8 +97,7 @@ IkResult solve_ik(const RobotModel& robot, const Frame& target, const double* se
     r.position_error = e.head<3>().norm();
     r.orientation_error = e.tail<3>().norm();
     r.iterations = it;
-    if (r.position_error <= o.position_tolerance &&
-        r.orientation_error <= o.orientation_tolerance) {
+    if (r.position_error <= o.position_tolerance && r.orientation_error <= o.orientation_tolerance) {
       r.success = !o.check_collision || !robot.in_collision(r.q.data());
       return r;
     }
@@ -116,8 +118,8 @@ bool in_region(const CellRegion& c, const Vec3& p, const double* q) {
 
 }  // namespace
 
-IkResult solve_ik_region(const RobotModel& robot, const CellRegion& c, const double* seed,
-                         const IkOptions& o, double margin) {
+IkResult solve_ik_region(const RobotModel& robot, const CellRegion& c, const double* seed, const IkOptions& o,
+                         double margin) {
   if (!c.grid) throw ReachError("solve_ik_region: the region has no orientation grid");
   DampedStep stepper(robot, o);
   IkResult r;
@@ -168,8 +170,7 @@ IkResult solve_ik_multistart(const RobotModel& robot, const Frame& target,
   bool have = false;
   auto consider = [&](IkResult r) {
     if (!have || r.success ||
-        r.position_error + 0.1 * r.orientation_error <
-            best.position_error + 0.1 * best.orientation_error) {
+        r.position_error + 0.1 * r.orientation_error < best.position_error + 0.1 * best.orientation_error) {
       best = std::move(r);
       have = true;
     }

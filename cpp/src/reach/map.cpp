@@ -91,8 +91,7 @@ class Reader {
 ReachMap::ReachMap(MapHeader header, std::vector<std::uint8_t> cells, CellSeeds seeds)
     : header_(std::move(header)), cells_(std::move(cells)), seeds_(std::move(seeds)) {
   if (header_.orientation_scheme != 1) {
-    throw ReachError("reach map: unknown orientation scheme " +
-                     std::to_string(header_.orientation_scheme));
+    throw ReachError("reach map: unknown orientation scheme " + std::to_string(header_.orientation_scheme));
   }
   grid_ = shared_grid(header_.orientation_n);
   if (!(header_.resolution > 0) || !std::isfinite(header_.resolution)) {
@@ -104,8 +103,8 @@ ReachMap::ReachMap(MapHeader header, std::vector<std::uint8_t> cells, CellSeeds 
   }
   if (cells_.size() != header_.voxels() * static_cast<std::uint64_t>(grid_->count())) {
     throw ReachError("reach map: " + std::to_string(cells_.size()) + " cells for " +
-                     std::to_string(header_.voxels()) + " voxels x " +
-                     std::to_string(grid_->count()) + " orientation bins");
+                     std::to_string(header_.voxels()) + " voxels x " + std::to_string(grid_->count()) +
+                     " orientation bins");
   }
   header_.max_bin_radius = grid_->max_bin_radius();
   inv_res_ = 1.0 / header_.resolution;
@@ -114,8 +113,7 @@ ReachMap::ReachMap(MapHeader header, std::vector<std::uint8_t> cells, CellSeeds 
     if (!seeds_.q.empty() || !seeds_.upper.empty()) throw ReachError("reach map: seeds without joints");
     return;
   }
-  if (static_cast<std::size_t>(dof) != header_.joints.size() ||
-      seeds_.upper.size() != seeds_.lower.size()) {
+  if (static_cast<std::size_t>(dof) != header_.joints.size() || seeds_.upper.size() != seeds_.lower.size()) {
     throw ReachError("reach map: seeds for " + std::to_string(dof) + " joints, the header names " +
                      std::to_string(header_.joints.size()));
   }
@@ -175,8 +173,8 @@ namespace {
 
 void check_pose(const double* p, const double* q, std::size_t i) {
   // x - x is 0 for finite x and NaN otherwise; one test covers all seven numbers.
-  const double finite = (p[0] - p[0]) + (p[1] - p[1]) + (p[2] - p[2]) + (q[0] - q[0]) +
-                        (q[1] - q[1]) + (q[2] - q[2]) + (q[3] - q[3]);
+  const double finite = (p[0] - p[0]) + (p[1] - p[1]) + (p[2] - p[2]) + (q[0] - q[0]) + (q[1] - q[1]) +
+                        (q[2] - q[2]) + (q[3] - q[3]);
   if (finite != 0.0) {
     throw ReachError("pose " + std::to_string(i) + " is not finite (NaN or infinity)");
   }
@@ -189,9 +187,8 @@ void check_poses(const double* pos, const double* quat, std::size_t n) {
   for (std::size_t i = 0; i < n; ++i) check_pose(pos + 3 * i, quat + 4 * i, i);
 }
 
-void ReachMap::query(const double* pos, const double* quat, std::size_t n,
-                     std::uint8_t* reachable, float* score, int min_score,
-                     CellRule rule) const {
+void ReachMap::query(const double* pos, const double* quat, std::size_t n, std::uint8_t* reachable,
+                     float* score, int min_score, CellRule rule) const {
   const OrientationGrid& grid = *grid_;
   const std::int64_t nx = header_.dims[0], ny = header_.dims[1], nz = header_.dims[2];
   const double ox = header_.origin[0], oy = header_.origin[1], oz = header_.origin[2];
@@ -215,9 +212,8 @@ void ReachMap::query(const double* pos, const double* quat, std::size_t n,
       const double fx = (p[0] - ox) * inv, fy = (p[1] - oy) * inv, fz = (p[2] - oz) * inv;
       std::int64_t c = -1;
       if (fx >= 0 && fy >= 0 && fz >= 0 && fx < nx && fy < ny && fz < nz) {
-        const std::int64_t voxel =
-            (static_cast<std::int64_t>(fx) * ny + static_cast<std::int64_t>(fy)) * nz +
-            static_cast<std::int64_t>(fz);
+        const std::int64_t voxel = (static_cast<std::int64_t>(fx) * ny + static_cast<std::int64_t>(fy)) * nz +
+                                   static_cast<std::int64_t>(fz);
         c = voxel * bins + grid.bin(q);
         __builtin_prefetch(cells + c);
       }
@@ -233,8 +229,7 @@ void ReachMap::query(const double* pos, const double* quat, std::size_t n,
 }
 
 void ReachMap::query_interpolated(const double* pos, const double* quat, std::size_t n,
-                                  std::uint8_t* reachable, float* score,
-                                  double threshold) const {
+                                  std::uint8_t* reachable, float* score, double threshold) const {
   const int on = grid_->n();
   const std::int64_t bins = grid_->count();
   const std::int64_t dims[3] = {header_.dims[0], header_.dims[1], header_.dims[2]};
@@ -278,8 +273,7 @@ void ReachMap::query_interpolated(const double* pos, const double* quat, std::si
     for (int a = 0, j = 0; a < 4; ++a) {
       if (a == k) continue;
       const double t = std::atan(q[a] / q[k]);
-      const double c = std::min(std::max((t + 0.7853981633974483) / step - 0.5, 0.0),
-                                double(on - 1));
+      const double c = std::min(std::max((t + 0.7853981633974483) / step - 0.5, 0.0), double(on - 1));
       olo[j] = std::min(static_cast<int>(c), std::max(0, on - 2));
       ohi[j] = std::min(olo[j] + 1, on - 1);
       ow1[j] = c - olo[j];
@@ -312,17 +306,17 @@ void ReachMap::query_interpolated(const double* pos, const double* quat, std::si
   }
 }
 
-void ReachMap::query_exact(const RobotModel& robot, const double* pos, const double* quat,
-                           std::size_t n, std::uint8_t* reachable, float* score,
-                           const ExactOptions& o) const {
+void ReachMap::query_exact(const RobotModel& robot, const double* pos, const double* quat, std::size_t n,
+                           std::uint8_t* reachable, float* score, const ExactOptions& o) const {
   if (seeds_.dof() == 0) {
-    throw ReachError("exact query: this map holds no cell configurations (rebuild it with "
-                     "`keypose reach build`)");
+    throw ReachError(
+        "exact query: this map holds no cell configurations (rebuild it with "
+        "`keypose reach build`)");
   }
   if (robot.dof() != seeds_.dof() || robot.info().joints != header_.joints) {
-    throw ReachError("exact query: the robot model is not the map's arm (map " + header_.robot +
-                     " with " + std::to_string(header_.joints.size()) + " joints, model " +
-                     robot.info().robot + " with " + std::to_string(robot.dof()) + ")");
+    throw ReachError("exact query: the robot model is not the map's arm (map " + header_.robot + " with " +
+                     std::to_string(header_.joints.size()) + " joints, model " + robot.info().robot +
+                     " with " + std::to_string(robot.dof()) + ")");
   }
   if (o.seeds < 1) throw ReachError("exact query: seeds must be at least 1");
   // Checked here: cell_of below must not throw inside the parallel region.
@@ -345,8 +339,9 @@ void ReachMap::query_exact(const RobotModel& robot, const double* pos, const dou
         const int budget = cells_[c] != 0 ? o.seeds : std::min(o.seeds, o.unreached_seeds);
         // Poses no configuration can reach, told without IK.
         const double tp = o.ik.position_tolerance, tr = o.ik.orientation_tolerance;
-        const bool hopeless = (o.reach_check && robot.site_pose_out_of_reach(target, tp, tr)) ||
-                              (o.blocked_check && o.ik.check_collision && robot.site_pose_blocked(target, tp, tr));
+        const bool hopeless =
+            (o.reach_check && robot.site_pose_out_of_reach(target, tp, tr)) ||
+            (o.blocked_check && o.ik.check_collision && robot.site_pose_blocked(target, tp, tr));
         int tried = 0, colliding = 0;
         for (int j = -1; !hopeless && j < k && tried < budget && !ok; ++j) {
           if (!cell_seed(j < 0 ? c : nb[j], seed.data())) continue;
@@ -425,8 +420,7 @@ void ReachMap::save(const std::string& path) const {
     std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
     if (!out) throw ReachError("reach map " + path + ": cannot write " + tmp);
     out.write(w.bytes.data(), static_cast<std::streamsize>(w.bytes.size()));
-    out.write(reinterpret_cast<const char*>(cells_.data()),
-              static_cast<std::streamsize>(cells_.size()));
+    out.write(reinterpret_cast<const char*>(cells_.data()), static_cast<std::streamsize>(cells_.size()));
     out.write(tail.bytes.data(), static_cast<std::streamsize>(tail.bytes.size()));
     out.write(reinterpret_cast<const char*>(&crc), 4);
     out.flush();
@@ -461,8 +455,9 @@ ReachMap ReachMap::load(const std::string& path) {
 ReachMap ReachMap::parse(const std::vector<char>& bytes, const std::string& path) {
   if (!little_endian()) throw ReachError("reach map: only little-endian hosts are supported");
   const auto size = static_cast<std::streamoff>(bytes.size());
-  if (size < 28) throw ReachError("reach map " + path + ": truncated (" +
-                                  std::to_string(size) + " bytes, too short for a header)");
+  if (size < 28)
+    throw ReachError("reach map " + path + ": truncated (" + std::to_string(size) +
+                     " bytes, too short for a header)");
   if (std::memcmp(bytes.data(), kMagic, 8) != 0) {
     throw ReachError("reach map " + path + ": not a keypose reachability map (wrong magic)");
   }
@@ -491,8 +486,8 @@ ReachMap ReachMap::parse(const std::vector<char>& bytes, const std::string& path
   std::memcpy(&dof, seed_section, 4);
   if (dof > 64) throw ReachError("reach map " + path + ": corrupt (seed section joint count)");
   const auto* cell_bytes = reinterpret_cast<const std::uint8_t*>(bytes.data() + header_size);
-  const std::uint64_t reached = static_cast<std::uint64_t>(
-      payload - std::count(cell_bytes, cell_bytes + payload, std::uint8_t(0)));
+  const std::uint64_t reached =
+      static_cast<std::uint64_t>(payload - std::count(cell_bytes, cell_bytes + payload, std::uint8_t(0)));
   const std::uint64_t seed_size = 4 + 16ull * dof + 2ull * reached * dof;
   const std::uint64_t expected = std::uint64_t(header_size) + payload + seed_size + 4;
   if (static_cast<std::uint64_t>(size) < expected) {
@@ -540,11 +535,11 @@ ReachMap ReachMap::parse(const std::vector<char>& bytes, const std::string& path
   }
   const std::uint64_t bins = 4ull * h.orientation_n * h.orientation_n * h.orientation_n;
   if (h.voxels() > payload / bins || payload != h.voxels() * bins) {
-    throw ReachError("reach map " + path + ": corrupt header (payload size does not match the "
+    throw ReachError("reach map " + path +
+                     ": corrupt header (payload size does not match the "
                      "grid)");
   }
-  std::vector<std::uint8_t> cells(bytes.begin() + header_size,
-                                  bytes.begin() + header_size + payload);
+  std::vector<std::uint8_t> cells(bytes.begin() + header_size, bytes.begin() + header_size + payload);
   CellSeeds seeds;
   seeds.lower.resize(dof);
   seeds.upper.resize(dof);

@@ -77,12 +77,12 @@ struct JointFrame {
 //! A collision geom attached to a frame.
 struct CollisionGeom {
   int frame = 0;
-  Frame offset;             // frame -> geom
+  Frame offset;  // frame -> geom
   int mj_geom = -1;
   int body = -1;
-  Vec3 centre{0, 0, 0};     // centre of the geom's local bounding box, geom frame (m)
-  Vec3 half{0, 0, 0};       // half extents of that box (m)
-  double radius = 0;        // |half|: bounding sphere about the centre (m)
+  Vec3 centre{0, 0, 0};  // centre of the geom's local bounding box, geom frame (m)
+  Vec3 half{0, 0, 0};    // half extents of that box (m)
+  double radius = 0;     // |half|: bounding sphere about the centre (m)
   std::shared_ptr<fcl::CollisionGeometryd> shape;
 };
 
@@ -90,7 +90,7 @@ struct ModelData {
   std::shared_ptr<mjModel> model;
   ModelInfo info;
   int dof = 0;
-  std::vector<JointFrame> joints;       // frames 1..dof (index i -> frame i + 1)
+  std::vector<JointFrame> joints;  // frames 1..dof (index i -> frame i + 1)
   std::vector<double> lower, upper;
   std::vector<std::uint64_t> ancestors;  // per frame: bit j set when joint j moves it
   int site = -1;
@@ -122,7 +122,7 @@ struct ModelData {
     frames(q, f);
     return (f[site_frame].R * anchor + f[site_frame].p - shoulder).norm();
   }
-  std::vector<int> body_frame;             // MuJoCo body -> frame
+  std::vector<int> body_frame;  // MuJoCo body -> frame
 
   // Frames of a configuration: index 0 is the world.
   void frames(const double* q, Frame* out) const {
@@ -150,10 +150,18 @@ RobotModel::RobotModel(RobotModel&&) noexcept = default;
 RobotModel& RobotModel::operator=(RobotModel&&) noexcept = default;
 RobotModel::~RobotModel() = default;
 
-int RobotModel::dof() const { return d_->dof; }
-const ModelInfo& RobotModel::info() const { return d_->info; }
-const std::vector<double>& RobotModel::lower() const { return d_->lower; }
-const std::vector<double>& RobotModel::upper() const { return d_->upper; }
+int RobotModel::dof() const {
+  return d_->dof;
+}
+const ModelInfo& RobotModel::info() const {
+  return d_->info;
+}
+const std::vector<double>& RobotModel::lower() const {
+  return d_->lower;
+}
+const std::vector<double>& RobotModel::upper() const {
+  return d_->upper;
+}
 
 RobotModel RobotModel::load(const std::string& path, const ModelSpec& spec) {
   {
@@ -190,12 +198,10 @@ RobotModel RobotModel::load(const std::string& path, const ModelSpec& spec) {
   }
   if (info.joints.empty()) throw ReachError("robot model " + path + ": no hinge joints");
   if (info.site.empty()) {
-    throw ReachError("robot model " + path +
-                     ": no site named (give one, or a <custom> text keypose_site)");
+    throw ReachError("robot model " + path + ": no site named (give one, or a <custom> text keypose_site)");
   }
   if (info.joints.size() >= static_cast<std::size_t>(kMaxFrames)) {
-    throw ReachError("robot model " + path + ": more than " + std::to_string(kMaxFrames - 1) +
-                     " arm joints");
+    throw ReachError("robot model " + path + ": more than " + std::to_string(kMaxFrames - 1) + " arm joints");
   }
   const std::vector<double> base = numeric_of(m, "keypose_base_pose");
   if (base.size() == 7) {
@@ -218,11 +224,10 @@ RobotModel RobotModel::load(const std::string& path, const ModelSpec& spec) {
     const int j = mj_name2id(m, mjOBJ_JOINT, info.joints[i].c_str());
     if (j < 0) throw ReachError("robot model " + path + ": no joint named " + info.joints[i]);
     if (m->jnt_type[j] != mjJNT_HINGE) {
-      throw ReachError("robot model " + path + ": joint " + info.joints[i] +
-                       " is not a hinge joint");
+      throw ReachError("robot model " + path + ": joint " + info.joints[i] + " is not a hinge joint");
     }
-    if (joint_index[j] >= 0) throw ReachError("robot model " + path + ": joint " +
-                                              info.joints[i] + " is named twice");
+    if (joint_index[j] >= 0)
+      throw ReachError("robot model " + path + ": joint " + info.joints[i] + " is named twice");
     joint_index[j] = static_cast<int>(i);
   }
   d.dof = static_cast<int>(info.joints.size());
@@ -247,8 +252,7 @@ RobotModel RobotModel::load(const std::string& path, const ModelSpec& spec) {
       if (i < 0) continue;  // a joint outside the arm stays at qpos0
       if (++arm_joints > 1) {
         throw ReachError("robot model " + path + ": body " +
-                         std::string(mj_id2name(m, mjOBJ_BODY, b) ? mj_id2name(m, mjOBJ_BODY, b)
-                                                                  : "?") +
+                         std::string(mj_id2name(m, mjOBJ_BODY, b) ? mj_id2name(m, mjOBJ_BODY, b) : "?") +
                          " holds more than one arm joint");
       }
       const Vec3 anchor(m->jnt_pos[3 * j], m->jnt_pos[3 * j + 1], m->jnt_pos[3 * j + 2]);
@@ -269,8 +273,7 @@ RobotModel RobotModel::load(const std::string& path, const ModelSpec& spec) {
         d.lower[i] = m->jnt_range[2 * j];
         d.upper[i] = m->jnt_range[2 * j + 1];
         if (!(d.lower[i] < d.upper[i])) {
-          throw ReachError("robot model " + path + ": joint " + info.joints[i] +
-                           " has an empty range");
+          throw ReachError("robot model " + path + ": joint " + info.joints[i] + " has an empty range");
         }
       } else {
         d.lower[i] = -kPi;
@@ -284,8 +287,10 @@ RobotModel RobotModel::load(const std::string& path, const ModelSpec& spec) {
   // arm's joint list may be in another order.
   for (int i = 0; i < d.dof; ++i) {
     if (d.joints[i].parent >= i + 1) {
-      throw ReachError("robot model " + path + ": arm joints must be listed from the base "
-                       "outwards (joint " + info.joints[i] + " comes before its parent)");
+      throw ReachError("robot model " + path +
+                       ": arm joints must be listed from the base "
+                       "outwards (joint " +
+                       info.joints[i] + " comes before its parent)");
     }
   }
   d.ancestors.assign(d.dof + 1, 0);
@@ -302,8 +307,7 @@ RobotModel RobotModel::load(const std::string& path, const ModelSpec& spec) {
     d.site_offset = att_offset[m->site_bodyid[s]] * local;
   }
   if (d.ancestors[d.site_frame] == 0) {
-    throw ReachError("robot model " + path + ": site " + info.site +
-                     " is not moved by any arm joint");
+    throw ReachError("robot model " + path + ": site " + info.site + " is not moved by any arm joint");
   }
 
   // Collision geometry.
@@ -360,8 +364,7 @@ RobotModel RobotModel::load(const std::string& path, const ModelSpec& spec) {
         break;
       }
       default:
-        throw ReachError("robot model " + path + ": geom " + std::to_string(g) +
-                         " has an unsupported type");
+        throw ReachError("robot model " + path + ": geom " + std::to_string(g) + " has an unsupported type");
     }
     cg.shape->computeLocalAABB();
     cg.centre = cg.shape->aabb_local.center();
@@ -419,8 +422,7 @@ Frame RobotModel::fk(const double* q) const {
   return frames[d_->site_frame] * d_->site_offset;
 }
 
-Frame RobotModel::fk_jacobian(const double* q,
-                              Eigen::Matrix<double, 6, Eigen::Dynamic, 0, 6, 16>& J) const {
+Frame RobotModel::fk_jacobian(const double* q, Eigen::Matrix<double, 6, Eigen::Dynamic, 0, 6, 16>& J) const {
   Frame frames[kMaxFrames];
   d_->frames(q, frames);
   const Frame site = frames[d_->site_frame] * d_->site_offset;
@@ -663,8 +665,12 @@ bool RobotModel::site_pose_blocked(const Frame& site, double position_tolerance,
   return false;
 }
 
-double RobotModel::anchor_min_distance() const { return d_->anchor_min; }
-double RobotModel::anchor_max_distance() const { return d_->anchor_max; }
+double RobotModel::anchor_min_distance() const {
+  return d_->anchor_min;
+}
+double RobotModel::anchor_max_distance() const {
+  return d_->anchor_max;
+}
 
 bool RobotModel::site_pose_out_of_reach(const Frame& site, double position_tolerance,
                                         double orientation_tolerance) const {

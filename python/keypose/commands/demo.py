@@ -5,6 +5,7 @@ missed grasp and a re-grasp, labels them with the shipped Square workflow and pr
 label file, prints the summary and writes the timeline figure of one demo. No VLM server is
 needed. Without robosuite, or with --synthetic, it uses synthetic demos instead.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -16,20 +17,32 @@ from ..errors import KeyposeError
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("demo", help="label a small scripted dataset end to end",
-                              description=__doc__.split("\n\n")[1])
+    p = subparsers.add_parser(
+        "demo", help="label a small scripted dataset end to end", description=__doc__.split("\n\n")[1]
+    )
     p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     p.add_argument("-n", "--demos", type=int, default=5, help="demos to make (default: 5)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--retry-prob", type=float, default=0.4,
-                   help="share of scripted demos with a missed grasp and a re-grasp (default: 0.4)")
-    p.add_argument("--synthetic", action="store_true",
-                   help="synthetic demos (no simulator) instead of scripted robosuite ones")
-    p.add_argument("--workers", type=int, default=max(1, min(os.cpu_count() or 1, 4)),
-                   help="simulator worker processes (default: the cores, at most 4)")
-    p.add_argument("--plot-demo", default=None,
-                   help="demo whose timeline to draw (default: the first with a re-grasp, else "
-                        "demo_0)")
+    p.add_argument(
+        "--retry-prob",
+        type=float,
+        default=0.4,
+        help="share of scripted demos with a missed grasp and a re-grasp (default: 0.4)",
+    )
+    p.add_argument(
+        "--synthetic", action="store_true", help="synthetic demos (no simulator) instead of scripted robosuite ones"
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=max(1, min(os.cpu_count() or 1, 4)),
+        help="simulator worker processes (default: the cores, at most 4)",
+    )
+    p.add_argument(
+        "--plot-demo",
+        default=None,
+        help="demo whose timeline to draw (default: the first with a re-grasp, else demo_0)",
+    )
     p.set_defaults(func=run)
 
 
@@ -82,8 +95,7 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.retry_prob <= 1.0:
         raise KeyposeError(f"--retry-prob must be in [0, 1], got {args.retry_prob}")
     out = Path(args.out)
-    dataset = None if args.synthetic else _scripted(out, args.demos, args.seed, args.retry_prob,
-                                                    args.workers)
+    dataset = None if args.synthetic else _scripted(out, args.demos, args.seed, args.retry_prob, args.workers)
     if dataset is None:
         dataset = _synthetic(out, args.demos, args.seed)
     config = preset("square")
@@ -92,12 +104,12 @@ def run(args: argparse.Namespace) -> int:
     print(result.summary())
     # What ordinal matching (the authors' way of pairing events with gripper intervals) would
     # have done with the same demos, everything else equal.
-    ordinal = label(dataset, task="square", config=preset("square", matching="ordinal"),
-                    progress=False)
-    moved = [a.name for a, o in zip(result, ordinal)
-             if [e.frame for e in a.events] != [e.frame for e in o.events]]
-    print(f"ordinal matching (as the authors pair events) labels {len(moved)} of {len(result)} demos "
-          f"differently{': ' + ', '.join(moved) if moved else ''}")
+    ordinal = label(dataset, task="square", config=preset("square", matching="ordinal"), progress=False)
+    moved = [a.name for a, o in zip(result, ordinal) if [e.frame for e in a.events] != [e.frame for e in o.events]]
+    print(
+        f"ordinal matching (as the authors pair events) labels {len(moved)} of {len(result)} demos "
+        f"differently{': ' + ', '.join(moved) if moved else ''}"
+    )
     print(f"wrote {labels}")
     if args.plot_demo is not None:
         name = args.plot_demo if str(args.plot_demo).startswith("demo_") else f"demo_{args.plot_demo}"

@@ -1,4 +1,5 @@
 """`keypose label DATASET --task square --workflow FILE|auto -o OUT`."""
+
 from __future__ import annotations
 
 import argparse
@@ -19,32 +20,58 @@ LABEL_FILE_SUFFIXES = (".hdf5", ".h5")
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "label", help="label every demo of a robomimic or LeRobot dataset with keyposes",
+        "label",
+        help="label every demo of a robomimic or LeRobot dataset with keyposes",
         description="Label every demo of a robomimic HDF5 file or every episode of a LeRobot "
-                    "dataset folder, and write a label file (OUT.hdf5) or, for a LeRobot "
-                    "dataset, a labelled copy of it (OUT a folder). The input is never modified.",
+        "dataset folder, and write a label file (OUT.hdf5) or, for a LeRobot "
+        "dataset, a labelled copy of it (OUT a folder). The input is never modified.",
         epilog="exit status: 0 when at least one demo was labelled; 1 when none could be (every demo "
-               "flagged; the output is still written, with each demo's reason); 2 on bad input or "
-               "options; 130 when interrupted.")
+        "flagged; the output is still written, with each demo's reason); 2 on bad input or "
+        "options; 130 when interrupted.",
+    )
     p.add_argument("dataset", help="robomimic HDF5 file or LeRobot dataset folder")
-    p.add_argument("--task", default="square", choices=PRESETS,
-                   help="parameter preset (and shipped workflow) of the task (default: square)")
-    p.add_argument("--workflow", default=None,
-                   help="workflow JSON file, or 'auto' for gripper events only "
-                        "(default: the task's shipped workflow)")
-    p.add_argument("-o", "--output", required=True,
-                   help="label file to write (.hdf5 or .h5); for a LeRobot dataset, a folder "
-                        "name writes a copy of the dataset with per-frame label features")
-    p.add_argument("--map", dest="column_map", action="append", default=[], metavar="SPEC",
-                   help="LeRobot only: which columns hold what, as a preset "
-                        f"({', '.join(COLUMN_MAP_PRESETS)}), a JSON file, or NAME=COLUMN entries "
-                        "such as eef_pos=observation.state[0:3] (repeatable; docs/formats.md)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a labelling parameter, e.g. --set window=51 "
-                        "--set theta=[0.03,0.02,0.03] (repeatable)")
-    p.add_argument("--reference", action="store_true",
-                   help="reproduce the authors' labeller (CQU-finnalweapon/Keyframe_detection) "
-                        "exactly, demo for demo (--set rules=authors)")
+    p.add_argument(
+        "--task",
+        default="square",
+        choices=PRESETS,
+        help="parameter preset (and shipped workflow) of the task (default: square)",
+    )
+    p.add_argument(
+        "--workflow",
+        default=None,
+        help="workflow JSON file, or 'auto' for gripper events only (default: the task's shipped workflow)",
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="label file to write (.hdf5 or .h5); for a LeRobot dataset, a folder "
+        "name writes a copy of the dataset with per-frame label features",
+    )
+    p.add_argument(
+        "--map",
+        dest="column_map",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="LeRobot only: which columns hold what, as a preset "
+        f"({', '.join(COLUMN_MAP_PRESETS)}), a JSON file, or NAME=COLUMN entries "
+        "such as eef_pos=observation.state[0:3] (repeatable; docs/formats.md)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a labelling parameter, e.g. --set window=51 --set theta=[0.03,0.02,0.03] (repeatable)",
+    )
+    p.add_argument(
+        "--reference",
+        action="store_true",
+        help="reproduce the authors' labeller (CQU-finnalweapon/Keyframe_detection) "
+        "exactly, demo for demo (--set rules=authors)",
+    )
     p.add_argument("--threads", type=int, default=0, help="OpenMP threads (default: all cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -95,9 +122,15 @@ def run(args: argparse.Namespace) -> int:
     if args.column_map and not lerobot:
         raise ConfigError(f"--map applies to LeRobot datasets; {args.dataset} is not one")
     start = time.perf_counter()
-    result = label(args.dataset, task=args.task, workflow=args.workflow, config=config,
-                   threads=args.threads, progress=not args.quiet,
-                   column_map=parse_column_map(args.column_map))
+    result = label(
+        args.dataset,
+        task=args.task,
+        workflow=args.workflow,
+        config=config,
+        threads=args.threads,
+        progress=not args.quiet,
+        column_map=parse_column_map(args.column_map),
+    )
     if lerobot and Path(args.output).suffix.lower() not in LABEL_FILE_SUFFIXES:
         from ..lerobot import write_labelled_copy
 
@@ -108,7 +141,6 @@ def run(args: argparse.Namespace) -> int:
     print(result.summary())
     print(f"wrote {args.output} in {elapsed:.2f} s")
     if len(result.flagged) == len(result.demos):
-        print(f"keypose label: no demo of {args.dataset} could be labelled (see the reasons above)",
-              file=sys.stderr)
+        print(f"keypose label: no demo of {args.dataset} could be labelled (see the reasons above)", file=sys.stderr)
         return NOTHING_LABELLED
     return 0

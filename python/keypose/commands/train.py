@@ -1,45 +1,68 @@
 """`keypose train|export|assess predictor` and `keypose train|export|assess policy`."""
+
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 import time
 from pathlib import Path
 
 from ..outputs import write_text
 
 #: Model and training settings of `--preset small`: trains in a few minutes on 2 CPU cores.
-SMALL_PRESET = {"embed_dim": 64, "hidden_dim": 128, "num_blocks": 2, "steps": 3000, "batch_size": 256,
-                "lr": 1e-3, "warmup_steps": 200, "eval_every": 500, "checkpoint_every": 1000}
+SMALL_PRESET = {
+    "embed_dim": 64,
+    "hidden_dim": 128,
+    "num_blocks": 2,
+    "steps": 3000,
+    "batch_size": 256,
+    "lr": 1e-3,
+    "warmup_steps": 200,
+    "eval_every": 500,
+    "checkpoint_every": 1000,
+}
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("train", help="train a network (the keypose predictor, a diffusion policy)",
-                              description="Train a network from a label file and its dataset.")
+    p = subparsers.add_parser(
+        "train",
+        help="train a network (the keypose predictor, a diffusion policy)",
+        description="Train a network from a label file and its dataset.",
+    )
     sub = p.add_subparsers(dest="network", metavar="NETWORK", required=True)
     t = sub.add_parser(
-        "predictor", help="the consistency-model keypose predictor",
+        "predictor",
+        help="the consistency-model keypose predictor",
         description="Consistency training (iCT schedule, EMA target, pseudo-Huber) of the keypose "
-                    "predictor with its auxiliary stage head, on the unflagged demos of a label file. "
-                    "Writes checkpoints to OUTPUT and the C++ weight file to --weights "
-                    "(docs/predictor.md).")
+        "predictor with its auxiliary stage head, on the unflagged demos of a label file. "
+        "Writes checkpoints to OUTPUT and the C++ weight file to --weights "
+        "(docs/predictor.md).",
+    )
     t.add_argument("labels", help="label file written by `keypose label`, or a labelled LeRobot copy")
     t.add_argument("-o", "--output", required=True, help="checkpoint to write (PyTorch), e.g. square.ckpt")
-    t.add_argument("--dataset", default=None,
-                   help="robomimic dataset the labels come from (default: the label file's source_file "
-                        "in the label file's directory)")
-    t.add_argument("--weights", default=None,
-                   help="weight file for the C++ engine (default: OUTPUT with suffix .kpw)")
-    t.add_argument("--preset", choices=("default", "small"), default="default",
-                   help="default: the 0.36 M-parameter model, 20000 steps; small: a 0.09 M model, "
-                        "3000 steps (minutes on a laptop)")
+    t.add_argument(
+        "--dataset",
+        default=None,
+        help="robomimic dataset the labels come from (default: the label file's source_file "
+        "in the label file's directory)",
+    )
+    t.add_argument("--weights", default=None, help="weight file for the C++ engine (default: OUTPUT with suffix .kpw)")
+    t.add_argument(
+        "--preset",
+        choices=("default", "small"),
+        default="default",
+        help="default: the 0.36 M-parameter model, 20000 steps; small: a 0.09 M model, "
+        "3000 steps (minutes on a laptop)",
+    )
     t.add_argument("--steps", type=int, default=None, help="training steps")
     t.add_argument("--batch-size", type=int, default=None)
     t.add_argument("--lr", type=float, default=None, help="peak learning rate (AdamW)")
     t.add_argument("--stage-weight", type=float, default=None, help="lambda of L_kp + lambda L_stage")
-    t.add_argument("--target-mu0", type=float, default=None,
-                   help="EMA target decay mu0 of mu(k) = exp(s0 ln mu0 / N(k)); 0: stop-gradient target")
+    t.add_argument(
+        "--target-mu0",
+        type=float,
+        default=None,
+        help="EMA target decay mu0 of mu(k) = exp(s0 ln mu0 / N(k)); 0: stop-gradient target",
+    )
     t.add_argument("--embed-dim", type=int, default=None)
     t.add_argument("--hidden-dim", type=int, default=None)
     t.add_argument("--blocks", type=int, default=None, help="residual FiLM blocks")
@@ -48,72 +71,107 @@ def register(subparsers) -> None:
     t.add_argument("--eval-every", type=int, default=None, help="steps between validation metrics")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--device", default="auto", help="auto (CUDA when present, else CPU), cpu, cuda, cuda:1 ...")
-    t.add_argument("--threads", type=int, default=1,
-                   help="PyTorch CPU threads (default: 1; the model is small and extra threads mostly "
-                        "wait on each other, especially on a shared machine)")
+    t.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="PyTorch CPU threads (default: 1; the model is small and extra threads mostly "
+        "wait on each other, especially on a shared machine)",
+    )
     t.add_argument("--resume", default=None, help="continue from this checkpoint (to --steps)")
-    t.add_argument("--no-hash-check", action="store_true",
-                   help="accept a dataset whose SHA-256 differs from the one the labels record")
+    t.add_argument(
+        "--no-hash-check",
+        action="store_true",
+        help="accept a dataset whose SHA-256 differs from the one the labels record",
+    )
     t.add_argument("--quiet", action="store_true", help="no progress bar (log lines instead)")
     t.set_defaults(func=run_train)
     _register_train_policy(sub)
 
     e = subparsers.add_parser("export", help="export a trained network to the C++ weight file")
     esub = e.add_subparsers(dest="network", metavar="NETWORK", required=True)
-    ep = esub.add_parser("predictor", help="the keypose predictor",
-                         description="Write a predictor checkpoint's EMA weights as a weight file "
-                                     "(format: docs/predictor.md).")
+    ep = esub.add_parser(
+        "predictor",
+        help="the keypose predictor",
+        description="Write a predictor checkpoint's EMA weights as a weight file (format: docs/predictor.md).",
+    )
     ep.add_argument("checkpoint")
     ep.add_argument("-o", "--output", required=True, help="weight file to write, e.g. square.kpw")
-    ep.add_argument("--which", choices=("ema", "model"), default="ema",
-                    help="ema: the averaged weights (default); model: the raw student")
-    ep.add_argument("--confidence-sigma", type=float, default=None,
-                    help="override the confidence noise level stored in the header")
+    ep.add_argument(
+        "--which",
+        choices=("ema", "model"),
+        default="ema",
+        help="ema: the averaged weights (default); model: the raw student",
+    )
+    ep.add_argument(
+        "--confidence-sigma", type=float, default=None, help="override the confidence noise level stored in the header"
+    )
     ep.set_defaults(func=run_export)
-    epp = esub.add_parser("policy", help="a diffusion policy",
-                          description="Write a policy checkpoint's EMA weights as a weight file (docs/policy.md).")
+    epp = esub.add_parser(
+        "policy",
+        help="a diffusion policy",
+        description="Write a policy checkpoint's EMA weights as a weight file (docs/policy.md).",
+    )
     epp.add_argument("checkpoint")
     epp.add_argument("-o", "--output", required=True, help="weight file to write, e.g. square_kp.kpw")
-    epp.add_argument("--which", choices=("ema", "model"), default="ema",
-                     help="ema: the averaged weights (default); model: the raw network")
+    epp.add_argument(
+        "--which",
+        choices=("ema", "model"),
+        default="ema",
+        help="ema: the averaged weights (default); model: the raw network",
+    )
     epp.set_defaults(func=run_export_policy)
 
     a = subparsers.add_parser("assess", help="measure a trained network on held-out demos")
     asub = a.add_subparsers(dest="network", metavar="NETWORK", required=True)
-    ap = asub.add_parser("predictor", help="the keypose predictor",
-                         description="Stage accuracy and best-of-N / most-confident position and rotation "
-                                     "errors against the labelled next keypose on held-out demos; on "
-                                     "Square, insertion modes among the candidates "
-                                     "(docs/predictor_quality.md).")
+    ap = asub.add_parser(
+        "predictor",
+        help="the keypose predictor",
+        description="Stage accuracy and best-of-N / most-confident position and rotation "
+        "errors against the labelled next keypose on held-out demos; on "
+        "Square, insertion modes among the candidates "
+        "(docs/predictor_quality.md).",
+    )
     ap.add_argument("weights", help="weight file")
     ap.add_argument("labels", help="label file")
     ap.add_argument("--dataset", default=None, help="source dataset (default: beside the label file)")
     ap.add_argument("--candidates", type=int, default=24)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--stride", type=int, default=1, help="assess every STRIDE-th step")
-    ap.add_argument("--split", choices=("valid", "train", "all"), default="valid",
-                    help="valid: the held-out demos recorded in the weight file (default); train: "
-                         "the training demos; all")
+    ap.add_argument(
+        "--split",
+        choices=("valid", "train", "all"),
+        default="valid",
+        help="valid: the held-out demos recorded in the weight file (default); train: the training demos; all",
+    )
     ap.add_argument("--json", default=None, help="also write the metrics as JSON here")
     ap.add_argument("--no-hash-check", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     ap.set_defaults(func=run_assess)
-    pp = asub.add_parser("policy", help="a diffusion policy",
-                         description="Chunk errors (position cm, rotation degrees, gripper) per stage on held-out "
-                                     "demos, a figure of predicted against demonstrated chunks, and for KP on "
-                                     "Square the mode-following check (docs/policy.md).")
+    pp = asub.add_parser(
+        "policy",
+        help="a diffusion policy",
+        description="Chunk errors (position cm, rotation degrees, gripper) per stage on held-out "
+        "demos, a figure of predicted against demonstrated chunks, and for KP on "
+        "Square the mode-following check (docs/policy.md).",
+    )
     pp.add_argument("weights", help="policy weight file")
     pp.add_argument("labels", help="label file")
     pp.add_argument("--dataset", default=None, help="source dataset (default: beside the label file)")
-    pp.add_argument("--split", choices=("valid", "train"), default="valid",
-                    help="valid: the held-out demos recorded in the weight file (default)")
+    pp.add_argument(
+        "--split",
+        choices=("valid", "train"),
+        default="valid",
+        help="valid: the held-out demos recorded in the weight file (default)",
+    )
     pp.add_argument("--stride", type=int, default=8, help="assess every STRIDE-th step (default 8, one per chunk)")
     pp.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim")
     pp.add_argument("--steps", type=int, default=10, help="sampling steps (default 10 DDIM steps)")
     pp.add_argument("--seed", type=int, default=0)
     pp.add_argument("--plot", default=None, help="write the chunk figure of one demo here (.png, .pdf, .svg)")
-    pp.add_argument("--modes", type=int, default=200,
-                    help="held-out Square states for the mode-following check (KP only; 0: skip)")
+    pp.add_argument(
+        "--modes", type=int, default=200, help="held-out Square states for the mode-following check (KP only; 0: skip)"
+    )
     pp.add_argument("--json", default=None, help="also write the metrics as JSON here")
     pp.add_argument("--no-hash-check", action="store_true")
     pp.add_argument("--quiet", action="store_true")
@@ -130,8 +188,9 @@ def _output_paths(args) -> tuple[Path, Path]:
         raise KeyposeError(f"{output} is a directory; give a checkpoint file name")
     weights = Path(args.weights) if args.weights else output.with_suffix(".kpw")
     if weights.resolve() == output.resolve():
-        raise KeyposeError(f"the checkpoint and the weight file would both be {output}; "
-                           f"name the checkpoint *.ckpt or pass --weights")
+        raise KeyposeError(
+            f"the checkpoint and the weight file would both be {output}; name the checkpoint *.ckpt or pass --weights"
+        )
     return output, weights
 
 
@@ -140,11 +199,21 @@ def _configs(args):
     from ..predictor.training import TrainConfig
 
     preset = SMALL_PRESET if args.preset == "small" else {}
-    model_keys = {"embed_dim": args.embed_dim, "hidden_dim": args.hidden_dim, "num_blocks": args.blocks,
-                  "confidence_sigma": args.confidence_sigma}
-    train_keys = {"steps": args.steps, "batch_size": args.batch_size, "lr": args.lr,
-                  "stage_weight": args.stage_weight, "target_mu0": args.target_mu0,
-                  "checkpoint_every": args.checkpoint_every, "eval_every": args.eval_every}
+    model_keys = {
+        "embed_dim": args.embed_dim,
+        "hidden_dim": args.hidden_dim,
+        "num_blocks": args.blocks,
+        "confidence_sigma": args.confidence_sigma,
+    }
+    train_keys = {
+        "steps": args.steps,
+        "batch_size": args.batch_size,
+        "lr": args.lr,
+        "stage_weight": args.stage_weight,
+        "target_mu0": args.target_mu0,
+        "checkpoint_every": args.checkpoint_every,
+        "eval_every": args.eval_every,
+    }
     model = {k: v for k, v in preset.items() if k in PredictorConfig.__dataclass_fields__}
     model.update({k: v for k, v in model_keys.items() if v is not None})
     train = {k: v for k, v in preset.items() if k in TrainConfig.__dataclass_fields__}
@@ -158,9 +227,7 @@ def run_train(args: argparse.Namespace) -> int:
 
     from ..errors import KeyposeError
     from ..predictor.dataset import load_training_data
-    from ..predictor.export import export_predictor
-    from ..predictor.training import (TrainConfig, load_checkpoint, model_from_checkpoint,
-                                      train_predictor)
+    from ..predictor.training import TrainConfig, load_checkpoint, model_from_checkpoint, train_predictor
 
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -176,21 +243,25 @@ def run_train(args: argparse.Namespace) -> int:
         if args.steps is None:
             keep["steps"] = resumed_config["steps"]
         train_config = TrainConfig.from_dict({**train_config.to_dict(), **keep})
-    data = load_training_data(args.labels, args.dataset, check_hash=not args.no_hash_check,
-                              seed=train_config.seed)
+    data = load_training_data(args.labels, args.dataset, check_hash=not args.no_hash_check, seed=train_config.seed)
     print(data.summary())
     start = time.perf_counter()
-    state = train_predictor(data, output, model_config=model_config, train_config=train_config,
-                            resume=args.resume, progress=not args.quiet)
+    state = train_predictor(
+        data, output, model_config=model_config, train_config=train_config, resume=args.resume, progress=not args.quiet
+    )
     elapsed = time.perf_counter() - start
     model = model_from_checkpoint(state)
     _export(model, state, weights)
     last = state["history"][-1] if state["history"] else {}
-    print(f"trained {model.num_parameters()} parameters for {state['step']} steps in {elapsed:.0f} s "
-          f"on {train_config.device}; wrote {output} and {weights}")
+    print(
+        f"trained {model.num_parameters()} parameters for {state['step']} steps in {elapsed:.0f} s "
+        f"on {train_config.device}; wrote {output} and {weights}"
+    )
     if last:
-        print("last validation: " + ", ".join(f"{k} {v:.4g}" for k, v in last.items()
-                                             if k.startswith("valid_") or k == "loss_kp"))
+        print(
+            "last validation: "
+            + ", ".join(f"{k} {v:.4g}" for k, v in last.items() if k.startswith("valid_") or k == "loss_kp")
+        )
     return 0
 
 
@@ -204,10 +275,15 @@ def _export(model, state: dict, weights: Path, confidence_sigma: float | None = 
 
         model.config = PredictorConfig.from_dict({**model.config.to_dict(), "confidence_sigma": confidence_sigma})
     norm = state["normaliser"]
-    training = {**state["data"], "step": state["step"], "train_config": state["train_config"],
-                "history_last": state["history"][-1] if state["history"] else None}
-    return export_predictor(model, weights, MinMax.from_dict(norm["observation"]),
-                            MinMax.from_dict(norm["keypose"]), training)
+    training = {
+        **state["data"],
+        "step": state["step"],
+        "train_config": state["train_config"],
+        "history_last": state["history"][-1] if state["history"] else None,
+    }
+    return export_predictor(
+        model, weights, MinMax.from_dict(norm["observation"]), MinMax.from_dict(norm["keypose"]), training
+    )
 
 
 def run_export(args: argparse.Namespace) -> int:
@@ -223,9 +299,17 @@ def run_export(args: argparse.Namespace) -> int:
 def run_assess(args: argparse.Namespace) -> int:
     from ..predictor.evaluate import assess_predictor
 
-    result = assess_predictor(args.weights, args.labels, args.dataset, candidates=args.candidates,
-                              seed=args.seed, stride=args.stride, split=args.split,
-                              check_hash=not args.no_hash_check, progress=not args.quiet)
+    result = assess_predictor(
+        args.weights,
+        args.labels,
+        args.dataset,
+        candidates=args.candidates,
+        seed=args.seed,
+        stride=args.stride,
+        split=args.split,
+        check_hash=not args.no_hash_check,
+        progress=not args.quiet,
+    )
     print(result.table())
     if args.json:
         write_text(args.json, result.to_json() + "\n")
@@ -237,48 +321,80 @@ def run_assess(args: argparse.Namespace) -> int:
 # Policies
 # ------------------------------------------------------------------------------------------
 
+
 def _register_train_policy(sub) -> None:
     from ..policy.config import PRESETS
     from ..policy.dataset import OBS_NORMS
     from ..policy.training import PRECISIONS
 
     t = sub.add_parser(
-        "policy", help="a diffusion policy (DP baseline or keypose-guided KP)",
+        "policy",
+        help="a diffusion policy (DP baseline or keypose-guided KP)",
         description="Train diffusion_policy's low-dim transformer (DDPM noise prediction, AdamW, cosine schedule "
-                    "with warm-up, EMA) on the unflagged demos of a label file. KP conditions on the labelled next "
-                    "keypose, DP on the observation only. Checkpoints go to OUTPUT every --checkpoint-every "
-                    "epochs; --resume continues a run exactly; the C++ weight file goes to --weights "
-                    "(docs/policy.md).")
+        "with warm-up, EMA) on the unflagged demos of a label file. KP conditions on the labelled next "
+        "keypose, DP on the observation only. Checkpoints go to OUTPUT every --checkpoint-every "
+        "epochs; --resume continues a run exactly; the C++ weight file goes to --weights "
+        "(docs/policy.md).",
+    )
     t.add_argument("labels", help="label file written by `keypose label`, or a labelled LeRobot copy")
     t.add_argument("-o", "--output", required=True, help="checkpoint to write (PyTorch), e.g. square_kp.ckpt")
-    t.add_argument("--kind", choices=("dp", "kp"), required=True,
-                   help="dp: the plain Diffusion Policy; kp: conditioned on the next keypose")
-    t.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
-                   help="cpu: 4 layers x 96 (0.68 M parameters, about an hour for Can on 2 cores); "
-                        "paper: diffusion_policy's 8 layers x 256 (9 M parameters; a GPU)")
-    t.add_argument("--dataset", default=None, help="robomimic file or LeRobot folder the labels come from (default: the label file's source_file)")
+    t.add_argument(
+        "--kind",
+        choices=("dp", "kp"),
+        required=True,
+        help="dp: the plain Diffusion Policy; kp: conditioned on the next keypose",
+    )
+    t.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default="cpu",
+        help="cpu: 4 layers x 96 (0.68 M parameters, about an hour for Can on 2 cores); "
+        "paper: diffusion_policy's 8 layers x 256 (9 M parameters; a GPU)",
+    )
+    t.add_argument(
+        "--dataset",
+        default=None,
+        help="robomimic file or LeRobot folder the labels come from (default: the label file's source_file)",
+    )
     t.add_argument("--weights", default=None, help="weight file for the C++ engine (default: OUTPUT with suffix .kpw)")
     t.add_argument("--epochs", type=int, default=None, help="training epochs (default: the preset's)")
     t.add_argument("--batch-size", type=int, default=None, help="windows per step (default 256)")
     t.add_argument("--lr", type=float, default=None, help="peak learning rate (default: the preset's)")
     t.add_argument("--checkpoint-every", type=int, default=None, help="epochs between checkpoints")
-    t.add_argument("--keep-epochs", default=None,
-                   help="comma-separated epochs whose EMA weights are also written as OUTPUT_STEM.eNNNN.kpw")
-    t.add_argument("--max-minutes", type=float, default=0.0,
-                   help="stop cleanly (with a checkpoint) at the first epoch end after this many minutes; "
-                        "--resume continues (default: no limit)")
-    t.add_argument("--obs-norm", choices=OBS_NORMS, default=None,
-                   help="observation normaliser: minmax per channel, floor (per channel, half range at "
-                        "least 0.05), global (diffusion_policy's one scale) (default: the preset's)")
-    t.add_argument("--precision", choices=PRECISIONS, default=None,
-                   help="fp32, or bf16 autocast (CPUs with AVX512-BF16 or AMX, recent GPUs) "
-                        "(default: the preset's)")
+    t.add_argument(
+        "--keep-epochs",
+        default=None,
+        help="comma-separated epochs whose EMA weights are also written as OUTPUT_STEM.eNNNN.kpw",
+    )
+    t.add_argument(
+        "--max-minutes",
+        type=float,
+        default=0.0,
+        help="stop cleanly (with a checkpoint) at the first epoch end after this many minutes; "
+        "--resume continues (default: no limit)",
+    )
+    t.add_argument(
+        "--obs-norm",
+        choices=OBS_NORMS,
+        default=None,
+        help="observation normaliser: minmax per channel, floor (per channel, half range at "
+        "least 0.05), global (diffusion_policy's one scale) (default: the preset's)",
+    )
+    t.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default=None,
+        help="fp32, or bf16 autocast (CPUs with AVX512-BF16 or AMX, recent GPUs) (default: the preset's)",
+    )
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--device", default="auto", help="auto (CUDA when present, else CPU), cpu, cuda, cuda:1 ...")
     t.add_argument("--threads", type=int, default=0, help="PyTorch CPU threads (default: PyTorch's choice)")
     t.add_argument("--resume", default=None, help="continue from this checkpoint")
-    t.add_argument("--no-hash-check", action="store_true",
-                   help="accept a dataset whose SHA-256 differs from the one the labels record")
+    t.add_argument(
+        "--no-hash-check",
+        action="store_true",
+        help="accept a dataset whose SHA-256 differs from the one the labels record",
+    )
     t.add_argument("--quiet", action="store_true", help="no progress bar (one log line per epoch)")
     t.set_defaults(func=run_train_policy)
 
@@ -290,9 +406,14 @@ def _policy_configs(args):
 
     preset = PRESETS[args.preset]
     train = dict(preset["train"])
-    overrides = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
-                 "checkpoint_every": args.checkpoint_every, "obs_norm": args.obs_norm,
-                 "precision": args.precision}
+    overrides = {
+        "epochs": args.epochs,
+        "batch_size": args.batch_size,
+        "lr": args.lr,
+        "checkpoint_every": args.checkpoint_every,
+        "obs_norm": args.obs_norm,
+        "precision": args.precision,
+    }
     train.update({k: v for k, v in overrides.items() if v is not None})
     if args.keep_epochs:
         try:
@@ -312,8 +433,13 @@ def run_train_policy(args: argparse.Namespace) -> int:
     from ..errors import KeyposeError
     from ..policy.dataset import load_policy_dataset
     from ..policy.export import export_checkpoint
-    from ..policy.training import (kept_weight_path, load_policy_checkpoint, record_path, train_policy,
-                                   write_training_record)
+    from ..policy.training import (
+        kept_weight_path,
+        load_policy_checkpoint,
+        record_path,
+        train_policy,
+        write_training_record,
+    )
 
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -328,24 +454,35 @@ def run_train_policy(args: argparse.Namespace) -> int:
         if args.epochs is None:
             train_config.epochs = resumed["train_config"]["epochs"]
         train_config.obs_norm = resumed["train_config"].get("obs_norm", "minmax")
-    data = load_policy_dataset(args.labels, args.dataset, check_hash=not args.no_hash_check, seed=seed,
-                               obs_norm=train_config.obs_norm)
+    data = load_policy_dataset(
+        args.labels, args.dataset, check_hash=not args.no_hash_check, seed=seed, obs_norm=train_config.obs_norm
+    )
     print(data.summary())
     start = time.perf_counter()
-    state = train_policy(data, output, model_config=model_config, train_config=train_config, resume=args.resume,
-                         progress=not args.quiet,
-                         on_keep=lambda s, e: export_checkpoint(s, kept_weight_path(output, e)))
+    state = train_policy(
+        data,
+        output,
+        model_config=model_config,
+        train_config=train_config,
+        resume=args.resume,
+        progress=not args.quiet,
+        on_keep=lambda s, e: export_checkpoint(s, kept_weight_path(output, e)),
+    )
     elapsed = time.perf_counter() - start
     export_checkpoint(state, weights)
     write_training_record(output, state, [weights])
     last = state["history"][-1] if state["history"] else {}
     done = state["epoch"] >= state["train_config"]["epochs"]
-    print(f"{'trained' if done else 'paused'} {args.kind} policy: epoch {state['epoch']}/"
-          f"{state['train_config']['epochs']}, {state['step']} steps, {elapsed:.0f} s this run; "
-          f"wrote {output}, {weights} and the record {record_path(output)}")
+    print(
+        f"{'trained' if done else 'paused'} {args.kind} policy: epoch {state['epoch']}/"
+        f"{state['train_config']['epochs']}, {state['step']} steps, {elapsed:.0f} s this run; "
+        f"wrote {output}, {weights} and the record {record_path(output)}"
+    )
     if last:
-        print(f"last epoch: train loss {last['train_loss']:.5f}, validation loss "
-              f"{last['valid_loss'] if last['valid_loss'] is None else round(last['valid_loss'], 5)}")
+        print(
+            f"last epoch: train loss {last['train_loss']:.5f}, validation loss "
+            f"{last['valid_loss'] if last['valid_loss'] is None else round(last['valid_loss'], 5)}"
+        )
     return 0
 
 
@@ -362,9 +499,19 @@ def run_export_policy(args: argparse.Namespace) -> int:
 def run_assess_policy(args: argparse.Namespace) -> int:
     from ..policy.assess import assess_policy
 
-    result = assess_policy(args.weights, args.labels, args.dataset, split=args.split, stride=args.stride,
-                           sampler=args.sampler, steps=args.steps, seed=args.seed, mode_states=args.modes,
-                           check_hash=not args.no_hash_check, progress=not args.quiet)
+    result = assess_policy(
+        args.weights,
+        args.labels,
+        args.dataset,
+        split=args.split,
+        stride=args.stride,
+        sampler=args.sampler,
+        steps=args.steps,
+        seed=args.seed,
+        mode_states=args.modes,
+        check_hash=not args.no_hash_check,
+        progress=not args.quiet,
+    )
     print(result.table())
     if args.plot:
         result.plot(args.plot)

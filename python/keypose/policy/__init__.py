@@ -8,7 +8,9 @@ export to the weight file (:func:`export_policy`), the C++ engine (:class:`Polic
 PyTorch twin (:class:`TorchPolicy`) and the offline assessment (:func:`assess_policy`).
 PyTorch is imported only by the parts that need it.
 """
-from .config import ACTION_DIM, KINDS, PRESETS, PolicyConfig
+
+from ..layout import ACTION_DIM
+from .config import KINDS, PRESETS, PolicyConfig
 from .dataset import PolicyDataset, PolicyWindows, load_policy_dataset, window_indices
 from .engine import Policy, TorchPolicy
 from .export import POLICY_MODEL, export_policy

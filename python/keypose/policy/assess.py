@@ -22,6 +22,7 @@ ends nearest mode m's keypose (discrimination; chance is one in three), and a co
 same states conditioned on their own labelled keypose, measured against every mode's keypose
 (how often a chunk heads toward a mode it was not given).
 """
+
 from __future__ import annotations
 
 import json
@@ -31,8 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import KeyposeError
-from ..progress import iterate
 from ..geometry import r6d_to_matrix, rotation_angle_deg
+from ..layout import EEF_POS, EEF_QUAT, GRIPPER_COMMAND, POS, R6D
+from ..progress import iterate
 from .dataset import load_policy_dataset
 from .engine import Policy
 
@@ -65,23 +67,30 @@ class PolicyAssessment:
 
     def table(self) -> str:
         o = self.overall
-        lines = [f"{self.kind} policy {self.weights}: {self.states} {self.split} states, {self.sampler} {self.steps} steps",
-                 f"  overall: position {o['position_cm']:.2f} cm, rotation {o['rotation_deg']:.2f} deg, "
-                 f"gripper {o['gripper']:.3f} (mean over the executed chunk)",
-                 f"  {'stage':>5} {'states':>7} {'pos cm':>8} {'rot deg':>8} {'gripper':>8}"]
+        lines = [
+            f"{self.kind} policy {self.weights}: {self.states} {self.split} states, {self.sampler} {self.steps} steps",
+            f"  overall: position {o['position_cm']:.2f} cm, rotation {o['rotation_deg']:.2f} deg, "
+            f"gripper {o['gripper']:.3f} (mean over the executed chunk)",
+            f"  {'stage':>5} {'states':>7} {'pos cm':>8} {'rot deg':>8} {'gripper':>8}",
+        ]
         for stage, m in self.per_stage.items():
-            lines.append(f"  {stage:>5} {m['states']:>7} {m['position_cm']:>8.2f} {m['rotation_deg']:>8.2f} "
-                         f"{m['gripper']:>8.3f}")
+            lines.append(
+                f"  {stage:>5} {m['states']:>7} {m['position_cm']:>8.2f} {m['rotation_deg']:>8.2f} {m['gripper']:>8.3f}"
+            )
         if self.mode_following:
             f = self.mode_following
-            lines.append(f"  mode following: {f['following']:.1%} of {f['trials']} trials head toward the given mode's "
-                         f"keypose ({f['states']} states, stages {f['stages']}); discrimination "
-                         f"{f['discrimination']:.1%}; control (own keypose, not the mode's) "
-                         f"{f['control_following']:.1%}")
+            lines.append(
+                f"  mode following: {f['following']:.1%} of {f['trials']} trials head toward the given mode's "
+                f"keypose ({f['states']} states, stages {f['stages']}); discrimination "
+                f"{f['discrimination']:.1%}; control (own keypose, not the mode's) "
+                f"{f['control_following']:.1%}"
+            )
         if self.parity:
             p = self.parity
-            lines.append(f"  C++ against PyTorch (given noise, {p['states']} states): DDIM {p['ddim_max_abs']:.1e}, "
-                         f"DDPM {p['ddpm_max_abs']:.1e} max abs difference of the chunk in world units")
+            lines.append(
+                f"  C++ against PyTorch (given noise, {p['states']} states): DDIM {p['ddim_max_abs']:.1e}, "
+                f"DDPM {p['ddpm_max_abs']:.1e} max abs difference of the chunk in world units"
+            )
         return "\n".join(lines)
 
     def to_json(self) -> str:
@@ -102,11 +111,17 @@ class PolicyAssessment:
         labels = ("x (m)", "y (m)", "z (m)", "gripper")
         columns = (0, 1, 2, 9)
         for ax, label, c in zip(axes, labels, columns):
-            ax.plot(np.arange(len(p["demo_actions"])), p["demo_actions"][:, c], color="0.3", lw=1.5,
-                    label="demonstrated")
+            ax.plot(
+                np.arange(len(p["demo_actions"])), p["demo_actions"][:, c], color="0.3", lw=1.5, label="demonstrated"
+            )
             for i, (t, chunk) in enumerate(zip(p["starts"], p["chunks"])):
-                ax.plot(t + np.arange(len(chunk)), chunk[:, c], color="tab:orange", lw=1.2,
-                        label="predicted chunks" if i == 0 else None)
+                ax.plot(
+                    t + np.arange(len(chunk)),
+                    chunk[:, c],
+                    color="tab:orange",
+                    lw=1.2,
+                    label="predicted chunks" if i == 0 else None,
+                )
             ax.set_ylabel(label)
         axes[0].legend(loc="upper right", fontsize=8)
         axes[0].set_title(f"{self.kind.upper()} policy on {p['demo']}: executed chunks every {p['stride']} steps")
@@ -120,9 +135,9 @@ class PolicyAssessment:
 def _chunk_errors(pred: np.ndarray, demo_actions: np.ndarray, starts: np.ndarray, ta: int):
     idx = np.clip(starts[:, None] + np.arange(ta)[None, :], 0, len(demo_actions) - 1)
     target = demo_actions[idx]
-    pos = np.linalg.norm(pred[..., :3] - target[..., :3], axis=-1).mean(axis=1) * 100.0
-    rot = rotation_error_deg(pred[..., 3:9], target[..., 3:9]).mean(axis=1)
-    grip = np.abs(pred[..., 9] - target[..., 9]).mean(axis=1)
+    pos = np.linalg.norm(pred[..., POS] - target[..., POS], axis=-1).mean(axis=1) * 100.0
+    rot = rotation_error_deg(pred[..., R6D], target[..., R6D]).mean(axis=1)
+    grip = np.abs(pred[..., GRIPPER_COMMAND] - target[..., GRIPPER_COMMAND]).mean(axis=1)
     return pos, rot, grip
 
 
@@ -133,7 +148,9 @@ def _pose_distance(p_a, yaw_a, p_b, yaw_b):
     from ..transfer.filter import ANGLE_THRESHOLD_DEG, DISTANCE_THRESHOLD_M
 
     dp = np.linalg.norm(np.asarray(p_a) - np.asarray(p_b), axis=-1)
-    return dp / DISTANCE_THRESHOLD_M + np.abs(wrap(np.asarray(yaw_a) - np.asarray(yaw_b))) / np.radians(ANGLE_THRESHOLD_DEG)
+    return dp / DISTANCE_THRESHOLD_M + np.abs(wrap(np.asarray(yaw_a) - np.asarray(yaw_b))) / np.radians(
+        ANGLE_THRESHOLD_DEG
+    )
 
 
 def _mode_keyposes(data, stage: int) -> dict[int, np.ndarray] | None:
@@ -153,21 +170,32 @@ def _mode_keyposes(data, stage: int) -> dict[int, np.ndarray] | None:
     chosen = {}
     for mode, kps in by_mode.items():
         kps = np.asarray(kps)
-        median = np.median(kps[:, :3], axis=0)
-        medoid = kps[np.argmin(np.linalg.norm(kps[:, :3] - median, axis=1))]
-        yaw = heading(r6d_to_matrix(kps[:, 3:9]))
-        spread = _pose_distance(kps[:, :3], yaw, medoid[:3], heading(r6d_to_matrix(medoid[3:9])))
+        median = np.median(kps[:, POS], axis=0)
+        medoid = kps[np.argmin(np.linalg.norm(kps[:, POS] - median, axis=1))]
+        yaw = heading(r6d_to_matrix(kps[:, R6D]))
+        spread = _pose_distance(kps[:, POS], yaw, medoid[POS], heading(r6d_to_matrix(medoid[R6D])))
         if np.median(spread) > 1.0:  # the stage's keypose is not set by the mode (e.g. the grasp)
             return None
         chosen[mode] = medoid
     modes = sorted(chosen)
-    apart = all(_pose_distance(chosen[i][:3], heading(r6d_to_matrix(chosen[i][3:9])), chosen[j][:3],
-                               heading(r6d_to_matrix(chosen[j][3:9]))) > 1.0 for i in modes for j in modes if i < j)
+    apart = all(
+        _pose_distance(
+            chosen[i][POS],
+            heading(r6d_to_matrix(chosen[i][R6D])),
+            chosen[j][POS],
+            heading(r6d_to_matrix(chosen[j][R6D])),
+        )
+        > 1.0
+        for i in modes
+        for j in modes
+        if i < j
+    )
     return chosen if apart else None
 
 
-def _mode_following(policy: Policy, data, names: list[str], max_states: int, seed: int, sampler: str,
-                    steps: int) -> dict | None:
+def _mode_following(
+    policy: Policy, data, names: list[str], max_states: int, seed: int, sampler: str, steps: int
+) -> dict | None:
     from ..predictor.evaluate import heading
     from ..transfer.frames import r6d_hand_to_site
 
@@ -204,14 +232,16 @@ def _mode_following(policy: Policy, data, names: list[str], max_states: int, see
     # hand orientation converted once (keypose.transfer.frames).
     from ..geometry import quat_to_r6d
 
-    target = heading(r6d_to_matrix(r6d_hand_to_site(keyposes[:, 3:9])))
-    start = heading(r6d_to_matrix(r6d_hand_to_site(quat_to_r6d(histories[:, -1, 17:21]))))
-    end = heading(r6d_to_matrix(chunks[:, -1, 3:9]))
-    d0 = _pose_distance(histories[:, -1, 14:17], start, keyposes[:, :3], target)
-    d1 = _pose_distance(chunks[:, -1, :3], end, keyposes[:, :3], target)
+    target = heading(r6d_to_matrix(r6d_hand_to_site(keyposes[:, R6D])))
+    start = heading(r6d_to_matrix(r6d_hand_to_site(quat_to_r6d(histories[:, -1, EEF_QUAT]))))
+    end = heading(r6d_to_matrix(chunks[:, -1, R6D]))
+    d0 = _pose_distance(histories[:, -1, EEF_POS], start, keyposes[:, POS], target)
+    d1 = _pose_distance(chunks[:, -1, POS], end, keyposes[:, POS], target)
     valid = d0 > MODE_SKIP_DISTANCE
     follows = d1 < d0
-    d_control = _pose_distance(control[:, -1, :3], heading(r6d_to_matrix(control[:, -1, 3:9])), keyposes[:, :3], target)
+    d_control = _pose_distance(
+        control[:, -1, POS], heading(r6d_to_matrix(control[:, -1, R6D])), keyposes[:, POS], target
+    )
     control_follows = d_control < d0
     # Discrimination: among the chunks of one state, the one conditioned on mode m ends nearest
     # the mode-m keypose.
@@ -220,13 +250,17 @@ def _mode_following(policy: Policy, data, names: list[str], max_states: int, see
         rows = np.flatnonzero(owners == owners[i])
         dist = _pose_distance(chunks[rows, -1, :3], end[rows], keyposes[i, :3], target[i])
         wins += int(rows[np.argmin(dist)] == i)
-    return {"trials": int(valid.sum()), "following": float(follows[valid].mean()) if valid.any() else float("nan"),
-            "states": len(states), "stages": sorted(s for s, m in stage_modes.items() if m is not None),
-            "discrimination": wins / len(owners),
-            "control_following": float(control_follows[valid].mean()) if valid.any() else float("nan"),
-            "criterion": f"pose distance |dp| / 5 cm + |d heading| / 20 deg to the given keypose smaller at "
-                         f"the chunk's last executed action than at the start; trials starting below "
-                         f"{MODE_SKIP_DISTANCE} skipped"}
+    return {
+        "trials": int(valid.sum()),
+        "following": float(follows[valid].mean()) if valid.any() else float("nan"),
+        "states": len(states),
+        "stages": sorted(s for s, m in stage_modes.items() if m is not None),
+        "discrimination": wins / len(owners),
+        "control_following": float(control_follows[valid].mean()) if valid.any() else float("nan"),
+        "criterion": f"pose distance |dp| / 5 cm + |d heading| / 20 deg to the given keypose smaller at "
+        f"the chunk's last executed action than at the start; trials starting below "
+        f"{MODE_SKIP_DISTANCE} skipped",
+    }
 
 
 def _parity(policy: Policy, weights, data, names: list[str], seed: int, states: int = 8) -> dict:
@@ -251,20 +285,35 @@ def _parity(policy: Policy, weights, data, names: list[str], seed: int, states: 
     return out
 
 
-def assess_policy(weights: str | Path, labels: str | Path, dataset: str | Path | None = None, *,
-                  split: str = "valid", stride: int = 8, sampler: str = "ddim", steps: int = 10, seed: int = 0,
-                  mode_states: int = 200, check_hash: bool = True, progress: bool = True) -> PolicyAssessment:
+def assess_policy(
+    weights: str | Path,
+    labels: str | Path,
+    dataset: str | Path | None = None,
+    *,
+    split: str = "valid",
+    stride: int = 8,
+    sampler: str = "ddim",
+    steps: int = 10,
+    seed: int = 0,
+    mode_states: int = 200,
+    check_hash: bool = True,
+    progress: bool = True,
+) -> PolicyAssessment:
     """Chunk errors per stage on the held-out demos named in the weight file, and for KP the
     mode-following check (see the module docstring)."""
     if stride < 1:
         raise KeyposeError(f"stride must be >= 1, got {stride}")
     policy = Policy(weights)
     training = policy.header.get("training", {})
-    data = load_policy_dataset(labels, dataset, check_hash=check_hash, seed=training.get("train_config", {}).get("seed", 0))
+    data = load_policy_dataset(
+        labels, dataset, check_hash=check_hash, seed=training.get("train_config", {}).get("seed", 0)
+    )
     names = training.get(f"{split}_demos") or (data.valid if split == "valid" else data.train)
     missing = [n for n in names if n not in data.base.demos]
     if missing:
-        raise KeyposeError(f"{labels}: the weight file's {split} demos {missing[:3]} are not usable demos of this label file")
+        raise KeyposeError(
+            f"{labels}: the weight file's {split} demos {missing[:3]} are not usable demos of this label file"
+        )
     if not names:
         raise KeyposeError(f"no {split} demos to assess")
     to, ta = policy.n_obs_steps, policy.n_action_steps
@@ -287,13 +336,28 @@ def assess_policy(weights: str | Path, labels: str | Path, dataset: str | Path |
     errors = np.asarray(all_errors)
 
     def summary(e: np.ndarray) -> dict:
-        return {"states": int(len(e)), "position_cm": float(e[:, 0].mean()), "rotation_deg": float(e[:, 1].mean()),
-                "gripper": float(e[:, 2].mean()), "position_cm_p90": float(np.percentile(e[:, 0], 90))}
+        return {
+            "states": int(len(e)),
+            "position_cm": float(e[:, 0].mean()),
+            "rotation_deg": float(e[:, 1].mean()),
+            "gripper": float(e[:, 2].mean()),
+            "position_cm_p90": float(np.percentile(e[:, 0], 90)),
+        }
 
     parity = _parity(policy, weights, data, list(names), seed)
     modes = None
     if policy.kind == "kp" and mode_states > 0:
         modes = _mode_following(policy, data, list(names), mode_states, seed, sampler, steps)
-    return PolicyAssessment(str(weights), policy.kind, split, sampler, steps, len(errors), summary(errors),
-                            {s: summary(np.asarray(v)) for s, v in sorted(per_stage.items())}, modes, parity,
-                            plot_data)
+    return PolicyAssessment(
+        str(weights),
+        policy.kind,
+        split,
+        sampler,
+        steps,
+        len(errors),
+        summary(errors),
+        {s: summary(np.asarray(v)) for s, v in sorted(per_stage.items())},
+        modes,
+        parity,
+        plot_data,
+    )

@@ -4,15 +4,14 @@ One dataclass holds everything the network and its samplers need; it is stored i
 checkpoint and, as the ``architecture`` and ``scheduler`` sections, in the weight file the C++
 engine reads. The presets are the only place the model sizes are written down.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
-from ..predictor.dataset import KEYPOSE_DIM, OBS_DIM
+from ..layout import ACTION_DIM, KEYPOSE_DIM, OBS_DIM
 
 KINDS = ("dp", "kp")
-#: The 10-D absolute action: position (3, m, world), 6-D rotation (first two columns of R), gripper.
-ACTION_DIM = 10
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 
 
@@ -41,20 +40,32 @@ class PolicyConfig:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"PolicyConfig.kind must be one of {KINDS}, got {self.kind!r}")
-        for name in ("obs_dim", "action_dim", "horizon", "n_obs_steps", "n_action_steps", "n_layer",
-                     "n_head", "n_emb", "num_train_timesteps"):
+        for name in (
+            "obs_dim",
+            "action_dim",
+            "horizon",
+            "n_obs_steps",
+            "n_action_steps",
+            "n_layer",
+            "n_head",
+            "n_emb",
+            "num_train_timesteps",
+        ):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"PolicyConfig.{name} must be a positive integer, got {value!r}")
         if self.kind == "kp" and self.keypose_dim < 1:
             raise ValueError("PolicyConfig.keypose_dim must be positive for a KP policy")
         if self.n_emb % self.n_head or (self.n_emb // 2) < 2:
-            raise ValueError(f"PolicyConfig.n_emb ({self.n_emb}) must be a multiple of n_head "
-                             f"({self.n_head}) and at least 4")
+            raise ValueError(
+                f"PolicyConfig.n_emb ({self.n_emb}) must be a multiple of n_head ({self.n_head}) and at least 4"
+            )
         if self.n_obs_steps - 1 + self.n_action_steps > self.horizon:
-            raise ValueError(f"PolicyConfig: n_obs_steps - 1 + n_action_steps "
-                             f"({self.n_obs_steps - 1 + self.n_action_steps}) exceeds the horizon "
-                             f"({self.horizon})")
+            raise ValueError(
+                f"PolicyConfig: n_obs_steps - 1 + n_action_steps "
+                f"({self.n_obs_steps - 1 + self.n_action_steps}) exceeds the horizon "
+                f"({self.horizon})"
+            )
         for name in ("p_drop_emb", "p_drop_attn"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ValueError(f"PolicyConfig.{name} must be in [0, 1), got {getattr(self, name)}")
@@ -89,10 +100,15 @@ class PolicyConfig:
         diffusion_policy) or DDIMScheduler (eta = 0) with this schedule."""
         from diffusers import DDIMScheduler, DDPMScheduler
 
-        common = dict(num_train_timesteps=self.num_train_timesteps, beta_start=self.beta_start,
-                      beta_end=self.beta_end, beta_schedule=self.beta_schedule,
-                      clip_sample=self.clip_sample, clip_sample_range=self.clip_sample_range,
-                      prediction_type="epsilon")
+        common = dict(
+            num_train_timesteps=self.num_train_timesteps,
+            beta_start=self.beta_start,
+            beta_end=self.beta_end,
+            beta_schedule=self.beta_schedule,
+            clip_sample=self.clip_sample,
+            clip_sample_range=self.clip_sample_range,
+            prediction_type="epsilon",
+        )
         if sampler == "ddpm":
             return DDPMScheduler(variance_type="fixed_small", **common)
         if sampler == "ddim":
@@ -103,8 +119,12 @@ class PolicyConfig:
 #: Model and training sizes. `paper`: diffusion_policy's low-dim transformer (8.97 M parameters
 #: for KP). `cpu`: sized so that Can trains within an hour on 2 CPU cores (docs/policy.md).
 PRESETS = {
-    "paper": {"model": {"n_layer": 8, "n_head": 4, "n_emb": 256, "p_drop_attn": 0.3},
-              "train": {"epochs": 3000, "lr": 1e-4, "warmup_steps": 1000, "checkpoint_every": 50}},
-    "cpu": {"model": {"n_layer": 4, "n_head": 4, "n_emb": 96, "p_drop_attn": 0.1},
-            "train": {"epochs": 50, "lr": 5e-4, "warmup_steps": 500, "checkpoint_every": 2}},
+    "paper": {
+        "model": {"n_layer": 8, "n_head": 4, "n_emb": 256, "p_drop_attn": 0.3},
+        "train": {"epochs": 3000, "lr": 1e-4, "warmup_steps": 1000, "checkpoint_every": 50},
+    },
+    "cpu": {
+        "model": {"n_layer": 4, "n_head": 4, "n_emb": 96, "p_drop_attn": 0.1},
+        "train": {"epochs": 50, "lr": 5e-4, "warmup_steps": 500, "checkpoint_every": 2},
+    },
 }

@@ -1,7 +1,7 @@
 """Training windows of the diffusion policies, from a robomimic file and its label file.
 
 Per step of every unflagged demo: the 23-D observation (the predictor's, see
-:data:`keypose.predictor.OBS_KEYS`), the 10-D absolute action and the labelled next keypose
+:data:`keypose.layout.OBS_KEYS`), the 10-D absolute action and the labelled next keypose
 (11-D). A window starting at step s holds the observations of steps s .. s + To - 1 and the
 actions of steps s .. s + H - 1; starts run from -(To - 1) to T - H + (Ta - 1), and indices
 outside the demo repeat its first or last step (diffusion_policy's ``SequenceSampler`` with
@@ -18,6 +18,7 @@ The 10-D action is ``actions_abs10`` when the dataset has it (the scripted demos
 derived from a 7-D absolute ``actions`` ``[pos, axis-angle, gripper]`` (robomimic's ``*_abs``
 datasets), as diffusion_policy does.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -25,13 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DatasetError
-from ..predictor.dataset import MinMax, TrainingData, load_training_data
 from ..datasets import open_dataset
-from .config import ACTION_DIM, PolicyConfig
+from ..errors import DatasetError
+from ..layout import ACTION_DIM, R6D
+from ..predictor.dataset import MinMax, TrainingData, load_training_data
+from .config import PolicyConfig
 
 #: Action channels left unnormalised: the 6-D rotation and the gripper command.
-ACTION_IDENTITY_CHANNELS = slice(3, ACTION_DIM)
+ACTION_IDENTITY_CHANNELS = slice(R6D.start, ACTION_DIM)
 #: Observation normalisers. ``minmax``: each channel min-max to [-1, 1] (the predictor's; a
 #: channel that barely varies in the demos is amplified many times). ``floor``: the same with
 #: each half range at least :data:`OBS_HALF_RANGE_FLOOR` about the channel's centre. ``global``:
@@ -66,8 +68,10 @@ def read_actions(ds, demo: str) -> np.ndarray:
         raise DatasetError(f"{ds.path}: {demo}: no 'actions_abs10' and no 'actions'")
     actions = ds.read_key(demo, "actions", None)
     if actions.shape[1] != 7:
-        raise DatasetError(f"{ds.path}: {demo}: no 'actions_abs10', and 'actions' has shape "
-                           f"{actions.shape}; expected absolute (T, 7) [pos, axis-angle, gripper]")
+        raise DatasetError(
+            f"{ds.path}: {demo}: no 'actions_abs10', and 'actions' has shape "
+            f"{actions.shape}; expected absolute (T, 7) [pos, axis-angle, gripper]"
+        )
     return np.concatenate([actions[:, :3], axis_angle_to_r6d(actions[:, 3:6]), actions[:, 6:7]], axis=1)
 
 
@@ -124,7 +128,7 @@ class PolicyData:
 
     def condition(self, rows: np.ndarray, config: PolicyConfig) -> np.ndarray:
         """(len(rows), To, C) condition tokens of the given windows."""
-        steps = self.windows[rows][:, :config.n_obs_steps]
+        steps = self.windows[rows][:, : config.n_obs_steps]
         if config.kind == "kp":
             return np.concatenate([self.obs[steps], self.keypose[steps]], axis=-1)
         return self.obs[steps]
@@ -140,7 +144,7 @@ class PolicyDataset:
     (observations, next keyposes, stages, split, observation normaliser) plus the actions."""
 
     base: TrainingData
-    actions: dict[str, np.ndarray]   # demo -> (T, 10) raw
+    actions: dict[str, np.ndarray]  # demo -> (T, 10) raw
     action_norm: MinMax
     obs_norm: MinMax
 
@@ -158,8 +162,11 @@ class PolicyDataset:
 
     def normalisers(self) -> dict:
         """The three normalisers as the checkpoint and the weight file store them."""
-        return {"observation": self.obs_norm.to_dict(), "action": self.action_norm.to_dict(),
-                "keypose": self.keypose_norm.to_dict()}
+        return {
+            "observation": self.obs_norm.to_dict(),
+            "action": self.action_norm.to_dict(),
+            "keypose": self.keypose_norm.to_dict(),
+        }
 
     def split(self, which: str, config: PolicyConfig) -> PolicyData:
         names = {"train": self.train, "valid": self.valid, "all": self.train + self.valid}[which]
@@ -177,20 +184,36 @@ class PolicyDataset:
             offset += n
         if not names:
             empty = np.zeros((0, config.horizon), np.int64)
-            return PolicyData(np.zeros((0, config.obs_dim), np.float32),
-                              np.zeros((0, config.keypose_dim), np.float32),
-                              np.zeros((0, config.action_dim), np.float32), empty, np.zeros(0, np.int64), [])
-        return PolicyData(self.obs_norm.normalise(np.concatenate(obs)).astype(np.float32),
-                          self.keypose_norm.normalise(np.concatenate(kp)).astype(np.float32),
-                          self.action_norm.normalise(np.concatenate(act)).astype(np.float32),
-                          np.concatenate(windows), np.concatenate(owner), list(names))
+            return PolicyData(
+                np.zeros((0, config.obs_dim), np.float32),
+                np.zeros((0, config.keypose_dim), np.float32),
+                np.zeros((0, config.action_dim), np.float32),
+                empty,
+                np.zeros(0, np.int64),
+                [],
+            )
+        return PolicyData(
+            self.obs_norm.normalise(np.concatenate(obs)).astype(np.float32),
+            self.keypose_norm.normalise(np.concatenate(kp)).astype(np.float32),
+            self.action_norm.normalise(np.concatenate(act)).astype(np.float32),
+            np.concatenate(windows),
+            np.concatenate(owner),
+            list(names),
+        )
 
     def summary(self) -> str:
         return self.base.summary()
 
 
-def load_policy_dataset(labels: str | Path, dataset: str | Path | None = None, *, check_hash: bool = True,
-                        seed: int = 0, valid_fraction: float = 0.1, obs_norm: str = "minmax") -> PolicyDataset:
+def load_policy_dataset(
+    labels: str | Path,
+    dataset: str | Path | None = None,
+    *,
+    check_hash: bool = True,
+    seed: int = 0,
+    valid_fraction: float = 0.1,
+    obs_norm: str = "minmax",
+) -> PolicyDataset:
     """Observations, keyposes and split of :func:`keypose.predictor.load_training_data`, plus
     the 10-D actions and their normaliser fit on the training demos; ``obs_norm`` names the
     observation normaliser (:data:`OBS_NORMS`)."""
@@ -204,8 +227,10 @@ def load_policy_dataset(labels: str | Path, dataset: str | Path | None = None, *
             if len(a) != len(demo):
                 raise DatasetError(f"{base.dataset_path}: {name}: {len(a)} actions for {len(demo)} observations")
             if not np.isfinite(a).all():
-                raise DatasetError(f"{base.dataset_path}: {name}: non-finite action at step "
-                                   f"{int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])}")
+                raise DatasetError(
+                    f"{base.dataset_path}: {name}: non-finite action at step "
+                    f"{int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])}"
+                )
             actions[name] = a
     action_norm = fit_action_norm(np.concatenate([actions[n] for n in base.train]), base.obs_norm.min_range)
     return PolicyDataset(base, actions, action_norm, fit_obs_norm(base.obs_norm, obs_norm))
@@ -236,5 +261,7 @@ class PolicyWindows:
         if not -len(self) <= index < len(self):
             raise IndexError(f"window {index} out of range (0..{len(self) - 1})")
         rows = np.array([index % len(self)])
-        return {"cond": torch.from_numpy(self.data.condition(rows, self.config)[0]),
-                "action": torch.from_numpy(self.data.actions(rows)[0])}
+        return {
+            "cond": torch.from_numpy(self.data.condition(rows, self.config)[0]),
+            "action": torch.from_numpy(self.data.actions(rows)[0]),
+        }

@@ -7,6 +7,7 @@ first, and for KP the keypose ``(11,)``, ``(B, 11)`` (given to every step of the
 (diffusion_policy's ``action_pred[:, To - 1 : To - 1 + Ta]``); :meth:`Policy.sample` the whole
 chunk. Given the same noise (``sample_with_noise``) the two agree to float32 rounding.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -28,8 +29,10 @@ def _inputs(obs, keypose, n_obs_steps: int, obs_dim: int, keypose_dim: int, kind
     if single:
         o = o[None]
     if o.ndim != 3 or o.shape[1:] != (n_obs_steps, obs_dim):
-        raise ValueError(f"obs_history must have shape ({n_obs_steps}, {obs_dim}) or (B, {n_obs_steps}, "
-                         f"{obs_dim}), got {np.shape(obs)}")
+        raise ValueError(
+            f"obs_history must have shape ({n_obs_steps}, {obs_dim}) or (B, {n_obs_steps}, "
+            f"{obs_dim}), got {np.shape(obs)}"
+        )
     if not np.isfinite(o).all():
         raise ValueError("obs_history holds non-finite values")
     if kind == "dp":
@@ -40,15 +43,19 @@ def _inputs(obs, keypose, n_obs_steps: int, obs_dim: int, keypose_dim: int, kind
         raise ValueError("a KP policy needs a keypose (11,), (B, 11) or (B, To, 11)")
     k = np.asarray(keypose, dtype=np.float64)
     if k.ndim == 0 or k.ndim > 3 or k.shape[-1] != keypose_dim:
-        raise ValueError(f"keypose must have shape ({keypose_dim},), (B, {keypose_dim}) or (B, {n_obs_steps}, "
-                         f"{keypose_dim}), got {np.shape(keypose)}")
+        raise ValueError(
+            f"keypose must have shape ({keypose_dim},), (B, {keypose_dim}) or (B, {n_obs_steps}, "
+            f"{keypose_dim}), got {np.shape(keypose)}"
+        )
     if k.ndim == 1:
         k = np.broadcast_to(k, (len(o), keypose_dim))
     if k.ndim == 2:
         k = np.broadcast_to(k[:, None, :], (k.shape[0], n_obs_steps, k.shape[-1]))
     if k.shape != (len(o), n_obs_steps, keypose_dim):
-        raise ValueError(f"keypose must have shape ({keypose_dim},), (B, {keypose_dim}) or (B, {n_obs_steps}, "
-                         f"{keypose_dim}) with B = {len(o)}, got {np.shape(keypose)}")
+        raise ValueError(
+            f"keypose must have shape ({keypose_dim},), (B, {keypose_dim}) or (B, {n_obs_steps}, "
+            f"{keypose_dim}) with B = {len(o)}, got {np.shape(keypose)}"
+        )
     if not np.isfinite(k).all():
         raise ValueError("keypose holds non-finite values")
     return o, np.ascontiguousarray(k), single
@@ -111,11 +118,13 @@ class Policy:
         return self._engine.flops_per_step()
 
     def _prepare(self, obs_history, keypose):
-        return _inputs(obs_history, keypose, self.n_obs_steps, self._engine.obs_dim, self._engine.keypose_dim,
-                       self.kind)
+        return _inputs(
+            obs_history, keypose, self.n_obs_steps, self._engine.obs_dim, self._engine.keypose_dim, self.kind
+        )
 
-    def sample(self, obs_history, keypose=None, seed: int = 0, sampler: str = "ddim", steps: int = 10,
-               reference: bool = False) -> np.ndarray:
+    def sample(
+        self, obs_history, keypose=None, seed: int = 0, sampler: str = "ddim", steps: int = 10, reference: bool = False
+    ) -> np.ndarray:
         """The whole predicted chunk (B, H, 10) in world units (no batch axis for unbatched input)."""
         _check_sampler(sampler, steps, self.num_train_timesteps)
         o, k, single = self._prepare(obs_history, keypose)
@@ -127,23 +136,33 @@ class Policy:
         gripper (-1 open .. +1 closed)."""
         chunk = self.sample(obs_history, keypose, seed, sampler, steps)
         start = self.n_obs_steps - 1
-        return chunk[..., start:start + self.n_action_steps, :]
+        return chunk[..., start : start + self.n_action_steps, :]
 
-    def sample_with_noise(self, obs_history, keypose, noise, step_noise=None, sampler: str = "ddim",
-                          steps: int = 10, reference: bool = False) -> np.ndarray:
+    def sample_with_noise(
+        self,
+        obs_history,
+        keypose,
+        noise,
+        step_noise=None,
+        sampler: str = "ddim",
+        steps: int = 10,
+        reference: bool = False,
+    ) -> np.ndarray:
         """A chunk (B, H, 10) from given noise (B, H, 10) and, for DDPM, the step noise
         (steps, B, H, 10)."""
         _check_sampler(sampler, steps, self.num_train_timesteps)
         o, k, _ = self._prepare(obs_history, keypose)
         sn = None if step_noise is None else np.asarray(step_noise, np.float32)
-        return self._engine.sample_with_noise(o, k, sampler, int(steps), np.asarray(noise, np.float32), sn,
-                                              bool(reference))["actions"]
+        return self._engine.sample_with_noise(
+            o, k, sampler, int(steps), np.asarray(noise, np.float32), sn, bool(reference)
+        )["actions"]
 
     def predict_noise(self, x, timestep: int, cond, reference: bool = False) -> np.ndarray:
         """The denoiser alone: eps (B, H, 10) of normalised chunks x at `timestep`, given
         normalised condition tokens cond (B, To, C)."""
-        return self._engine.predict_noise(np.asarray(x, np.float32), int(timestep), np.asarray(cond, np.float32),
-                                          bool(reference))
+        return self._engine.predict_noise(
+            np.asarray(x, np.float32), int(timestep), np.asarray(cond, np.float32), bool(reference)
+        )
 
 
 class TorchPolicy:
@@ -167,8 +186,9 @@ class TorchPolicy:
         state = {k: torch.from_numpy(np.array(v)) for k, v in tensors.items()}
         missing, unexpected = self.model.load_state_dict(state, strict=False)
         if missing or unexpected:
-            raise WeightFileError(f"{path}: tensors do not fit the architecture (missing {missing}, "
-                                  f"unexpected {unexpected})")
+            raise WeightFileError(
+                f"{path}: tensors do not fit the architecture (missing {missing}, unexpected {unexpected})"
+            )
         self.device = device
         norm = header["normaliser"]
         self.obs_norm = MinMax.from_dict(norm["observation"])
@@ -184,8 +204,9 @@ class TorchPolicy:
             parts.append(self.keypose_norm.normalise(k))
         return np.concatenate(parts, axis=-1).astype(np.float32)
 
-    def sample_with_noise(self, obs_history, keypose, noise, sampler: str = "ddim", steps: int = 10,
-                          generator=None) -> np.ndarray:
+    def sample_with_noise(
+        self, obs_history, keypose, noise, sampler: str = "ddim", steps: int = 10, generator=None
+    ) -> np.ndarray:
         """A chunk (B, H, 10) in world units from the initial noise; DDPM draws its step noise
         from `generator` (a torch.Generator) as diffusers does."""
         import torch

@@ -20,10 +20,10 @@ The condition c of DP is the normalised observation history (B, To, 23); of KP i
 The time embedding is diffusion_policy's ``SinusoidalPosEmb`` ([sin, cos] of t 10000^(-i/(E/2-1))),
 computed here in float64 and rounded once, as the C++ engine does.
 """
+
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
 
 import torch
 from torch import nn
@@ -67,9 +67,15 @@ class DiffusionTransformer(nn.Module):
         self.cond_pos_emb = nn.Parameter(torch.zeros(1, 1 + c.n_obs_steps, e))
         self.drop = nn.Dropout(c.p_drop_emb)
         self.encoder = nn.Sequential(nn.Linear(e, 4 * e), nn.Mish(), nn.Linear(4 * e, e))
-        layer = nn.TransformerDecoderLayer(d_model=e, nhead=c.n_head, dim_feedforward=4 * e,
-                                           dropout=c.p_drop_attn, activation="gelu", batch_first=True,
-                                           norm_first=True)
+        layer = nn.TransformerDecoderLayer(
+            d_model=e,
+            nhead=c.n_head,
+            dim_feedforward=4 * e,
+            dropout=c.p_drop_attn,
+            activation="gelu",
+            batch_first=True,
+            norm_first=True,
+        )
         self.decoder = nn.TransformerDecoder(layer, num_layers=c.n_layer)
         self.ln_f = nn.LayerNorm(e)
         self.head = nn.Linear(e, c.action_dim)

@@ -14,6 +14,7 @@ then stops cleanly and ``--resume`` continues it). ``keep_epochs`` additionally 
 weights of those epochs as weight files next to the checkpoint (the paper evaluates three
 checkpoints per seed).
 """
+
 from __future__ import annotations
 
 import copy
@@ -28,10 +29,10 @@ import torch
 from torch.nn import functional as F
 
 from ..errors import KeyposeError
-from ..progress import progress as progress_bar
 from ..predictor.training import _device, read_checkpoint, save_checkpoint
+from ..progress import progress as progress_bar
 from .config import PolicyConfig
-from .dataset import OBS_NORMS, PolicyDataset, fit_obs_norm, load_policy_dataset
+from .dataset import OBS_NORMS, PolicyDataset, fit_obs_norm
 from .model import DiffusionTransformer
 
 PRECISIONS = ("fp32", "bf16")
@@ -120,9 +121,14 @@ def machine_record() -> dict:
                 break
     except OSError:
         pass
-    return {"cpu": model, "simd": _core.nn_simd_level(), "cores": os.cpu_count(), "torch": torch.__version__,
-            "torch_threads": torch.get_num_threads(),
-            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+    return {
+        "cpu": model,
+        "simd": _core.nn_simd_level(),
+        "cores": os.cpu_count(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+    }
 
 
 def write_training_record(checkpoint: str | Path, state: dict, weights=()) -> Path:
@@ -133,10 +139,19 @@ def write_training_record(checkpoint: str | Path, state: dict, weights=()) -> Pa
     from ..robomimic import file_sha256
 
     files = [kept_weight_path(checkpoint, e) for e in state["train_config"]["keep_epochs"]] + [Path(w) for w in weights]
-    record = {"format": "keypose-policy-training-record", "version": 1, "kind": state["model_config"]["kind"],
-              "epoch": state["epoch"], "step": state["step"], "model_config": state["model_config"],
-              "train_config": state["train_config"], "data": state["data"], "machine": machine_record(),
-              "weights": {f.name: file_sha256(f) for f in files if f.is_file()}, "history": state["history"]}
+    record = {
+        "format": "keypose-policy-training-record",
+        "version": 1,
+        "kind": state["model_config"]["kind"],
+        "epoch": state["epoch"],
+        "step": state["step"],
+        "model_config": state["model_config"],
+        "train_config": state["train_config"],
+        "data": state["data"],
+        "machine": machine_record(),
+        "weights": {f.name: file_sha256(f) for f in files if f.is_file()},
+        "history": state["history"],
+    }
     return write_text(record_path(checkpoint), json.dumps(record, indent=1) + "\n")
 
 
@@ -161,20 +176,30 @@ def policy_from_checkpoint(state: dict, which: str = "ema") -> DiffusionTransfor
 
 def _data_record(data: PolicyDataset) -> dict:
     b = data.base
-    return {"labels": str(b.labels_path), "labels_sha256": b.labels_sha256, "dataset": str(b.dataset_path),
-            "dataset_sha256": b.dataset_sha256, "train_demos": b.train, "valid_demos": b.valid}
+    return {
+        "labels": str(b.labels_path),
+        "labels_sha256": b.labels_sha256,
+        "dataset": str(b.dataset_path),
+        "dataset_sha256": b.dataset_sha256,
+        "train_demos": b.train,
+        "valid_demos": b.valid,
+    }
 
 
 def _check_resumed(resumed: dict, data: PolicyDataset, mc: PolicyConfig) -> None:
     record = resumed["data"]
-    checks = [("label file (sha256)", record["labels_sha256"], data.base.labels_sha256),
-              ("training demos", record["train_demos"], data.train),
-              ("validation demos", record["valid_demos"], data.valid),
-              ("normalisers", resumed["normaliser"], data.normalisers())]
+    checks = [
+        ("label file (sha256)", record["labels_sha256"], data.base.labels_sha256),
+        ("training demos", record["train_demos"], data.train),
+        ("validation demos", record["valid_demos"], data.valid),
+        ("normalisers", resumed["normaliser"], data.normalisers()),
+    ]
     for what, before, now in checks:
         if before != now:
-            raise KeyposeError(f"cannot resume: the {what} differ from the checkpoint's (load the same "
-                               f"label file with the checkpoint's seed {resumed['train_config']['seed']})")
+            raise KeyposeError(
+                f"cannot resume: the {what} differ from the checkpoint's (load the same "
+                f"label file with the checkpoint's seed {resumed['train_config']['seed']})"
+            )
     if resumed["model_config"] != mc.to_dict():
         raise KeyposeError("cannot resume: the model configuration differs from the checkpoint's")
 
@@ -187,19 +212,26 @@ class _Batches:
         self.n = len(part)
         self.windows = torch.from_numpy(part.windows).to(device)
         obs = torch.from_numpy(part.obs).to(device)
-        self.cond_rows = (torch.cat([obs, torch.from_numpy(part.keypose).to(device)], dim=1)
-                          if mc.kind == "kp" else obs)
+        self.cond_rows = torch.cat([obs, torch.from_numpy(part.keypose).to(device)], dim=1) if mc.kind == "kp" else obs
         self.action_rows = torch.from_numpy(part.action).to(device)
         self.to = mc.n_obs_steps
 
     def get(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         w = self.windows[rows]
-        return self.cond_rows[w[:, :self.to]], self.action_rows[w]
+        return self.cond_rows[w[:, : self.to]], self.action_rows[w]
 
 
-def train_policy(data: PolicyDataset, output: str | Path, *, model_config: PolicyConfig | None = None,
-                 train_config: PolicyTrainConfig | None = None, resume: str | Path | None = None,
-                 progress: bool = True, log=None, on_keep=None) -> dict:
+def train_policy(
+    data: PolicyDataset,
+    output: str | Path,
+    *,
+    model_config: PolicyConfig | None = None,
+    train_config: PolicyTrainConfig | None = None,
+    resume: str | Path | None = None,
+    progress: bool = True,
+    log=None,
+    on_keep=None,
+) -> dict:
     """Trains a DP or KP policy, writing checkpoints to ``output``; returns the last state
     (``state["ema"]`` holds the weights to export). ``on_keep(state, epoch)`` is called at
     each of ``keep_epochs``."""
@@ -210,18 +242,26 @@ def train_policy(data: PolicyDataset, output: str | Path, *, model_config: Polic
     resumed = load_policy_checkpoint(resume) if resume else None
     if resumed is not None:
         # The run goes on as configured; only its length, time limit and device may change.
-        tc = PolicyTrainConfig.from_dict({**resumed["train_config"], "epochs": tc.epochs,
-                                          "precision": resumed["train_config"].get("precision", "fp32"),
-                                          "device": tc.device, "max_minutes": tc.max_minutes,
-                                          "keep_epochs": tc.keep_epochs or resumed["train_config"]["keep_epochs"]})
+        tc = PolicyTrainConfig.from_dict(
+            {
+                **resumed["train_config"],
+                "epochs": tc.epochs,
+                "precision": resumed["train_config"].get("precision", "fp32"),
+                "device": tc.device,
+                "max_minutes": tc.max_minutes,
+                "keep_epochs": tc.keep_epochs or resumed["train_config"]["keep_epochs"],
+            }
+        )
         mc = PolicyConfig.from_dict(resumed["model_config"])
         _check_resumed(resumed, data, mc)
     else:
         mc = model_config or PolicyConfig()
 
     if data.obs_norm.to_dict() != fit_obs_norm(data.base.obs_norm, tc.obs_norm).to_dict():
-        raise KeyposeError(f"the data were loaded with another observation normaliser than the "
-                           f"run's {tc.obs_norm!r}; load them with obs_norm={tc.obs_norm!r}")
+        raise KeyposeError(
+            f"the data were loaded with another observation normaliser than the "
+            f"run's {tc.obs_norm!r}; load them with obs_norm={tc.obs_norm!r}"
+        )
     device = _device(tc.device)
     autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=tc.precision == "bf16")
     torch.manual_seed(tc.seed)
@@ -253,12 +293,11 @@ def train_policy(data: PolicyDataset, output: str | Path, *, model_config: Polic
             return resumed
     if resumed is not None and resumed["train_config"]["epochs"] != tc.epochs:
         # A longer (or shorter) run: the cosine schedule is stretched to the new total.
-        lr_schedule = get_cosine_schedule_with_warmup(optimiser, tc.warmup_steps, total_steps,
-                                                      last_epoch=step - 1)
+        lr_schedule = get_cosine_schedule_with_warmup(optimiser, tc.warmup_steps, total_steps, last_epoch=step - 1)
 
     # Fixed validation noise: the same windows, timesteps and noise at every epoch.
     vgen = torch.Generator().manual_seed(tc.seed + 1)
-    v_rows = torch.randperm(valid.n, generator=vgen)[:tc.valid_max_windows].to(device) if valid.n else None
+    v_rows = torch.randperm(valid.n, generator=vgen)[: tc.valid_max_windows].to(device) if valid.n else None
     if v_rows is not None:
         v_t = torch.randint(0, mc.num_train_timesteps, (len(v_rows),), generator=vgen).to(device)
         v_noise = torch.randn((len(v_rows), mc.horizon, mc.action_dim), generator=vgen).to(device)
@@ -274,21 +313,32 @@ def train_policy(data: PolicyDataset, output: str | Path, *, model_config: Polic
             return None
         losses = []
         for i in range(0, len(v_rows), 512):
-            rows = v_rows[i:i + 512]
+            rows = v_rows[i : i + 512]
             cond, a0 = valid.get(rows)
-            pred = ema(add_noise(a0, v_noise[i:i + 512], v_t[i:i + 512]), v_t[i:i + 512], cond)
-            losses.append(F.mse_loss(pred, v_noise[i:i + 512], reduction="sum").item())
+            pred = ema(add_noise(a0, v_noise[i : i + 512], v_t[i : i + 512]), v_t[i : i + 512], cond)
+            losses.append(F.mse_loss(pred, v_noise[i : i + 512], reduction="sum").item())
         return sum(losses) / (len(v_rows) * mc.horizon * mc.action_dim)
 
     record = _data_record(data)
 
     def state_dict() -> dict:
-        return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "epoch": epoch, "step": step,
-                "model_config": mc.to_dict(), "train_config": tc.to_dict(), "model": model.state_dict(),
-                "ema": ema.state_dict(), "optimizer": optimiser.state_dict(),
-                "lr_schedule": lr_schedule.state_dict(), "history": history,
-                "normaliser": data.normalisers(), "data": record,
-                "torch_rng": torch.get_rng_state(), "numpy_rng": np_rng.bit_generator.state}
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "version": CHECKPOINT_VERSION,
+            "epoch": epoch,
+            "step": step,
+            "model_config": mc.to_dict(),
+            "train_config": tc.to_dict(),
+            "model": model.state_dict(),
+            "ema": ema.state_dict(),
+            "optimizer": optimiser.state_dict(),
+            "lr_schedule": lr_schedule.state_dict(),
+            "history": history,
+            "normaliser": data.normalisers(),
+            "data": record,
+            "torch_rng": torch.get_rng_state(),
+            "numpy_rng": np_rng.bit_generator.state,
+        }
 
     output = Path(output)
     t_start = time.perf_counter()
@@ -299,14 +349,13 @@ def train_policy(data: PolicyDataset, output: str | Path, *, model_config: Polic
         order = torch.from_numpy(np_rng.permutation(train.n)).to(device)
         total, count = 0.0, 0
         for i in range(0, train.n, tc.batch_size):
-            cond, a0 = train.get(order[i:i + tc.batch_size])
+            cond, a0 = train.get(order[i : i + tc.batch_size])
             noise = torch.randn(a0.shape, device=device)
             t = torch.randint(0, mc.num_train_timesteps, (a0.shape[0],), device=device)
             with autocast:
                 loss = F.mse_loss(model(add_noise(a0, noise, t), t, cond).float(), noise)
             if not torch.isfinite(loss):
-                raise KeyposeError(f"training diverged at epoch {epoch}, step {step} (loss {float(loss)}); "
-                                   f"lower --lr")
+                raise KeyposeError(f"training diverged at epoch {epoch}, step {step} (loss {float(loss)}); lower --lr")
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -319,12 +368,20 @@ def train_policy(data: PolicyDataset, output: str | Path, *, model_config: Polic
             total += loss.item() * a0.shape[0]
             count += a0.shape[0]
         epoch += 1
-        entry = {"epoch": epoch, "step": step, "lr": optimiser.param_groups[0]["lr"], "train_loss": total / count,
-                 "valid_loss": validation_loss(), "seconds": elapsed_before + time.perf_counter() - t_start}
+        entry = {
+            "epoch": epoch,
+            "step": step,
+            "lr": optimiser.param_groups[0]["lr"],
+            "train_loss": total / count,
+            "valid_loss": validation_loss(),
+            "seconds": elapsed_before + time.perf_counter() - t_start,
+        }
         history.append(entry)
         bar.update(1)
-        bar.set_postfix(train=f"{entry['train_loss']:.4f}",
-                        valid=f"{entry['valid_loss']:.4f}" if entry["valid_loss"] is not None else "-")
+        bar.set_postfix(
+            train=f"{entry['train_loss']:.4f}",
+            valid=f"{entry['valid_loss']:.4f}" if entry["valid_loss"] is not None else "-",
+        )
         if not progress:
             log(json.dumps({k: (round(v, 6) if isinstance(v, float) else v) for k, v in entry.items()}))
         out_of_time = tc.max_minutes > 0 and time.perf_counter() - t_start > 60.0 * tc.max_minutes
@@ -335,8 +392,10 @@ def train_policy(data: PolicyDataset, output: str | Path, *, model_config: Polic
                 on_keep(state, epoch)
             write_training_record(output, state)
         if out_of_time and epoch < tc.epochs:
-            log(f"stopped after {tc.max_minutes:g} minutes at epoch {epoch}/{tc.epochs}; "
-                f"continue with --resume {output}")
+            log(
+                f"stopped after {tc.max_minutes:g} minutes at epoch {epoch}/{tc.epochs}; "
+                f"continue with --resume {output}"
+            )
             break
     bar.close()
     return state_dict()

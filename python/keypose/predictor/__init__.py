@@ -6,7 +6,9 @@ training (:func:`train_predictor`), export to the weight file (:func:`export_pre
 engine (:class:`Predictor`) with its PyTorch twin (:class:`TorchPredictor`), and the quality
 measurements (:func:`assess_predictor`). PyTorch is imported only by the parts that need it.
 """
-from .dataset import OBS_KEYS, MinMax, TrainingData, load_training_data
+
+from ..layout import OBS_KEYS
+from .dataset import MinMax, TrainingData, load_training_data
 from .engine import Candidates, Predictor, TorchPredictor
 from .export import WeightFileError, export_predictor, read_weight_file, write_weight_file
 

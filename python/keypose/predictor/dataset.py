@@ -13,6 +13,7 @@ the label file's ``source_sha256`` (``check_hash=False`` skips the check).
 Split by demo: the dataset's ``mask/valid`` when present (the robomimic convention), else a
 seeded draw of ``valid_fraction`` of the demos.
 """
+
 from __future__ import annotations
 
 import json
@@ -22,16 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from .. import _core
+from ..datasets import dataset_sha256, open_dataset
 from ..errors import DatasetError
 from ..labelfile import read_labels
-from ..datasets import dataset_sha256, open_dataset
+from ..layout import KEYPOSE_DIM, OBS_DIM, OBS_KEYS
 from ..lerobot import is_lerobot_dataset, labelled_copy_label_file
 from ..robomimic import file_sha256
 
-#: Observation keys of the 23-D observation, in order, with their widths.
-OBS_KEYS = (("object", 14), ("robot0_eef_pos", 3), ("robot0_eef_quat", 4), ("robot0_gripper_qpos", 2))
-OBS_DIM = sum(w for _, w in OBS_KEYS)
-KEYPOSE_DIM = 11
 #: Observation channels whose range is below this keep scale 1 (the small-range guard).
 OBS_MIN_RANGE = 1e-4
 
@@ -68,13 +66,15 @@ class MinMax:
         return np.asarray(x, np.float64) * half + centre
 
     def to_dict(self) -> dict:
-        return {"low": [float(v) for v in self.low], "high": [float(v) for v in self.high],
-                "min_range": float(self.min_range)}
+        return {
+            "low": [float(v) for v in self.low],
+            "high": [float(v) for v in self.high],
+            "min_range": float(self.min_range),
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> "MinMax":
-        return cls(np.asarray(d["low"], np.float64), np.asarray(d["high"], np.float64),
-                   float(d.get("min_range", 1e-6)))
+        return cls(np.asarray(d["low"], np.float64), np.asarray(d["high"], np.float64), float(d.get("min_range", 1e-6)))
 
     @classmethod
     def fit(cls, x: np.ndarray, min_range: float) -> "MinMax":
@@ -86,10 +86,10 @@ class DemoSteps:
     """One demo's training rows (raw, not normalised) and its dataset attributes."""
 
     name: str
-    obs: np.ndarray            # (T, 23)
-    next_keypose: np.ndarray   # (T, 11)
-    stage: np.ndarray          # (T,) int64
-    keyposes: np.ndarray       # (K, 11)
+    obs: np.ndarray  # (T, 23)
+    next_keypose: np.ndarray  # (T, 11)
+    stage: np.ndarray  # (T,) int64
+    keyposes: np.ndarray  # (K, 11)
     attrs: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -108,7 +108,7 @@ class TrainingData:
     obs_norm: MinMax
     keypose_norm: MinMax
     num_stages: int
-    skipped: dict[str, str]   # demo -> reason it was left out
+    skipped: dict[str, str]  # demo -> reason it was left out
     #: The column map of a LeRobot source (None: robomimic).
     column_map: dict | None = None
 
@@ -117,20 +117,24 @@ class TrainingData:
         and stages (n,) int64 of every step of the split ("train", "valid" or "all")."""
         names = {"train": self.train, "valid": self.valid, "all": self.train + self.valid}[split]
         if not names:
-            return (np.zeros((0, OBS_DIM), np.float32), np.zeros((0, KEYPOSE_DIM), np.float32),
-                    np.zeros(0, np.int64))
+            return (np.zeros((0, OBS_DIM), np.float32), np.zeros((0, KEYPOSE_DIM), np.float32), np.zeros(0, np.int64))
         obs = np.concatenate([self.demos[n].obs for n in names])
         kp = np.concatenate([self.demos[n].next_keypose for n in names])
         stage = np.concatenate([self.demos[n].stage for n in names])
-        return (self.obs_norm.normalise(obs).astype(np.float32),
-                self.keypose_norm.normalise(kp).astype(np.float32), stage.astype(np.int64))
+        return (
+            self.obs_norm.normalise(obs).astype(np.float32),
+            self.keypose_norm.normalise(kp).astype(np.float32),
+            stage.astype(np.int64),
+        )
 
     def summary(self) -> str:
         n_train = sum(len(self.demos[n]) for n in self.train)
         n_valid = sum(len(self.demos[n]) for n in self.valid)
-        lines = [f"{self.labels_path.name} + {self.dataset_path.name}: {len(self.train)} train demos "
-                 f"({n_train} steps), {len(self.valid)} valid demos ({n_valid} steps), "
-                 f"{self.num_stages} stages"]
+        lines = [
+            f"{self.labels_path.name} + {self.dataset_path.name}: {len(self.train)} train demos "
+            f"({n_train} steps), {len(self.valid)} valid demos ({n_valid} steps), "
+            f"{self.num_stages} stages"
+        ]
         for name, reason in self.skipped.items():
             lines.append(f"  left out {name}: {reason}")
         return "\n".join(lines)
@@ -149,8 +153,9 @@ def find_dataset(labels_path: Path, labels: dict, dataset: str | Path | None) ->
         raise DatasetError(f"{labels_path}: the label file names no source dataset; pass the dataset path")
     path = labels_path.parent / name
     if not path.exists():
-        raise DatasetError(f"{labels_path}: its source dataset {name!r} is not in {labels_path.parent}; "
-                           f"pass the dataset path")
+        raise DatasetError(
+            f"{labels_path}: its source dataset {name!r} is not in {labels_path.parent}; pass the dataset path"
+        )
     return path
 
 
@@ -173,14 +178,22 @@ def _read_obs(ds, demo: str) -> np.ndarray:
         parts.append(ds.read_key(demo, f"obs/{key}", width))  # checked read: names file, demo, key
     lengths = {len(p) for p in parts}
     if len(lengths) != 1:
-        raise DatasetError(f"{ds.path}: {demo}: observation keys differ in length "
-                           f"({', '.join(f'{k} {len(p)}' for (k, _), p in zip(OBS_KEYS, parts))})")
+        raise DatasetError(
+            f"{ds.path}: {demo}: observation keys differ in length "
+            f"({', '.join(f'{k} {len(p)}' for (k, _), p in zip(OBS_KEYS, parts))})"
+        )
     return np.concatenate(parts, axis=1)
 
 
-def load_training_data(labels: str | Path, dataset: str | Path | None = None, *,
-                       check_hash: bool = True, valid_fraction: float = 0.1, seed: int = 0,
-                       use_mask: bool = True) -> TrainingData:
+def load_training_data(
+    labels: str | Path,
+    dataset: str | Path | None = None,
+    *,
+    check_hash: bool = True,
+    valid_fraction: float = 0.1,
+    seed: int = 0,
+    use_mask: bool = True,
+) -> TrainingData:
     """Training rows of every unflagged demo of a label file (see the module docstring)."""
     labels_path = Path(labels)
     if not labels_path.exists():
@@ -193,17 +206,21 @@ def load_training_data(labels: str | Path, dataset: str | Path | None = None, *,
     dataset_sha = dataset_sha256(dataset_path)
     expected = str(lab["attrs"].get("source_sha256", ""))
     if check_hash and expected and dataset_sha != expected:
-        raise DatasetError(f"{dataset_path}: SHA-256 {dataset_sha[:12]}... differs from the one "
-                           f"{labels_path.name} was labelled from ({expected[:12]}...); pass the "
-                           f"right dataset, or skip the check (--no-hash-check)")
+        raise DatasetError(
+            f"{dataset_path}: SHA-256 {dataset_sha[:12]}... differs from the one "
+            f"{labels_path.name} was labelled from ({expected[:12]}...); pass the "
+            f"right dataset, or skip the check (--no-hash-check)"
+        )
     if lab["normaliser"] is None:
         raise DatasetError(f"{labels_path}: no normaliser (no demo was labelled)")
     min_range = _normaliser_min_range(labels_path)
-    keypose_norm = MinMax(np.asarray(lab["normaliser"]["low"], np.float64),
-                          np.asarray(lab["normaliser"]["high"], np.float64), min_range)
+    keypose_norm = MinMax(
+        np.asarray(lab["normaliser"]["low"], np.float64), np.asarray(lab["normaliser"]["high"], np.float64), min_range
+    )
     if keypose_norm.low.shape != (KEYPOSE_DIM,):
-        raise DatasetError(f"{labels_path}: normaliser/low has shape {keypose_norm.low.shape}, "
-                           f"expected ({KEYPOSE_DIM},)")
+        raise DatasetError(
+            f"{labels_path}: normaliser/low has shape {keypose_norm.low.shape}, expected ({KEYPOSE_DIM},)"
+        )
 
     demos: dict[str, DemoSteps] = {}
     skipped: dict[str, str] = {}
@@ -224,8 +241,10 @@ def load_training_data(labels: str | Path, dataset: str | Path | None = None, *,
             nk = np.asarray(demo["next_keypose"], np.float64)
             stage = np.asarray(demo["stage"], np.int64)
             if not (len(obs) == len(nk) == len(stage)):
-                raise DatasetError(f"{labels_path}: {name}: {len(stage)} labelled steps but "
-                                   f"{len(obs)} observations in {dataset_path.name}")
+                raise DatasetError(
+                    f"{labels_path}: {name}: {len(stage)} labelled steps but "
+                    f"{len(obs)} observations in {dataset_path.name}"
+                )
             if nk.ndim != 2 or nk.shape[1] != KEYPOSE_DIM:
                 raise DatasetError(f"{labels_path}: {name}: next_keypose has shape {nk.shape}")
             bad = ~np.isfinite(obs).all(axis=1) | ~np.isfinite(nk).all(axis=1)
@@ -253,5 +272,17 @@ def load_training_data(labels: str | Path, dataset: str | Path | None = None, *,
     obs_train = np.concatenate([demos[n].obs for n in train])
     obs_norm = MinMax.fit(obs_train, OBS_MIN_RANGE)
     num_stages = int(max(int(d.stage.max()) for d in demos.values())) + 1
-    return TrainingData(labels_path, dataset_path, file_sha256(labels_path), dataset_sha, demos, train,
-                        valid, obs_norm, keypose_norm, num_stages, skipped, column_map)
+    return TrainingData(
+        labels_path,
+        dataset_path,
+        file_sha256(labels_path),
+        dataset_sha,
+        demos,
+        train,
+        valid,
+        obs_norm,
+        keypose_norm,
+        num_stages,
+        skipped,
+        column_map,
+    )

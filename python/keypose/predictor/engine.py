@@ -6,6 +6,7 @@ reference of the parity tests and the benchmark's baseline). Given the same nois
 (``sample_with_noise``) the two agree to float32 rounding; ``sample(seed=...)`` draws its noise
 with each one's own generator, so the candidates differ.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..layout import R6D
 from .export import PREDICTOR_MODEL, WeightFileError, load_engine, read_weight_file
 
 
@@ -47,7 +49,7 @@ class Candidates:
         from ..geometry import r6d_to_quat
 
         b, n, _ = self.keyposes.shape
-        return r6d_to_quat(self.keyposes[..., 3:9].reshape(-1, 6).astype(np.float64)).reshape(b, n, 4)
+        return r6d_to_quat(self.keyposes[..., R6D].reshape(-1, 6).astype(np.float64)).reshape(b, n, 4)
 
 
 def _obs_batch(obs) -> tuple[np.ndarray, bool]:
@@ -101,8 +103,11 @@ class Predictor:
     def sample_with_noise(self, obs, z, eps, reference: bool = False) -> Candidates:
         """Candidates from given noise z, eps (B, N, 11)."""
         batch, _ = _obs_batch(obs)
-        return self._wrap(self._engine.sample_with_noise(batch, np.asarray(z, np.float32),
-                                                         np.asarray(eps, np.float32), bool(reference)))
+        return self._wrap(
+            self._engine.sample_with_noise(
+                batch, np.asarray(z, np.float32), np.asarray(eps, np.float32), bool(reference)
+            )
+        )
 
     def denoise(self, obs, x, sigma: float, reference: bool = False) -> np.ndarray:
         """The consistency function f(x, sigma | obs) on normalised keyposes x (B, N, 11)."""
@@ -132,8 +137,9 @@ class TorchPredictor:
         state = {k: torch.from_numpy(np.array(v)) for k, v in tensors.items()}
         missing, unexpected = self.model.load_state_dict(state, strict=False)
         if missing or unexpected:
-            raise WeightFileError(f"{path}: tensors do not fit the architecture (missing {missing}, "
-                                  f"unexpected {unexpected})")
+            raise WeightFileError(
+                f"{path}: tensors do not fit the architecture (missing {missing}, unexpected {unexpected})"
+            )
         self.model.eval()
         self.device = device
         self.obs_norm = MinMax.from_dict(header["normaliser"]["observation"])
@@ -144,12 +150,20 @@ class TorchPredictor:
 
         batch, _ = _obs_batch(obs)
         obs_n = torch.from_numpy(self.obs_norm.normalise(batch).astype(np.float32)).to(self.device)
-        out = self.model.sample(obs_n, torch.as_tensor(np.asarray(z, np.float32), device=self.device),
-                                torch.as_tensor(np.asarray(eps, np.float32), device=self.device))
+        out = self.model.sample(
+            obs_n,
+            torch.as_tensor(np.asarray(z, np.float32), device=self.device),
+            torch.as_tensor(np.asarray(eps, np.float32), device=self.device),
+        )
         kp_n = out["keyposes"].cpu().numpy()
         logits = out["stage_logits"].cpu().numpy()
-        return Candidates(self.keypose_norm.denormalise(kp_n).astype(np.float32), kp_n,
-                          out["confidence"].cpu().numpy(), logits, np.argmax(logits, axis=-1))
+        return Candidates(
+            self.keypose_norm.denormalise(kp_n).astype(np.float32),
+            kp_n,
+            out["confidence"].cpu().numpy(),
+            logits,
+            np.argmax(logits, axis=-1),
+        )
 
     def sample(self, obs, candidates: int = 24, seed: int = 0) -> Candidates:
         import torch
@@ -157,5 +171,6 @@ class TorchPredictor:
         batch, _ = _obs_batch(obs)
         g = torch.Generator().manual_seed(int(seed))
         shape = (len(batch), int(candidates), self.config.keypose_dim)
-        return self.sample_with_noise(batch, torch.randn(shape, generator=g).numpy(),
-                                      torch.randn(shape, generator=g).numpy())
+        return self.sample_with_noise(
+            batch, torch.randn(shape, generator=g).numpy(), torch.randn(shape, generator=g).numpy()
+        )

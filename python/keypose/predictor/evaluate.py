@@ -20,6 +20,7 @@ heading) of the current observation (the nut does not turn in the hand). Heading
 world-xy angle of the rotation's x axis. The count of distinct modes among the N candidates
 is reported per state, with the same classifier applied to the labelled keypose as a check.
 """
+
 from __future__ import annotations
 
 import json
@@ -30,8 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import KeyposeError
-from ..progress import iterate
 from ..geometry import quat_to_matrix, r6d_to_matrix, rotation_angle_deg  # noqa: F401 (re-exported)
+from ..layout import EEF_QUAT, OBJECT_QUAT, POS, R6D
+from ..progress import iterate
 
 #: Handle headings (radians) of the Square insertion modes (keypose.sim.modes.SQUARE_MODES).
 SQUARE_MODE_HEADINGS = {0: math.pi, 1: 0.5 * math.pi, 2: -0.5 * math.pi}
@@ -48,8 +50,8 @@ def wrap(a: np.ndarray) -> np.ndarray:
 def classify_modes(candidate_rot: np.ndarray, obs: np.ndarray) -> np.ndarray:
     """Insertion mode (0, 1, 2) of each candidate rotation (..., N, 3, 3) given its
     observation (..., 23): nearest handle heading to the implied nut heading."""
-    nut = quat_to_matrix(obs[..., 10:14])
-    eef = quat_to_matrix(obs[..., 17:21])
+    nut = quat_to_matrix(obs[..., OBJECT_QUAT])
+    eef = quat_to_matrix(obs[..., EEF_QUAT])
     offset = wrap(heading(nut) - heading(eef))
     implied = wrap(heading(candidate_rot) + offset[..., None])
     modes = np.array(sorted(SQUARE_MODE_HEADINGS))
@@ -68,24 +70,34 @@ class Assessment:
 
     def table(self) -> str:
         m = self.metrics
-        lines = [f"{m['states']} states of {m['demos']} held-out demos, {m['candidates']} candidates each "
-                 f"(weights {Path(m['weights']).name})",
-                 f"  stage accuracy             {m['stage_accuracy']:.3f}",
-                 f"  {'':26} {'position (cm)':>14} {'rotation (deg)':>15}"]
+        lines = [
+            f"{m['states']} states of {m['demos']} held-out demos, {m['candidates']} candidates each "
+            f"(weights {Path(m['weights']).name})",
+            f"  stage accuracy             {m['stage_accuracy']:.3f}",
+            f"  {'':26} {'position (cm)':>14} {'rotation (deg)':>15}",
+        ]
         for key, name in (("best", "best of N"), ("top", "most confident"), ("mean", "mean over N")):
             lines.append(f"  {name:<26} {m[f'pos_{key}_cm']:>14.2f} {m[f'rot_{key}_deg']:>15.2f}")
-        lines.append(f"  {'median best / top':<26} {m['pos_best_cm_median']:>6.2f} / {m['pos_top_cm_median']:<6.2f}"
-                     f" {m['rot_best_deg_median']:>6.2f} / {m['rot_top_deg_median']:.2f}")
+        lines.append(
+            f"  {'median best / top':<26} {m['pos_best_cm_median']:>6.2f} / {m['pos_top_cm_median']:<6.2f}"
+            f" {m['rot_best_deg_median']:>6.2f} / {m['rot_top_deg_median']:.2f}"
+        )
         if "modes" in m:
             mm = m["modes"]
-            lines.append(f"  Square, {mm['states']} pre-insertion states of {mm['demos']} demos "
-                         f"(label classifier check: {mm['label_mode_accuracy']:.3f}):")
+            lines.append(
+                f"  Square, {mm['states']} pre-insertion states of {mm['demos']} demos "
+                f"(label classifier check: {mm['label_mode_accuracy']:.3f}):"
+            )
             dist = ", ".join(f"{k} modes: {v:.3f}" for k, v in mm["distinct_modes_fraction"].items())
             lines.append(f"    distinct modes among candidates: mean {mm['distinct_modes_mean']:.2f} ({dist})")
-            lines.append(f"    demo's own mode among candidates: {mm['own_mode_covered']:.3f}; "
-                         f"early window (first quarter): mean {mm['early_distinct_modes_mean']:.2f}")
-            lines.append(f"    candidate share per mode: " + ", ".join(
-                f"{k}: {v:.3f}" for k, v in mm["candidate_mode_share"].items()))
+            lines.append(
+                f"    demo's own mode among candidates: {mm['own_mode_covered']:.3f}; "
+                f"early window (first quarter): mean {mm['early_distinct_modes_mean']:.2f}"
+            )
+            lines.append(
+                "    candidate share per mode: "
+                + ", ".join(f"{k}: {v:.3f}" for k, v in mm["candidate_mode_share"].items())
+            )
         return "\n".join(lines)
 
 
@@ -103,10 +115,20 @@ def split_demos(predictor, data, split: str = "valid") -> list[str]:
     return data.valid if split == "valid" else data.train
 
 
-def assess_predictor(weights: str | Path, labels: str | Path, dataset: str | Path | None = None, *,
-                     candidates: int = 24, seed: int = 0, stride: int = 1, split: str = "valid",
-                     insertion_stage: int | None = None, check_hash: bool = True, progress: bool = False,
-                     demos: list[str] | None = None) -> Assessment:
+def assess_predictor(
+    weights: str | Path,
+    labels: str | Path,
+    dataset: str | Path | None = None,
+    *,
+    candidates: int = 24,
+    seed: int = 0,
+    stride: int = 1,
+    split: str = "valid",
+    insertion_stage: int | None = None,
+    check_hash: bool = True,
+    progress: bool = False,
+    demos: list[str] | None = None,
+) -> Assessment:
     """Measures a weight file on the held-out demos of a label file (see the module docstring).
 
     ``split``: "valid" (the training run's validation demos recorded in the weight file, else
@@ -126,16 +148,30 @@ def assess_predictor(weights: str | Path, labels: str | Path, dataset: str | Pat
     if insertion_stage is None:
         insertion_stage = _interact_stage(labels)
 
-    rows = {k: [] for k in ("demo", "step", "stage", "stage_pred", "pos_err", "rot_err", "conf", "modes",
-                            "label_mode", "own_mode", "frac")}
+    rows = {
+        k: []
+        for k in (
+            "demo",
+            "step",
+            "stage",
+            "stage_pred",
+            "pos_err",
+            "rot_err",
+            "conf",
+            "modes",
+            "label_mode",
+            "own_mode",
+            "frac",
+        )
+    }
     for name in iterate(names, enabled=progress, desc="assess", unit="demo"):
         d = data.demos[name]
         steps = np.arange(0, len(d), max(1, stride))
         out = predictor.sample(d.obs[steps], candidates=candidates, seed=seed + _stable_hash(name))
         label = d.next_keypose[steps]
-        pos_err = np.linalg.norm(out.keyposes[..., :3] - label[:, None, :3], axis=-1) * 100.0
-        r_cand = r6d_to_matrix(out.keyposes[..., 3:9].astype(np.float64))
-        r_label = r6d_to_matrix(label[:, 3:9])
+        pos_err = np.linalg.norm(out.keyposes[..., POS] - label[:, None, POS], axis=-1) * 100.0
+        r_cand = r6d_to_matrix(out.keyposes[..., R6D].astype(np.float64))
+        r_label = r6d_to_matrix(label[:, R6D])
         rot_err = rotation_angle_deg(r_cand, r_label[:, None])
         rows["demo"] += [name] * len(steps)
         rows["step"].append(steps)
@@ -169,15 +205,24 @@ def assess_predictor(weights: str | Path, labels: str | Path, dataset: str | Pat
     top = np.argmax(conf, axis=1)
     idx = np.arange(len(top))
     metrics = {
-        "weights": str(weights), "labels": str(labels), "demos": len(names), "states": int(len(stage)),
-        "candidates": candidates, "seed": seed, "stride": stride,
+        "weights": str(weights),
+        "labels": str(labels),
+        "demos": len(names),
+        "states": int(len(stage)),
+        "candidates": candidates,
+        "seed": seed,
+        "stride": stride,
         "stage_accuracy": float((stage == stage_pred).mean()),
-        "pos_best_cm": float(pos.min(1).mean()), "pos_top_cm": float(pos[idx, top].mean()),
+        "pos_best_cm": float(pos.min(1).mean()),
+        "pos_top_cm": float(pos[idx, top].mean()),
         "pos_mean_cm": float(pos.mean()),
-        "rot_best_deg": float(rot.min(1).mean()), "rot_top_deg": float(rot[idx, top].mean()),
+        "rot_best_deg": float(rot.min(1).mean()),
+        "rot_top_deg": float(rot[idx, top].mean()),
         "rot_mean_deg": float(rot.mean()),
-        "pos_best_cm_median": float(np.median(pos.min(1))), "pos_top_cm_median": float(np.median(pos[idx, top])),
-        "rot_best_deg_median": float(np.median(rot.min(1))), "rot_top_deg_median": float(np.median(rot[idx, top])),
+        "pos_best_cm_median": float(np.median(pos.min(1))),
+        "pos_top_cm_median": float(np.median(pos[idx, top])),
+        "rot_best_deg_median": float(np.median(rot.min(1))),
+        "rot_top_deg_median": float(np.median(rot[idx, top])),
         "stage_accuracy_per_stage": {int(s): float((stage_pred[stage == s] == s).mean()) for s in np.unique(stage)},
         "pos_top_cm_per_stage": {int(s): float(pos[idx, top][stage == s].mean()) for s in np.unique(stage)},
     }
@@ -194,7 +239,8 @@ def assess_predictor(weights: str | Path, labels: str | Path, dataset: str | Pat
             early = sel & (frac < 0.25)
             early_distinct = np.array([len(np.unique(r)) for r in modes[early]]) if early.any() else np.array([np.nan])
             metrics["modes"] = {
-                "insertion_stage": int(insertion_stage), "states": int(sel.sum()),
+                "insertion_stage": int(insertion_stage),
+                "states": int(sel.sum()),
                 "demos": int(len(np.unique(demo_arr[sel]))),
                 "label_mode_accuracy": float((label_mode[sel] == own[sel]).mean()),
                 "distinct_modes_mean": float(distinct.mean()),
@@ -205,8 +251,14 @@ def assess_predictor(weights: str | Path, labels: str | Path, dataset: str | Pat
                 "candidate_mode_share": {str(k): float((m == k).mean()) for k in (0, 1, 2)},
                 "demo_mode_share": {str(k): float((own[sel] == k).mean()) for k in (0, 1, 2)},
             }
-    per_state = {"demo": rows["demo"], "stage": stage, "stage_pred": stage_pred, "pos_err": pos,
-                 "rot_err": rot, "confidence": conf}
+    per_state = {
+        "demo": rows["demo"],
+        "stage": stage,
+        "stage_pred": stage_pred,
+        "pos_err": pos,
+        "rot_err": rot,
+        "confidence": conf,
+    }
     return Assessment(metrics, per_state)
 
 

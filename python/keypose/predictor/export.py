@@ -14,6 +14,7 @@ The header holds ``format`` ("keypose-weights"), ``model``, the model's sections
 dtype, shape, offset from the data start, nbytes), ``data_bytes`` and ``data_crc32`` (zlib's
 CRC-32 of the data). The file is written to a temporary name and renamed into place.
 """
+
 from __future__ import annotations
 
 import json
@@ -54,7 +55,6 @@ def load_engine(engine_class_name: str, path: str | Path, threads: int):
     return engine, json.loads(engine.header)
 
 
-
 def _pad(n: int) -> int:
     return (-n) % ALIGNMENT
 
@@ -76,16 +76,21 @@ def write_weight_file(path: str | Path, header: dict, tensors: dict[str, np.ndar
             chunks.append(b"\0" * pad)
             offset += pad
         raw = array.tobytes()
-        table.append({"name": name, "dtype": "float32", "shape": list(array.shape), "offset": offset,
-                      "nbytes": len(raw)})
+        table.append(
+            {"name": name, "dtype": "float32", "shape": list(array.shape), "offset": offset, "nbytes": len(raw)}
+        )
         chunks.append(raw)
         offset += len(raw)
     data = b"".join(chunks)
-    full = {"format": "keypose-weights", **header, "tensors": table, "data_bytes": len(data),
-            "data_crc32": zlib.crc32(data) & 0xFFFFFFFF}
+    full = {
+        "format": "keypose-weights",
+        **header,
+        "tensors": table,
+        "data_bytes": len(data),
+        "data_crc32": zlib.crc32(data) & 0xFFFFFFFF,
+    }
     text = json.dumps(full, separators=(",", ":"), allow_nan=False).encode("utf-8")
-    prefix = (MAGIC + struct.pack("<IQI", FORMAT_VERSION, len(text), zlib.crc32(text) & 0xFFFFFFFF)
-              + text)
+    prefix = MAGIC + struct.pack("<IQI", FORMAT_VERSION, len(text), zlib.crc32(text) & 0xFFFFFFFF) + text
     blob = prefix + b"\0" * _pad(len(prefix)) + data
 
     return write_bytes(path, blob)
@@ -109,24 +114,42 @@ def training_commit() -> str:
         return env
     here = Path(__file__).resolve().parent
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
-                                timeout=5, check=True).stdout.strip()
-        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                                capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
         return commit + ("+dirty" if status else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 
 
-def predictor_header(config, obs_norm, keypose_norm, training: dict | None = None,
-                     stage_names: list[str] | None = None) -> dict:
+def predictor_header(
+    config, obs_norm, keypose_norm, training: dict | None = None, stage_names: list[str] | None = None
+) -> dict:
     """The header of a predictor weight file (the sections the C++ engine reads, plus the
     training record)."""
-    from .dataset import OBS_KEYS
+    from ..layout import OBS_KEYS
 
     cfg = config.to_dict()
-    arch_keys = ("obs_dim", "keypose_dim", "embed_dim", "hidden_dim", "num_blocks", "fourier_dim",
-                 "fourier_max_freq", "num_stages", "activation", "layer_norm_eps")
+    arch_keys = (
+        "obs_dim",
+        "keypose_dim",
+        "embed_dim",
+        "hidden_dim",
+        "num_blocks",
+        "fourier_dim",
+        "fourier_max_freq",
+        "num_stages",
+        "activation",
+        "layer_norm_eps",
+    )
     cm_keys = ("sigma_min", "sigma_max", "sigma_data", "noise_embed_scale", "confidence_sigma")
     header = {
         "model": PREDICTOR_MODEL,
@@ -144,8 +167,9 @@ def predictor_header(config, obs_norm, keypose_norm, training: dict | None = Non
     return header
 
 
-def export_predictor(model, path: str | Path, obs_norm, keypose_norm, training: dict | None = None,
-                     stage_names: list[str] | None = None) -> Path:
+def export_predictor(
+    model, path: str | Path, obs_norm, keypose_norm, training: dict | None = None, stage_names: list[str] | None = None
+) -> Path:
     """Writes a KeyposeConsistencyModel's weights with its header."""
     tensors = {name: value.detach().cpu().float().numpy() for name, value in model.state_dict().items()}
     header = predictor_header(model.config, obs_norm, keypose_norm, training, stage_names)

@@ -20,6 +20,7 @@ The layer norms have no affine parameters (FiLM provides scale and shift). The s
 coefficients and the sinusoidal noise features are computed in float64 and rounded once, as
 the C++ engine does, so the two agree to float32 rounding.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,6 +30,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from ..layout import KEYPOSE_DIM, OBS_DIM
+
 ACTIVATIONS = {"silu": nn.SiLU, "mish": nn.Mish, "gelu": nn.GELU, "relu": nn.ReLU}
 
 
@@ -36,8 +39,8 @@ ACTIVATIONS = {"silu": nn.SiLU, "mish": nn.Mish, "gelu": nn.GELU, "relu": nn.ReL
 class PredictorConfig:
     """Architecture and consistency-model parameterisation (stored in the weight header)."""
 
-    obs_dim: int = 23
-    keypose_dim: int = 11
+    obs_dim: int = OBS_DIM
+    keypose_dim: int = KEYPOSE_DIM
     embed_dim: int = 144
     hidden_dim: int = 256
     num_blocks: int = 2
@@ -63,8 +66,9 @@ class PredictorConfig:
         if self.fourier_dim % 2:
             raise ValueError(f"PredictorConfig.fourier_dim must be even, got {self.fourier_dim}")
         if self.activation not in ACTIVATIONS:
-            raise ValueError(f"PredictorConfig.activation must be one of {sorted(ACTIVATIONS)}, "
-                             f"got {self.activation!r}")
+            raise ValueError(
+                f"PredictorConfig.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}"
+            )
         if not 0 < self.sigma_min < self.confidence_sigma <= self.sigma_max:
             raise ValueError("PredictorConfig: need 0 < sigma_min < confidence_sigma <= sigma_max")
         if self.sigma_data <= 0:
@@ -84,20 +88,20 @@ class PredictorConfig:
     # Scalar coefficients (float64 Python arithmetic, as in the C++ engine).
     def c_skip(self, sigma: float) -> float:
         d = sigma - self.sigma_min
-        return self.sigma_data ** 2 / (d * d + self.sigma_data ** 2)
+        return self.sigma_data**2 / (d * d + self.sigma_data**2)
 
     def c_out(self, sigma: float) -> float:
-        return (sigma - self.sigma_min) * self.sigma_data / math.sqrt(sigma ** 2 + self.sigma_data ** 2)
+        return (sigma - self.sigma_min) * self.sigma_data / math.sqrt(sigma**2 + self.sigma_data**2)
 
     def c_in(self, sigma: float) -> float:
-        return 1.0 / math.sqrt(sigma ** 2 + self.sigma_data ** 2)
+        return 1.0 / math.sqrt(sigma**2 + self.sigma_data**2)
 
 
 def _coefficients(config: PredictorConfig, sigma: torch.Tensor) -> tuple[torch.Tensor, ...]:
     """c_skip, c_out, c_in of per-sample noise levels (B,), in float64, rounded to float32."""
     s = sigma.double()
     d = s - config.sigma_min
-    sd2 = config.sigma_data ** 2
+    sd2 = config.sigma_data**2
     c_skip = sd2 / (d * d + sd2)
     c_out = d * config.sigma_data / torch.sqrt(s * s + sd2)
     c_in = 1.0 / torch.sqrt(s * s + sd2)

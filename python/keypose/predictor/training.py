@@ -19,6 +19,7 @@ Per step, for a batch of (observation o, next keypose x, stage s) rows:
 A second, slow EMA of the student (decay ``ema_decay``) is what is evaluated and exported.
 Checkpoints are written atomically every ``checkpoint_every`` steps and at the end.
 """
+
 from __future__ import annotations
 
 import copy
@@ -26,7 +27,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -34,10 +35,11 @@ import torch
 from torch.nn import functional as F
 
 from ..errors import KeyposeError
+from ..layout import POS
+from ..outputs import atomic_output
 from ..progress import progress as progress_bar
 from .dataset import TrainingData, load_training_data
 from .model import KeyposeConsistencyModel, PredictorConfig
-from ..outputs import atomic_output
 
 CHECKPOINT_FORMAT = "keypose-predictor-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -75,29 +77,41 @@ class TrainConfig:
                 raise KeyposeError(f"predictor training: {what}, got {value!r}")
 
         def finite(value) -> bool:
-            return (isinstance(value, (int, float)) and not isinstance(value, bool)
-                    and math.isfinite(value))
+            return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
-        for name in ("steps", "batch_size", "s0", "checkpoint_every", "eval_every",
-                     "eval_candidates", "eval_max_rows"):
+        for name in ("steps", "batch_size", "s0", "checkpoint_every", "eval_every", "eval_candidates", "eval_max_rows"):
             value = getattr(self, name)
-            need(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
-                 f"{name} must be a whole number >= 1", value)
-        need(isinstance(self.warmup_steps, int) and self.warmup_steps >= 0,
-             "warmup_steps must be a whole number >= 0", self.warmup_steps)
-        need(isinstance(self.s1, int) and self.s1 > self.s0, "s1 must be a whole number > s0",
-             self.s1)
+            need(
+                isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+                f"{name} must be a whole number >= 1",
+                value,
+            )
+        need(
+            isinstance(self.warmup_steps, int) and self.warmup_steps >= 0,
+            "warmup_steps must be a whole number >= 0",
+            self.warmup_steps,
+        )
+        need(isinstance(self.s1, int) and self.s1 > self.s0, "s1 must be a whole number > s0", self.s1)
         need(finite(self.lr) and self.lr > 0, "lr must be a positive number", self.lr)
         for name in ("weight_decay", "stage_weight"):
-            need(finite(getattr(self, name)) and getattr(self, name) >= 0,
-                 f"{name} must be a number >= 0", getattr(self, name))
+            need(
+                finite(getattr(self, name)) and getattr(self, name) >= 0,
+                f"{name} must be a number >= 0",
+                getattr(self, name),
+            )
         for name in ("grad_clip", "rho", "p_std"):
-            need(finite(getattr(self, name)) and getattr(self, name) > 0,
-                 f"{name} must be a positive number", getattr(self, name))
+            need(
+                finite(getattr(self, name)) and getattr(self, name) > 0,
+                f"{name} must be a positive number",
+                getattr(self, name),
+            )
         need(finite(self.p_mean), "p_mean must be a finite number", self.p_mean)
         for name in ("target_mu0", "ema_decay"):
-            need(finite(getattr(self, name)) and 0 <= getattr(self, name) < 1,
-                 f"{name} must be in [0, 1)", getattr(self, name))
+            need(
+                finite(getattr(self, name)) and 0 <= getattr(self, name) < 1,
+                f"{name} must be in [0, 1)",
+                getattr(self, name),
+            )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -111,6 +125,7 @@ class TrainConfig:
 # ------------------------------------------------------------------------------------------
 # Schedules
 # ------------------------------------------------------------------------------------------
+
 
 def discretisation(step: int, total: int, s0: int, s1: int) -> int:
     """N(k) of the iCT curriculum: doubles from s0 to s1 over training; returns N + 1."""
@@ -146,6 +161,7 @@ def pseudo_huber(a: torch.Tensor, b: torch.Tensor, c: float) -> torch.Tensor:
 # ------------------------------------------------------------------------------------------
 # Checkpoints
 # ------------------------------------------------------------------------------------------
+
 
 def save_checkpoint(path: Path, state: dict) -> Path:
     path = Path(path)
@@ -185,10 +201,17 @@ def model_from_checkpoint(state: dict, which: str = "ema") -> KeyposeConsistency
 # Evaluation during training
 # ------------------------------------------------------------------------------------------
 
+
 @torch.no_grad()
-def quick_metrics(model: KeyposeConsistencyModel, obs: torch.Tensor, kp: torch.Tensor,
-                  stage: torch.Tensor, candidates: int, generator: torch.Generator,
-                  half_range: torch.Tensor) -> dict:
+def quick_metrics(
+    model: KeyposeConsistencyModel,
+    obs: torch.Tensor,
+    kp: torch.Tensor,
+    stage: torch.Tensor,
+    candidates: int,
+    generator: torch.Generator,
+    half_range: torch.Tensor,
+) -> dict:
     """Stage accuracy and position errors (cm) of best-of-N and most-confident candidates,
     on normalised rows."""
     model.eval()
@@ -197,18 +220,23 @@ def quick_metrics(model: KeyposeConsistencyModel, obs: torch.Tensor, kp: torch.T
     z = torch.randn(shape, generator=generator).to(obs.device)
     eps = torch.randn(shape, generator=generator).to(obs.device)
     out = model.sample(obs, z, eps)
-    pos = (out["keyposes"][..., :3] - kp[:, None, :3]) * half_range[:3]
+    pos = (out["keyposes"][..., POS] - kp[:, None, POS]) * half_range[POS]
     err = torch.linalg.vector_norm(pos, dim=-1) * 100.0
     best = err.min(dim=1).values
     top = err[torch.arange(b), out["confidence"].argmax(dim=1)]
     acc = (out["stage_logits"].argmax(dim=1) == stage).float().mean()
-    return {"stage_acc": float(acc), "pos_best_cm": float(best.mean()), "pos_top_cm": float(top.mean()),
-            "pos_mean_cm": float(err.mean())}
+    return {
+        "stage_acc": float(acc),
+        "pos_best_cm": float(best.mean()),
+        "pos_top_cm": float(top.mean()),
+        "pos_mean_cm": float(err.mean()),
+    }
 
 
 # ------------------------------------------------------------------------------------------
 # Training
 # ------------------------------------------------------------------------------------------
+
 
 def _device(name: str) -> torch.device:
     if name == "auto":
@@ -232,20 +260,32 @@ def _normaliser_record(data: TrainingData) -> dict:
 def _check_resumed_data(resumed: dict, data: TrainingData) -> None:
     """A resumed run must see the demos, split and normalisers it started with."""
     record = resumed.get("data", {})
-    checks = [("label file (sha256)", record.get("labels_sha256"), data.labels_sha256),
-              ("training demos", record.get("train_demos"), data.train),
-              ("validation demos", record.get("valid_demos"), data.valid),
-              ("normalisers", resumed.get("normaliser"), _normaliser_record(data))]
+    checks = [
+        ("label file (sha256)", record.get("labels_sha256"), data.labels_sha256),
+        ("training demos", record.get("train_demos"), data.train),
+        ("validation demos", record.get("valid_demos"), data.valid),
+        ("normalisers", resumed.get("normaliser"), _normaliser_record(data)),
+    ]
     for what, before, now in checks:
         if before != now:
-            raise KeyposeError(f"cannot resume: the {what} differ from the checkpoint's (load the "
-                               f"same label file with the checkpoint's seed "
-                               f"{resumed['train_config'].get('seed')})")
+            raise KeyposeError(
+                f"cannot resume: the {what} differ from the checkpoint's (load the "
+                f"same label file with the checkpoint's seed "
+                f"{resumed['train_config'].get('seed')})"
+            )
 
 
-def train_predictor(data: TrainingData | str | Path, output: str | Path, *, dataset: str | Path | None = None,
-                    model_config: PredictorConfig | None = None, train_config: TrainConfig | None = None,
-                    resume: str | Path | None = None, progress: bool = True, log=None) -> dict:
+def train_predictor(
+    data: TrainingData | str | Path,
+    output: str | Path,
+    *,
+    dataset: str | Path | None = None,
+    model_config: PredictorConfig | None = None,
+    train_config: TrainConfig | None = None,
+    resume: str | Path | None = None,
+    progress: bool = True,
+    log=None,
+) -> dict:
     """Trains a predictor and writes checkpoints to ``output``; returns the final checkpoint
     state (``state["ema"]`` holds the weights to export)."""
     tc = train_config or TrainConfig()
@@ -253,8 +293,7 @@ def train_predictor(data: TrainingData | str | Path, output: str | Path, *, data
     resumed = load_checkpoint(resume) if resume else None
     if resumed is not None:
         # The run goes on as it was configured, on the device asked for now.
-        tc = TrainConfig.from_dict({**resumed["train_config"], "steps": tc.steps,
-                                    "device": tc.device})
+        tc = TrainConfig.from_dict({**resumed["train_config"], "steps": tc.steps, "device": tc.device})
     if not isinstance(data, TrainingData):
         data = load_training_data(data, dataset, seed=tc.seed)
     if resumed is not None:
@@ -298,18 +337,31 @@ def train_predictor(data: TrainingData | str | Path, output: str | Path, *, data
     n_rows = obs.shape[0]
 
     record = {
-        "labels": str(data.labels_path), "labels_sha256": data.labels_sha256,
-        "dataset": str(data.dataset_path), "dataset_sha256": data.dataset_sha256,
-        "train_demos": data.train, "valid_demos": data.valid,
+        "labels": str(data.labels_path),
+        "labels_sha256": data.labels_sha256,
+        "dataset": str(data.dataset_path),
+        "dataset_sha256": data.dataset_sha256,
+        "train_demos": data.train,
+        "valid_demos": data.valid,
     }
 
     def state_dict(step: int) -> dict:
-        return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "step": step,
-                "model_config": mc.to_dict(), "train_config": tc.to_dict(),
-                "model": model.state_dict(), "target": target.state_dict(), "ema": ema.state_dict(),
-                "optimizer": optimiser.state_dict(), "history": history,
-                "normaliser": _normaliser_record(data),
-                "data": record, "torch_rng": torch.get_rng_state(), "numpy_rng": np_rng.bit_generator.state}
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "version": CHECKPOINT_VERSION,
+            "step": step,
+            "model_config": mc.to_dict(),
+            "train_config": tc.to_dict(),
+            "model": model.state_dict(),
+            "target": target.state_dict(),
+            "ema": ema.state_dict(),
+            "optimizer": optimiser.state_dict(),
+            "history": history,
+            "normaliser": _normaliser_record(data),
+            "data": record,
+            "torch_rng": torch.get_rng_state(),
+            "numpy_rng": np_rng.bit_generator.state,
+        }
 
     output = Path(output)
     eval_gen = torch.Generator().manual_seed(tc.seed + 2)
@@ -357,17 +409,32 @@ def train_predictor(data: TrainingData | str | Path, output: str | Path, *, data
         done = step + 1
         bar.update(1)
         if done % tc.eval_every == 0 or done == tc.steps:
-            entry = {"step": done, "N": n_plus_one - 1, "lr": optimiser.param_groups[0]["lr"],
-                     "loss_kp": running["loss_kp"] / running["n"],
-                     "loss_stage": running["loss_stage"] / running["n"],
-                     "seconds": time.perf_counter() - t0}
+            entry = {
+                "step": done,
+                "N": n_plus_one - 1,
+                "lr": optimiser.param_groups[0]["lr"],
+                "loss_kp": running["loss_kp"] / running["n"],
+                "loss_stage": running["loss_stage"] / running["n"],
+                "seconds": time.perf_counter() - t0,
+            }
             running = {"loss_kp": 0.0, "loss_stage": 0.0, "n": 0}
             if len(v_stage):
-                entry.update({f"valid_{k}": v for k, v in quick_metrics(
-                    ema, v_obs, v_kp, v_stage, tc.eval_candidates, eval_gen, half_range).items()})
+                entry.update(
+                    {
+                        f"valid_{k}": v
+                        for k, v in quick_metrics(
+                            ema, v_obs, v_kp, v_stage, tc.eval_candidates, eval_gen, half_range
+                        ).items()
+                    }
+                )
             history.append(entry)
-            bar.set_postfix({k: round(v, 3) for k, v in entry.items()
-                             if k in ("loss_kp", "valid_stage_acc", "valid_pos_best_cm", "valid_pos_top_cm")})
+            bar.set_postfix(
+                {
+                    k: round(v, 3)
+                    for k, v in entry.items()
+                    if k in ("loss_kp", "valid_stage_acc", "valid_pos_best_cm", "valid_pos_top_cm")
+                }
+            )
             if not progress:
                 log(json.dumps({k: (round(v, 5) if isinstance(v, float) else v) for k, v in entry.items()}))
         if done % tc.checkpoint_every == 0 or done == tc.steps:

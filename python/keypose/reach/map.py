@@ -1,5 +1,6 @@
 """Reachability maps: the voxel x orientation grid, its file and its queries (docs/reach.md,
 sections 3-7)."""
+
 from __future__ import annotations
 
 import json
@@ -37,8 +38,7 @@ class ReachMapError(ReachError):
 class ReachMap:
     """A reachability map (load with :func:`load`, make with :func:`build`)."""
 
-    def __init__(self, core, path: str | None = None, phases: list | None = None,
-                 model: RobotModel | None = None):
+    def __init__(self, core, path: str | None = None, phases: list | None = None, model: RobotModel | None = None):
         self._core = core
         self.path = path
         #: What each build phase did (name, work, reached, seconds); empty for loaded maps.
@@ -54,8 +54,10 @@ class ReachMap:
             try:
                 self._model = RobotModel.from_robot(self.robot, self.task, gripper=self.gripper)
             except ReachError as e:
-                raise ReachModelError(f"the exact rule needs this map's robot model: {e}; pass "
-                                      "rule='any' or set map.model = RobotModel(...)") from e
+                raise ReachModelError(
+                    f"the exact rule needs this map's robot model: {e}; pass "
+                    "rule='any' or set map.model = RobotModel(...)"
+                ) from e
         return self._model
 
     @model.setter
@@ -115,14 +117,23 @@ class ReachMap:
         return self._core.cells.reshape(self.dims + (self.bins,))
 
     # Queries ----------------------------------------------------------------------------
-    def query(self, pos, quat, *, rule: str = "exact", interpolate: bool = False,
-              threshold: float = 0.5, min_score: float | None = None, threads: int = 1,
-              seeds: int = EXACT_DEFAULTS["seeds"],
-              max_iterations: int = EXACT_DEFAULTS["max_iterations"],
-              stall_ratio: float = EXACT_DEFAULTS["stall_ratio"],
-              colliding_seeds: int = EXACT_DEFAULTS["colliding_seeds"],
-              blocked_check: bool = EXACT_DEFAULTS["blocked_check"],
-              reach_check: bool = EXACT_DEFAULTS["reach_check"]) -> tuple[np.ndarray, np.ndarray]:
+    def query(
+        self,
+        pos,
+        quat,
+        *,
+        rule: str = "exact",
+        interpolate: bool = False,
+        threshold: float = 0.5,
+        min_score: float | None = None,
+        threads: int = 1,
+        seeds: int = EXACT_DEFAULTS["seeds"],
+        max_iterations: int = EXACT_DEFAULTS["max_iterations"],
+        stall_ratio: float = EXACT_DEFAULTS["stall_ratio"],
+        colliding_seeds: int = EXACT_DEFAULTS["colliding_seeds"],
+        blocked_check: bool = EXACT_DEFAULTS["blocked_check"],
+        reach_check: bool = EXACT_DEFAULTS["reach_check"],
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Reachability of site poses: ``(reachable, score)`` of the batch shape of
         ``pos`` (..., 3) and ``quat`` (..., 4, xyzw, any non-zero norm).
 
@@ -156,16 +167,29 @@ class ReachMap:
         if rule not in CELL_RULES:
             raise PoseError(f"rule must be one of {', '.join(CELL_RULES)}, got {rule!r}")
         if interpolate and (rule != "exact" or min_score is not None):
-            raise PoseError("rule and min_score choose the lookup's cell test; interpolate=True "
-                            "uses the interpolated centre bits and threshold instead")
+            raise PoseError(
+                "rule and min_score choose the lookup's cell test; interpolate=True "
+                "uses the interpolated centre bits and threshold instead"
+            )
         if rule == "exact" and not interpolate:
             if min_score is not None:
                 raise PoseError("min_score belongs to the lookup rules ('any', 'centre')")
             model = self.model
             with _translate(PoseError):
-                self._core.query_exact(model._core, p, w, reachable, score, int(seeds),
-                                       int(max_iterations), float(stall_ratio), int(colliding_seeds),
-                                       bool(blocked_check), bool(reach_check), int(threads))
+                self._core.query_exact(
+                    model._core,
+                    p,
+                    w,
+                    reachable,
+                    score,
+                    int(seeds),
+                    int(max_iterations),
+                    float(stall_ratio),
+                    int(colliding_seeds),
+                    bool(blocked_check),
+                    bool(reach_check),
+                    int(threads),
+                )
             return reachable.view(bool).reshape(batch), score.reshape(batch)
         min_value = 1
         if min_score is not None:
@@ -173,8 +197,9 @@ class ReachMap:
                 raise PoseError(f"min_score must be in [0, 1], got {min_score}")
             min_value = max(1, int(np.ceil(float(min_score) * SCORE_MAX - 1e-9)))
         with _translate(PoseError):
-            self._core.query(p, w, reachable, score, min_value, "any" if interpolate else rule,
-                             bool(interpolate), float(threshold))
+            self._core.query(
+                p, w, reachable, score, min_value, "any" if interpolate else rule, bool(interpolate), float(threshold)
+            )
         return reachable.view(bool).reshape(batch), score.reshape(batch)
 
     def reachable(self, pos, quat, **options) -> np.ndarray:
@@ -211,22 +236,24 @@ class ReachMap:
         coverage = self.voxel_coverage()
         h = self.header
         out = dict(h)
-        out.update({
-            "cells": int(cells.size),
-            "voxels": int(np.prod(self.dims)),
-            "reachable_cells": int(reachable.sum()),
-            "reachable_share": float(reachable.mean()) if cells.size else 0.0,
-            "centre_reachable_cells": int(centre.sum()),
-            "centre_reachable_share": float(centre.mean()) if cells.size else 0.0,
-            "voxels_with_any_reachable": int((coverage > 0).sum()),
-            "voxel_coverage_mean": float(coverage.mean()),
-            "voxel_coverage_by_layer": [float(v) for v in coverage.mean(axis=(0, 1))],
-            "mean_score_of_reachable": float((cells[reachable] & SCORE_MAX).mean() / SCORE_MAX)
-            if reachable.any() else 0.0,
-            "bounds": self.bounds.tolist(),
-            "topdown_coverage": float(self.voxel_coverage(topdown_bins(self.orientation_n))
-                                      .mean()),
-        })
+        out.update(
+            {
+                "cells": int(cells.size),
+                "voxels": int(np.prod(self.dims)),
+                "reachable_cells": int(reachable.sum()),
+                "reachable_share": float(reachable.mean()) if cells.size else 0.0,
+                "centre_reachable_cells": int(centre.sum()),
+                "centre_reachable_share": float(centre.mean()) if cells.size else 0.0,
+                "voxels_with_any_reachable": int((coverage > 0).sum()),
+                "voxel_coverage_mean": float(coverage.mean()),
+                "voxel_coverage_by_layer": [float(v) for v in coverage.mean(axis=(0, 1))],
+                "mean_score_of_reachable": float((cells[reachable] & SCORE_MAX).mean() / SCORE_MAX)
+                if reachable.any()
+                else 0.0,
+                "bounds": self.bounds.tolist(),
+                "topdown_coverage": float(self.voxel_coverage(topdown_bins(self.orientation_n)).mean()),
+            }
+        )
         try:
             out["notes"] = json.loads(h.get("notes") or "{}")
         except json.JSONDecodeError:
@@ -234,8 +261,10 @@ class ReachMap:
         return out
 
     def __repr__(self) -> str:
-        return (f"ReachMap(robot={self.robot!r}, task={self.task!r}, gripper={self.gripper!r}, "
-                f"dims={self.dims}, resolution={self.resolution}, bins={self.bins})")
+        return (
+            f"ReachMap(robot={self.robot!r}, task={self.task!r}, gripper={self.gripper!r}, "
+            f"dims={self.dims}, resolution={self.resolution}, bins={self.bins})"
+        )
 
 
 def load(path) -> ReachMap:
@@ -252,8 +281,7 @@ def orientation_bins(quat, *, n: int = 8) -> np.ndarray:
     if not np.all(np.isfinite(quat)):
         raise PoseError("quaternions hold NaN or infinity")
     with _translate(PoseError):
-        return _core.reach_orientation_bins(int(n), np.ascontiguousarray(
-            quat.reshape(-1, 4))).reshape(quat.shape[:-1])
+        return _core.reach_orientation_bins(int(n), np.ascontiguousarray(quat.reshape(-1, 4))).reshape(quat.shape[:-1])
 
 
 def orientation_grid(n: int = 8) -> dict:

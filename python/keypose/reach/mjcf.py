@@ -17,6 +17,7 @@ writes a small, self-contained MJCF file that any MuJoCo 2.2+ accepts:
 
 Only this module imports robosuite; the file it writes is what the C++ core reads.
 """
+
 from __future__ import annotations
 
 import os
@@ -90,13 +91,13 @@ class ComposedModel:
     path: str
     robot: str
     task: str
-    gripper: str                 # the gripper's robosuite class name
-    joints: list[str]            # arm joint names, in qpos order
-    site: str                    # the gripper site the map is about
-    base_pose: np.ndarray        # (7,) base body position and xyzw quaternion, world frame
-    bounds: np.ndarray           # (2, 3) workspace box [lo; hi], world frame, metres
-    home: np.ndarray             # (dof,) robosuite's initial arm configuration, radians
-    table_top: float             # height of the arena's top surface, metres
+    gripper: str  # the gripper's robosuite class name
+    joints: list[str]  # arm joint names, in qpos order
+    site: str  # the gripper site the map is about
+    base_pose: np.ndarray  # (7,) base body position and xyzw quaternion, world frame
+    bounds: np.ndarray  # (2, 3) workspace box [lo; hi], world frame, metres
+    home: np.ndarray  # (dof,) robosuite's initial arm configuration, radians
+    table_top: float  # height of the arena's top surface, metres
     obstacles: list[str] = field(default_factory=list)  # static bodies kept for collision
 
 
@@ -106,11 +107,13 @@ def _fmt(values) -> str:
 
 def _quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
     w, x, y, z = q / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _matrix_to_quat_wxyz(r: np.ndarray) -> np.ndarray:
@@ -134,8 +137,7 @@ def _hull(vertices: np.ndarray, tolerance: float = HULL_TOLERANCE) -> tuple[np.n
     points = np.asarray(vertices, dtype=float)
     full = ConvexHull(points)
     candidates = points[np.unique(full.simplices)]
-    chosen = sorted({int(i) for a in range(3) for i in (np.argmin(candidates[:, a]),
-                                                         np.argmax(candidates[:, a]))})
+    chosen = sorted({int(i) for a in range(3) for i in (np.argmin(candidates[:, a]), np.argmax(candidates[:, a]))})
     # Make sure the seed set spans a volume.
     for extra in np.argsort(-np.linalg.norm(candidates - candidates.mean(0), axis=1)):
         if len(chosen) >= 4:
@@ -177,18 +179,26 @@ def _make_env(robot: str, task: str, gripper: str):
     except SimError as error:
         raise ReachModelError(f"composing robot models: {error}") from error
     try:
-        env = suite.make(TASK_ENVS[task], robots=robot, gripper_types=gripper,
-                         has_renderer=False, has_offscreen_renderer=False,
-                         use_camera_obs=False, ignore_done=True)
+        env = suite.make(
+            TASK_ENVS[task],
+            robots=robot,
+            gripper_types=gripper,
+            has_renderer=False,
+            has_offscreen_renderer=False,
+            use_camera_obs=False,
+            ignore_done=True,
+        )
     except Exception as error:
-        raise ReachModelError(f"robosuite cannot build {TASK_ENVS[task]} with robot {robot} and "
-                              f"gripper {gripper}: {error}") from error
+        raise ReachModelError(
+            f"robosuite cannot build {TASK_ENVS[task]} with robot {robot} and gripper {gripper}: {error}"
+        ) from error
     env.reset()
     return env
 
 
-def compose(robot: str, task: str, *, gripper: str | None = None, path: str | None = None,
-            keep_obstacles: bool = True) -> ComposedModel:
+def compose(
+    robot: str, task: str, *, gripper: str | None = None, path: str | None = None, keep_obstacles: bool = True
+) -> ComposedModel:
     """Write the robot model of ``robot`` in the arena of ``task`` to ``path`` (an MJCF file).
 
     The base pose, gripper opening and arena geometry are read from a robosuite environment
@@ -207,15 +217,22 @@ def compose(robot: str, task: str, *, gripper: str | None = None, path: str | No
         d = env.sim.data._data
         rob = env.robots[0]
         arm = rob.arms[0] if hasattr(rob, "arms") else "right"
-        joint_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, m.joint(j).id)
-                       for j in rob.robot_joints]
+        joint_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, m.joint(j).id) for j in rob.robot_joints]
         grip_obj = rob.gripper[arm] if isinstance(rob.gripper, dict) else rob.gripper
         gripper_class = type(grip_obj).__name__
         site_name = grip_obj.important_sites["grip_site"]
         xml, obstacles, table_top, bounds_xy = _write_xml(
-            m, d, robot=robot, task=task, gripper=gripper_class, joint_names=joint_names,
-            site_name=site_name, base_name=rob.robot_model.root_body,
-            home=np.asarray(rob.init_qpos, dtype=float), keep_obstacles=keep_obstacles)
+            m,
+            d,
+            robot=robot,
+            task=task,
+            gripper=gripper_class,
+            joint_names=joint_names,
+            site_name=site_name,
+            base_name=rob.robot_model.root_body,
+            home=np.asarray(rob.init_qpos, dtype=float),
+            keep_obstacles=keep_obstacles,
+        )
         base_id = m.body(rob.robot_model.root_body).id
         base_pose = np.concatenate([d.xpos[base_id], d.xquat[base_id][[1, 2, 3, 0]]])
     finally:
@@ -226,16 +243,22 @@ def compose(robot: str, task: str, *, gripper: str | None = None, path: str | No
     write_text(path, xml)
     lo = np.array([bounds_xy[0], bounds_xy[1], table_top])
     hi = np.array([bounds_xy[2], bounds_xy[3], table_top + WORKSPACE_HEIGHT])
-    return ComposedModel(path=str(path), robot=robot, task=task, gripper=gripper_class,
-                         joints=joint_names, site=site_name, base_pose=base_pose,
-                         bounds=np.stack([lo, hi]), home=np.asarray(rob.init_qpos, dtype=float),
-                         table_top=table_top, obstacles=obstacles)
+    return ComposedModel(
+        path=str(path),
+        robot=robot,
+        task=task,
+        gripper=gripper_class,
+        joints=joint_names,
+        site=site_name,
+        base_pose=base_pose,
+        bounds=np.stack([lo, hi]),
+        home=np.asarray(rob.init_qpos, dtype=float),
+        table_top=table_top,
+        obstacles=obstacles,
+    )
 
 
-
-
-def _write_xml(m, d, *, robot, task, gripper, joint_names, site_name, base_name, home,
-               keep_obstacles):
+def _write_xml(m, d, *, robot, task, gripper, joint_names, site_name, base_name, home, keep_obstacles):
     """The sanitised MJCF text, the obstacle bodies kept, the top surface and the xy footprint."""
     import mujoco
 
@@ -260,8 +283,7 @@ def _write_xml(m, d, *, robot, task, gripper, joint_names, site_name, base_name,
     arm_joint_ids = {m.joint(j).id for j in joint_names}
     for j in arm_joint_ids:
         if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
-            raise ReachModelError(f"{robot}: arm joint {name(mujoco.mjtObj.mjOBJ_JOINT, j)} is "
-                                  f"not a hinge joint")
+            raise ReachModelError(f"{robot}: arm joint {name(mujoco.mjtObj.mjOBJ_JOINT, j)} is not a hinge joint")
 
     # Static arena bodies with collision geometry (not the floor plane, not free objects).
     def moves(b):
@@ -300,17 +322,18 @@ def _write_xml(m, d, *, robot, task, gripper, joint_names, site_name, base_name,
             tops.append(centre[2] + half[2])
             boxes.append((centre - half, centre + half))
     if not boxes:
-        raise ReachModelError(f"{task}: the arena has no static collision geometry to place a "
-                              f"workspace over")
+        raise ReachModelError(f"{task}: the arena has no static collision geometry to place a workspace over")
     # Support surfaces: geoms whose horizontal extent is large (table tops and bin floors).
     surfaces = [(lo, hi) for lo, hi in boxes if min(hi[0] - lo[0], hi[1] - lo[1]) > 0.2]
     if not surfaces:
         surfaces = boxes
     table_top = float(max(hi[2] for lo, hi in surfaces if hi[2] < 1.5))
-    footprint = [min(lo[0] for lo, hi in surfaces) - WORKSPACE_MARGIN,
-                 min(lo[1] for lo, hi in surfaces) - WORKSPACE_MARGIN,
-                 max(hi[0] for lo, hi in surfaces) + WORKSPACE_MARGIN,
-                 max(hi[1] for lo, hi in surfaces) + WORKSPACE_MARGIN]
+    footprint = [
+        min(lo[0] for lo, hi in surfaces) - WORKSPACE_MARGIN,
+        min(lo[1] for lo, hi in surfaces) - WORKSPACE_MARGIN,
+        max(hi[0] for lo, hi in surfaces) + WORKSPACE_MARGIN,
+        max(hi[1] for lo, hi in surfaces) + WORKSPACE_MARGIN,
+    ]
 
     mesh_xml = []
     mesh_done = {}
@@ -319,22 +342,26 @@ def _write_xml(m, d, *, robot, task, gripper, joint_names, site_name, base_name,
         if mesh_id in mesh_done:
             return mesh_done[mesh_id]
         adr, num = m.mesh_vertadr[mesh_id], m.mesh_vertnum[mesh_id]
-        verts, faces = _hull(np.asarray(m.mesh_vert[adr:adr + num], dtype=float))
+        verts, faces = _hull(np.asarray(m.mesh_vert[adr : adr + num], dtype=float))
         label = f"hull{len(mesh_done)}"
-        mesh_xml.append(f'    <mesh name="{label}" vertex="{_fmt(verts)}" '
-                        f'face="{" ".join(str(int(i)) for i in faces.ravel())}"/>')
+        mesh_xml.append(
+            f'    <mesh name="{label}" vertex="{_fmt(verts)}" face="{" ".join(str(int(i)) for i in faces.ravel())}"/>'
+        )
         mesh_done[mesh_id] = label
         return label
 
     def geom_xml(g, indent, pos=None, quat=None):
         gtype = int(m.geom_type[g])
-        type_name = {mujoco.mjtGeom.mjGEOM_SPHERE: "sphere", mujoco.mjtGeom.mjGEOM_CAPSULE:
-                     "capsule", mujoco.mjtGeom.mjGEOM_ELLIPSOID: "ellipsoid",
-                     mujoco.mjtGeom.mjGEOM_CYLINDER: "cylinder", mujoco.mjtGeom.mjGEOM_BOX: "box",
-                     mujoco.mjtGeom.mjGEOM_MESH: "mesh"}.get(gtype)
+        type_name = {
+            mujoco.mjtGeom.mjGEOM_SPHERE: "sphere",
+            mujoco.mjtGeom.mjGEOM_CAPSULE: "capsule",
+            mujoco.mjtGeom.mjGEOM_ELLIPSOID: "ellipsoid",
+            mujoco.mjtGeom.mjGEOM_CYLINDER: "cylinder",
+            mujoco.mjtGeom.mjGEOM_BOX: "box",
+            mujoco.mjtGeom.mjGEOM_MESH: "mesh",
+        }.get(gtype)
         if type_name is None:
-            raise ReachModelError(f"geom {name(mujoco.mjtObj.mjOBJ_GEOM, g)}: unsupported type "
-                                  f"{gtype}")
+            raise ReachModelError(f"geom {name(mujoco.mjtObj.mjOBJ_GEOM, g)}: unsupported type {gtype}")
         pos = m.geom_pos[g] if pos is None else pos
         quat = m.geom_quat[g] if quat is None else quat
         attrs = [f'type="{type_name}"']
@@ -344,18 +371,24 @@ def _write_xml(m, d, *, robot, task, gripper, joint_names, site_name, base_name,
         if gtype == mujoco.mjtGeom.mjGEOM_MESH:
             attrs.append(f'mesh="{mesh_asset(int(m.geom_dataid[g]))}"')
         else:
-            size = {mujoco.mjtGeom.mjGEOM_SPHERE: 1, mujoco.mjtGeom.mjGEOM_CAPSULE: 2,
-                    mujoco.mjtGeom.mjGEOM_CYLINDER: 2}.get(gtype, 3)
+            size = {
+                mujoco.mjtGeom.mjGEOM_SPHERE: 1,
+                mujoco.mjtGeom.mjGEOM_CAPSULE: 2,
+                mujoco.mjtGeom.mjGEOM_CYLINDER: 2,
+            }.get(gtype, 3)
             attrs.append(f'size="{_fmt(m.geom_size[g][:size])}"')
-        attrs += [f'pos="{_fmt(pos)}"', f'quat="{_fmt(quat)}"',
-                  f'contype="{int(m.geom_contype[g])}"',
-                  f'conaffinity="{int(m.geom_conaffinity[g])}"', 'group="0"']
-        return f'{indent}<geom {" ".join(attrs)}/>'
+        attrs += [
+            f'pos="{_fmt(pos)}"',
+            f'quat="{_fmt(quat)}"',
+            f'contype="{int(m.geom_contype[g])}"',
+            f'conaffinity="{int(m.geom_conaffinity[g])}"',
+            'group="0"',
+        ]
+        return f"{indent}<geom {' '.join(attrs)}/>"
 
     def body_frame(b):
         """Pose of body b in its parent's frame; gripper joints baked in at the current qpos."""
-        has_arm = any(j in arm_joint_ids for j in range(m.body_jntadr[b],
-                                                         m.body_jntadr[b] + m.body_jntnum[b]))
+        has_arm = any(j in arm_joint_ids for j in range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b]))
         if m.body_jntnum[b] == 0 or has_arm:
             return np.asarray(m.body_pos[b]), np.asarray(m.body_quat[b])
         p = int(m.body_parentid[b])
@@ -368,29 +401,36 @@ def _write_xml(m, d, *, robot, task, gripper, joint_names, site_name, base_name,
 
     def emit(b, indent):
         pos, quat = body_frame(b)
-        lines.append(f'{indent}<body name="{body_name[b]}" pos="{_fmt(pos)}" '
-                     f'quat="{_fmt(quat)}">')
+        lines.append(f'{indent}<body name="{body_name[b]}" pos="{_fmt(pos)}" quat="{_fmt(quat)}">')
         inner = indent + "  "
         if m.body_mass[b] > 0:
-            lines.append(f'{inner}<inertial pos="{_fmt(m.body_ipos[b])}" '
-                         f'quat="{_fmt(m.body_iquat[b])}" mass="{float(m.body_mass[b])!r}" '
-                         f'diaginertia="{_fmt(np.maximum(m.body_inertia[b], 1e-8))}"/>')
+            lines.append(
+                f'{inner}<inertial pos="{_fmt(m.body_ipos[b])}" '
+                f'quat="{_fmt(m.body_iquat[b])}" mass="{float(m.body_mass[b])!r}" '
+                f'diaginertia="{_fmt(np.maximum(m.body_inertia[b], 1e-8))}"/>'
+            )
         for j in range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b]):
             if j not in arm_joint_ids:
                 continue
             limited = bool(m.jnt_limited[j])
-            attrs = [f'name="{name(mujoco.mjtObj.mjOBJ_JOINT, j)}"', 'type="hinge"',
-                     f'pos="{_fmt(m.jnt_pos[j])}"', f'axis="{_fmt(m.jnt_axis[j])}"',
-                     f'limited="{"true" if limited else "false"}"']
+            attrs = [
+                f'name="{name(mujoco.mjtObj.mjOBJ_JOINT, j)}"',
+                'type="hinge"',
+                f'pos="{_fmt(m.jnt_pos[j])}"',
+                f'axis="{_fmt(m.jnt_axis[j])}"',
+                f'limited="{"true" if limited else "false"}"',
+            ]
             if limited:
                 attrs.append(f'range="{_fmt(m.jnt_range[j])}"')
-            lines.append(f'{inner}<joint {" ".join(attrs)}/>')
+            lines.append(f"{inner}<joint {' '.join(attrs)}/>")
         for g in collision_geoms(b):
             lines.append(geom_xml(g, inner))
         for s in range(m.nsite):
             if m.site_bodyid[s] == b and name(mujoco.mjtObj.mjOBJ_SITE, s) == site_name:
-                lines.append(f'{inner}<site name="{site_name}" pos="{_fmt(m.site_pos[s])}" '
-                             f'quat="{_fmt(m.site_quat[s])}" size="0.01"/>')
+                lines.append(
+                    f'{inner}<site name="{site_name}" pos="{_fmt(m.site_pos[s])}" '
+                    f'quat="{_fmt(m.site_quat[s])}" size="0.01"/>'
+                )
         for c in children[b]:
             if c in robot_bodies:
                 emit(c, inner)
@@ -399,14 +439,14 @@ def _write_xml(m, d, *, robot, task, gripper, joint_names, site_name, base_name,
     # The robot's root is written in the world frame, at its pose in the arena.
     root_lines_start = len(lines)
     emit(base_id, "    ")
-    lines[root_lines_start] = (f'    <body name="{base_name}" pos="{_fmt(d.xpos[base_id])}" '
-                               f'quat="{_fmt(d.xquat[base_id])}">')
+    lines[root_lines_start] = (
+        f'    <body name="{base_name}" pos="{_fmt(d.xpos[base_id])}" quat="{_fmt(d.xquat[base_id])}">'
+    )
     kept = []
     if keep_obstacles:
         for b in obstacles:
             kept.append(body_name[b] or f"body{b}")
-            lines.append(f'    <body name="{kept[-1]}" pos="{_fmt(d.xpos[b])}" '
-                         f'quat="{_fmt(d.xquat[b])}">')
+            lines.append(f'    <body name="{kept[-1]}" pos="{_fmt(d.xpos[b])}" quat="{_fmt(d.xquat[b])}">')
             for g in collision_geoms(b):
                 lines.append(geom_xml(g, "      "))
             lines.append("    </body>")
@@ -424,14 +464,24 @@ def _write_xml(m, d, *, robot, task, gripper, joint_names, site_name, base_name,
         f'    <numeric name="keypose_bounds" data="{_fmt(lo + hi)}"/>',
         f'    <numeric name="keypose_home" data="{_fmt(home)}"/>',
     ]
-    xml = "\n".join([
-        "<!-- Written by keypose.reach.mjcf from a robosuite environment; see docs/reach.md. -->",
-        f'<mujoco model="keypose_reach_{robot}_{task}">',
-        '  <compiler angle="radian" inertiafromgeom="false"/>',
-        "  <custom>", *custom, "  </custom>",
-        "  <asset>", *mesh_xml, "  </asset>",
-        "  <worldbody>", *lines, "  </worldbody>",
-        "</mujoco>", ""])
+    xml = "\n".join(
+        [
+            "<!-- Written by keypose.reach.mjcf from a robosuite environment; see docs/reach.md. -->",
+            f'<mujoco model="keypose_reach_{robot}_{task}">',
+            '  <compiler angle="radian" inertiafromgeom="false"/>',
+            "  <custom>",
+            *custom,
+            "  </custom>",
+            "  <asset>",
+            *mesh_xml,
+            "  </asset>",
+            "  <worldbody>",
+            *lines,
+            "  </worldbody>",
+            "</mujoco>",
+            "",
+        ]
+    )
     return xml, kept, table_top, footprint
 
 

@@ -1,5 +1,6 @@
 """Robot arms loaded by the C++ core from MJCF (FK, limits, collisions, IK), and the poses and
 configurations they take (docs/reach.md, sections 1-2)."""
+
 from __future__ import annotations
 
 import contextlib
@@ -9,7 +10,16 @@ import numpy as np
 
 from .. import _core
 from ..progress import progress as progress_bar
-from .mjcf import COMPOSER_VERSION, TASK_ENVS, ReachError, ReachModelError, canonical_gripper, canonical_robot, canonical_task, compose
+from .mjcf import (
+    COMPOSER_VERSION,
+    TASK_ENVS,
+    ReachError,
+    ReachModelError,
+    canonical_gripper,
+    canonical_robot,
+    canonical_task,
+    compose,
+)
 
 #: Tasks with a robosuite arena to place the robot in.
 TASKS = tuple(TASK_ENVS)
@@ -41,11 +51,9 @@ def _poses(pos, quat) -> tuple[np.ndarray, np.ndarray, tuple]:
     if quat.ndim < 1 or quat.shape[-1] != 4:
         raise PoseError(f"quaternions (xyzw) must have shape (..., 4), got {quat.shape}")
     if pos.shape[:-1] != quat.shape[:-1]:
-        raise PoseError(f"positions {pos.shape} and quaternions {quat.shape} hold different "
-                        f"numbers of poses")
+        raise PoseError(f"positions {pos.shape} and quaternions {quat.shape} hold different numbers of poses")
     batch = pos.shape[:-1]
-    return (np.ascontiguousarray(pos.reshape(-1, 3)), np.ascontiguousarray(quat.reshape(-1, 4)),
-            batch)
+    return (np.ascontiguousarray(pos.reshape(-1, 3)), np.ascontiguousarray(quat.reshape(-1, 4)), batch)
 
 
 def _configs(q, dof: int) -> tuple[np.ndarray, tuple]:
@@ -95,8 +103,9 @@ def _cache_dir(cache_dir: str | None) -> str:
     return os.path.join(base, "keypose", "reach")
 
 
-def model_path(robot: str, task: str, *, gripper: str | None = None,
-               cache_dir: str | None = None, refresh: bool = False) -> str:
+def model_path(
+    robot: str, task: str, *, gripper: str | None = None, cache_dir: str | None = None, refresh: bool = False
+) -> str:
     """The composed MJCF file of ``robot`` in the arena of ``task`` (docs/reach.md).
 
     Composed once from robosuite (keypose.reach.mjcf) and cached under ``cache_dir`` (default
@@ -114,8 +123,7 @@ def model_path(robot: str, task: str, *, gripper: str | None = None,
         rs_version = "unknown"
     folder = _cache_dir(cache_dir)
     os.makedirs(folder, exist_ok=True)
-    path = os.path.join(folder, f"{robot}_{task}_{grip}_robosuite{rs_version}"
-                                f"_v{COMPOSER_VERSION}.xml")
+    path = os.path.join(folder, f"{robot}_{task}_{grip}_robosuite{rs_version}_v{COMPOSER_VERSION}.xml")
     if refresh or not os.path.exists(path):
         compose(robot, task, gripper=gripper, path=path)
     return path
@@ -136,8 +144,9 @@ class RobotModel:
         self.path = path
 
     @classmethod
-    def from_robot(cls, robot: str, task: str, *, gripper: str | None = None,
-                   cache_dir: str | None = None) -> "RobotModel":
+    def from_robot(
+        cls, robot: str, task: str, *, gripper: str | None = None, cache_dir: str | None = None
+    ) -> "RobotModel":
         """The model of a robosuite robot in a task arena (see :func:`model_path`)."""
         return cls(model_path(robot, task, gripper=gripper, cache_dir=cache_dir))
 
@@ -195,8 +204,9 @@ class RobotModel:
         flat, batch = _configs(q, self.dof)
         return self._core.in_collision(flat, reference, float(depth)).view(bool).reshape(batch)
 
-    def screen(self, pos, quat, *, position_tolerance: float | None = None,
-               orientation_tolerance: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def screen(
+        self, pos, quat, *, position_tolerance: float | None = None, orientation_tolerance: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The exact rule's two screens, which say "unreachable" without IK: ``(out_of_reach,
         blocked)`` of the batch shape. out_of_reach: the wrist anchor would lie outside
         :attr:`anchor_range` from the shoulder; blocked: the gripper (every geom rigid with the
@@ -214,10 +224,19 @@ class RobotModel:
             far, blocked = self._core.screen(p, w, tp, tr)
         return far.view(bool).reshape(batch), blocked.view(bool).reshape(batch)
 
-    def ik(self, pos, quat, *, seeds=None, restarts: int = 8, seed: int = 0,
-           max_iterations: int = 100, position_tolerance: float = 1e-3,
-           orientation_tolerance: float = 0.01,
-           check_collision: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    def ik(
+        self,
+        pos,
+        quat,
+        *,
+        seeds=None,
+        restarts: int = 8,
+        seed: int = 0,
+        max_iterations: int = 100,
+        position_tolerance: float = 1e-3,
+        orientation_tolerance: float = 0.01,
+        check_collision: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Multi-start damped-least-squares IK to site poses: (success (...), q (..., dof)).
         Tolerances in metres and radians; ``seeds`` (..., dof) are tried before the random
         restarts."""
@@ -226,30 +245,52 @@ class RobotModel:
         if seeds is not None:
             seed_array, _ = _configs(seeds, self.dof)
         with _translate(PoseError):
-            ok, q = self._core.ik(p, w, seed_array, int(restarts), int(seed), int(max_iterations),
-                                  float(position_tolerance), float(orientation_tolerance),
-                                  bool(check_collision))
+            ok, q = self._core.ik(
+                p,
+                w,
+                seed_array,
+                int(restarts),
+                int(seed),
+                int(max_iterations),
+                float(position_tolerance),
+                float(orientation_tolerance),
+                bool(check_collision),
+            )
         return ok.view(bool).reshape(batch), q.reshape(batch + (self.dof,))
 
-    def ground_truth(self, pos, quat, *, restarts: int = 64, seed: int = 0,
-                     max_iterations: int = 100, position_tolerance: float = 1e-3,
-                     orientation_tolerance: float = 0.01,
-                     progress: bool = False) -> np.ndarray:
+    def ground_truth(
+        self,
+        pos,
+        quat,
+        *,
+        restarts: int = 64,
+        seed: int = 0,
+        max_iterations: int = 100,
+        position_tolerance: float = 1e-3,
+        orientation_tolerance: float = 0.01,
+        progress: bool = False,
+    ) -> np.ndarray:
         """Careful reachability of each pose: collision-free IK within joint limits from
         ``restarts`` random starts (parallel). The reference that maps are measured against."""
         p, w, batch = _poses(pos, quat)
         bar = _Progress(progress, unit="pose")
         try:
             with _translate(PoseError):
-                out = self._core.ground_truth(p, w, int(restarts), int(seed),
-                                              int(max_iterations), float(position_tolerance),
-                                              float(orientation_tolerance), bar)
+                out = self._core.ground_truth(
+                    p,
+                    w,
+                    int(restarts),
+                    int(seed),
+                    int(max_iterations),
+                    float(position_tolerance),
+                    float(orientation_tolerance),
+                    bar,
+                )
         finally:
             bar.close()
         return out.view(bool).reshape(batch)
 
 
-def robot_model(robot: str, task: str, *, gripper: str | None = None,
-                cache_dir: str | None = None) -> RobotModel:
+def robot_model(robot: str, task: str, *, gripper: str | None = None, cache_dir: str | None = None) -> RobotModel:
     """Shorthand for :meth:`RobotModel.from_robot`."""
     return RobotModel.from_robot(robot, task, gripper=gripper, cache_dir=cache_dir)

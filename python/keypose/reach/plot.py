@@ -1,20 +1,19 @@
 """Pictures of a map: coverage and score slices (docs/reach.md)."""
+
 from __future__ import annotations
 
 import os
 
 import numpy as np
 
-from .mjcf import ReachError
 from .map import ReachMap, topdown_bins
-
+from .mjcf import ReachError
 
 # --------------------------------------------------------------------------------------------
 # Plotting
 
 
-def plot(reach_map: ReachMap, *, z: float | None = None, kind: str = "coverage", output=None,
-         ax=None):
+def plot(reach_map: ReachMap, *, z: float | None = None, kind: str = "coverage", output=None, ax=None):
     """Draws one horizontal slice of the map over the table: per voxel, the share of
     orientation bins that are reachable (``kind="coverage"``) or of the top-down bins
     (``"topdown"``, site z axis within 30 degrees of down). ``z`` (m) picks the layer (default:
@@ -46,14 +45,23 @@ def plot(reach_map: ReachMap, *, z: float | None = None, kind: str = "coverage",
         fig, ax = plt.subplots(figsize=(6.4, 5.2))
     else:
         fig = ax.figure
-    image = ax.imshow(coverage[:, :, layer].T, origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]),
-                      vmin=0, vmax=1, cmap="viridis", interpolation="nearest")
+    image = ax.imshow(
+        coverage[:, :, layer].T,
+        origin="lower",
+        extent=(lo[0], hi[0], lo[1], hi[1]),
+        vmin=0,
+        vmax=1,
+        cmap="viridis",
+        interpolation="nearest",
+    )
     fig.colorbar(image, ax=ax, label=label)
-    ax.add_patch(plt.Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fill=False,
-                               edgecolor="white", linewidth=1.5, linestyle="--"))
+    ax.add_patch(
+        plt.Rectangle(
+            (lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fill=False, edgecolor="white", linewidth=1.5, linestyle="--"
+        )
+    )
     base = reach_map.base_pose
-    ax.plot([base[0]], [base[1]], marker="^", color="red", markersize=10, linestyle="none",
-            label="robot base")
+    ax.plot([base[0]], [base[1]], marker="^", color="red", markersize=10, linestyle="none", label="robot base")
     ax.set_xlim(min(lo[0], base[0]) - 0.05, hi[0] + 0.05)
     ax.set_ylim(lo[1] - 0.05, hi[1] + 0.05)
     ax.set_aspect("equal")
@@ -67,7 +75,6 @@ def plot(reach_map: ReachMap, *, z: float | None = None, kind: str = "coverage",
         from ..outputs import write_bytes
 
         buffer = io.BytesIO()
-        fig.savefig(buffer, format=os.path.splitext(os.fspath(output))[1][1:] or "png", dpi=120,
-                    bbox_inches="tight")
+        fig.savefig(buffer, format=os.path.splitext(os.fspath(output))[1][1:] or "png", dpi=120, bbox_inches="tight")
         write_bytes(output, buffer.getvalue())
     return fig

@@ -6,6 +6,7 @@ Labels every demo with the task's preset and shipped workflow (or the given ones
 each labelled event with the ground-truth frame of the same type and order (``gt_<type>``
 attributes, docs/demos.md): the k-th labelled grasp against the k-th true grasp, and so on.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -62,28 +63,36 @@ class AccuracyReport:
         return self.flagged / self.demos if self.demos else 0.0
 
     def to_dict(self) -> dict:
-        return {"dataset": self.dataset, "task": self.task, "demos": self.demos,
-                "flagged": self.flagged, "flagged_fraction": self.flagged_fraction,
-                "flag_reasons": self.flag_reasons, "label_seconds": self.label_seconds,
-                "events": {k: v.row() for k, v in self.events.items()}}
+        return {
+            "dataset": self.dataset,
+            "task": self.task,
+            "demos": self.demos,
+            "flagged": self.flagged,
+            "flagged_fraction": self.flagged_fraction,
+            "flag_reasons": self.flag_reasons,
+            "label_seconds": self.label_seconds,
+            "events": {k: v.row() for k, v in self.events.items()},
+        }
 
     def table(self) -> str:
-        lines = [f"{self.task}: {self.demos} demos, {self.flagged} flagged "
-                 f"({100 * self.flagged_fraction:.1f} %)",
-                 "| event | n | median abs error | p95 | max | mean signed | exact | unmatched |",
-                 "|---|---|---|---|---|---|---|---|"]
+        lines = [
+            f"{self.task}: {self.demos} demos, {self.flagged} flagged ({100 * self.flagged_fraction:.1f} %)",
+            "| event | n | median abs error | p95 | max | mean signed | exact | unmatched |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for name in EVENT_TYPES:
             if name not in self.events:
                 continue
             row = self.events[name].row()
             if not row["n"]:
                 continue
-            lines.append(f"| {name} | {row['n']} | {row['median']:.1f} | {row['p95']:.1f} | "
-                         f"{row['max']:.0f} | {row['mean_signed']:+.1f} | "
-                         f"{100 * row['exact']:.0f} % | {row['unmatched']} |")
+            lines.append(
+                f"| {name} | {row['n']} | {row['median']:.1f} | {row['p95']:.1f} | "
+                f"{row['max']:.0f} | {row['mean_signed']:+.1f} | "
+                f"{100 * row['exact']:.0f} % | {row['unmatched']} |"
+            )
         if self.flag_reasons:
-            lines.append("flag reasons: " + "; ".join(f"{n}x {r}" for r, n in
-                                                     self.flag_reasons.most_common()))
+            lines.append("flag reasons: " + "; ".join(f"{n}x {r}" for r, n in self.flag_reasons.most_common()))
         return "\n".join(lines)
 
 
@@ -99,8 +108,7 @@ def compare(result, dataset: str | Path) -> AccuracyReport:
                 raise DatasetError(f"{path}: labels name {demo.name}, which the dataset lacks")
             attrs = ds.attrs(demo.name)
             if not any(f"gt_{e}" in attrs for e in EVENT_TYPES):
-                raise DatasetError(f"{path}: {demo.name}: no gt_* attributes; "
-                                   "not a scripted dataset with ground truth")
+                raise DatasetError(f"{path}: {demo.name}: no gt_* attributes; not a scripted dataset with ground truth")
             if not demo.ok:
                 flagged += 1
                 for problem in demo.problems:
@@ -122,8 +130,14 @@ def compare(result, dataset: str | Path) -> AccuracyReport:
                 truth = np.asarray(attrs.get(f"gt_{kind}", []))
                 if kind in {e.primitive for e in demo.events}:
                     events[kind].missing += max(0, truth.size - seen[kind])
-    return AccuracyReport(dataset=str(path), task=str(result.config.preset), demos=len(result.demos),
-                          flagged=flagged, flag_reasons=reasons, events=dict(events))
+    return AccuracyReport(
+        dataset=str(path),
+        task=str(result.config.preset),
+        demos=len(result.demos),
+        flagged=flagged,
+        flag_reasons=reasons,
+        events=dict(events),
+    )
 
 
 def _reason(problem: str) -> str:
@@ -133,8 +147,9 @@ def _reason(problem: str) -> str:
     return re.sub(r"\d+", "N", problem)
 
 
-def label_accuracy(dataset: str | Path, task: str, workflow=None, config=None, threads: int = 0,
-                   progress: bool = True) -> AccuracyReport:
+def label_accuracy(
+    dataset: str | Path, task: str, workflow=None, config=None, threads: int = 0, progress: bool = True
+) -> AccuracyReport:
     """Label ``dataset`` (task preset and shipped workflow by default) and compare with its truth."""
     import time
 
@@ -143,8 +158,7 @@ def label_accuracy(dataset: str | Path, task: str, workflow=None, config=None, t
     except ImportError as error:  # the compiled core is missing
         raise KeyposeError(f"the labeller cannot be imported ({error}); build the package") from None
     start = time.perf_counter()
-    result = label(dataset, task=task, workflow=workflow, config=config, threads=threads,
-                   progress=progress)
+    result = label(dataset, task=task, workflow=workflow, config=config, threads=threads, progress=progress)
     seconds = time.perf_counter() - start
     report = compare(result, dataset)
     report.task = task
@@ -153,14 +167,16 @@ def label_accuracy(dataset: str | Path, task: str, workflow=None, config=None, t
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m keypose.sim.accuracy",
-                                     description="Labelling accuracy against the ground truth "
-                                                 "of scripted demos.")
+    parser = argparse.ArgumentParser(
+        prog="python -m keypose.sim.accuracy",
+        description="Labelling accuracy against the ground truth of scripted demos.",
+    )
     parser.add_argument("dataset", nargs="+", help="scripted robomimic HDF5 file(s)")
     parser.add_argument("--task", required=True, help="task preset and shipped workflow")
     parser.add_argument("--workflow", default=None, help="workflow file (default: shipped)")
-    parser.add_argument("--reference", action="store_true",
-                        help="the authors' labeller (reference mode) instead of the defaults")
+    parser.add_argument(
+        "--reference", action="store_true", help="the authors' labeller (reference mode) instead of the defaults"
+    )
     parser.add_argument("--json", default=None, help="write the report(s) as JSON here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -172,8 +188,7 @@ def main(argv: list[str] | None = None) -> int:
 
             config = preset(args.task, **AUTHORS_REFERENCE)
         for dataset in args.dataset:
-            report = label_accuracy(dataset, args.task, workflow=args.workflow, config=config,
-                                    progress=not args.quiet)
+            report = label_accuracy(dataset, args.task, workflow=args.workflow, config=config, progress=not args.quiet)
             print(f"{dataset}")
             print(report.table())
             reports.append(report.to_dict())

@@ -5,6 +5,7 @@ state before each action) and ``actions``, with the environment and its controll
 ``data`` attributes ``env`` and ``env_info``. Replaying each state in robosuite 1.5 gives the
 observations the labeller and the policies read (docs/formats.md, "Converted recordings").
 """
+
 from __future__ import annotations
 
 import json
@@ -14,8 +15,8 @@ import h5py
 import numpy as np
 
 from ..errors import DatasetError
-from ..progress import iterate
 from ..geometry import quat_to_r6d
+from ..progress import iterate
 from . import env as simenv
 from .writer import DatasetWriter
 
@@ -48,13 +49,16 @@ def recording_info(path: Path) -> dict:
         except (TypeError, json.JSONDecodeError):
             raise DatasetError(f"{path}: data attribute 'env_info' is not JSON") from None
         robots = info.get("robots", "Panda")
-        return {"env": str(attrs.get("env", info.get("env_name", ""))),
-                "robots": [robots] if isinstance(robots, str) else list(robots),
-                "controller_configs": info.get("controller_configs"),
-                "repository_version": str(attrs.get("repository_version", "")),
-                "demos": sorted((n for n in f["data"] if n.startswith("demo_")),
-                                key=lambda n: int(n.split("_")[1]) if n.split("_")[1].isdigit()
-                                else -1)}
+        return {
+            "env": str(attrs.get("env", info.get("env_name", ""))),
+            "robots": [robots] if isinstance(robots, str) else list(robots),
+            "controller_configs": info.get("controller_configs"),
+            "repository_version": str(attrs.get("repository_version", "")),
+            "demos": sorted(
+                (n for n in f["data"] if n.startswith("demo_")),
+                key=lambda n: int(n.split("_")[1]) if n.split("_")[1].isdigit() else -1,
+            ),
+        }
 
 
 #: MuJoCo's joint types (mjtJoint) by their MJCF names; a joint without a type is a hinge.
@@ -72,7 +76,7 @@ def recorded_joints(model_xml: str, where: str) -> list[tuple[str, int]]:
         raise DatasetError(f"{where}: model_file is not readable MJCF ({error})") from None
     worldbody = root.find("worldbody")
     joints = []
-    for element in (worldbody.iter() if worldbody is not None else ()):
+    for element in worldbody.iter() if worldbody is not None else ():
         if element.tag == "freejoint":
             joints.append((element.get("name", ""), JOINT_TYPES["free"]))
         elif element.tag == "joint":
@@ -92,22 +96,34 @@ def check_model_layout(model_xml: str, env, env_name: str, where: str) -> list[s
     replay = [(model.joint_id2name(j) or "", int(model.jnt_type[j])) for j in range(model.njnt)]
     names = {v: k for k, v in JOINT_TYPES.items()}
     if [t for _, t in recorded] != [t for _, t in replay]:
-        k = next((i for i, (a, b) in enumerate(zip(recorded, replay)) if a[1] != b[1]),
-                 min(len(recorded), len(replay)))
+        k = next((i for i, (a, b) in enumerate(zip(recorded, replay)) if a[1] != b[1]), min(len(recorded), len(replay)))
         got = f"{recorded[k][0]!r} ({names[recorded[k][1]]})" if k < len(recorded) else "nothing"
         want = f"{replay[k][0]!r} ({names[replay[k][1]]})" if k < len(replay) else "nothing"
-        raise DatasetError(f"{where}: the recording's model has {len(recorded)} joints and {env_name}'s "
-                           f"{len(replay)}; joint {k} is {got} there and {want} here: pick an "
-                           f"environment with the recording's layout (--env)")
-    return [f"joint {k}: recorded {a!r}, replayed {b!r}" for k, ((a, _), (b, _)) in enumerate(zip(recorded, replay))
-            if a != b]
+        raise DatasetError(
+            f"{where}: the recording's model has {len(recorded)} joints and {env_name}'s "
+            f"{len(replay)}; joint {k} is {got} there and {want} here: pick an "
+            f"environment with the recording's layout (--env)"
+        )
+    return [
+        f"joint {k}: recorded {a!r}, replayed {b!r}"
+        for k, ((a, _), (b, _)) in enumerate(zip(recorded, replay))
+        if a != b
+    ]
 
 
 def _replay_env(env_name: str, robots: list[str]):
     # Observations only: the controller is never stepped, so robosuite's default is fine.
-    kwargs = {"robots": robots, "control_freq": simenv.CONTROL_FREQ, "has_renderer": False,
-              "has_offscreen_renderer": False, "use_camera_obs": False, "use_object_obs": True,
-              "ignore_done": True, "hard_reset": False, "reward_shaping": False}
+    kwargs = {
+        "robots": robots,
+        "control_freq": simenv.CONTROL_FREQ,
+        "has_renderer": False,
+        "has_offscreen_renderer": False,
+        "use_camera_obs": False,
+        "use_object_obs": True,
+        "ignore_done": True,
+        "hard_reset": False,
+        "reward_shaping": False,
+    }
     return simenv._make(env_name, kwargs, seed=0), kwargs
 
 
@@ -120,9 +136,14 @@ def absolute_actions(obs: dict, command: np.ndarray) -> np.ndarray:
     return np.concatenate([pos[following], r6d[following], command[:, None]], axis=1)
 
 
-def convert_robosuite(raw: str | Path, output: str | Path, *, env_name: str | None = None,
-                      segment: tuple[int, int | None] | None = None,
-                      progress: bool = True) -> Path:
+def convert_robosuite(
+    raw: str | Path,
+    output: str | Path,
+    *,
+    env_name: str | None = None,
+    segment: tuple[int, int | None] | None = None,
+    progress: bool = True,
+) -> Path:
     """Replays every demo of a raw robosuite recording in robosuite 1.5 and writes a robomimic
     file: observations (eef pose at the grip site and the hand, gripper, joints, the object's
     14-D state), the recorded actions and states, ``actions_abs10`` rebuilt from the replayed
@@ -150,13 +171,19 @@ def convert_robosuite(raw: str | Path, output: str | Path, *, env_name: str | No
     env, kwargs = _replay_env(name, info["robots"])
     import robosuite
 
-    env_args = {"env_name": name, "env_version": robosuite.__version__, "type": 1,
-                "env_kwargs": {**kwargs, "controller_configs": info["controller_configs"]},
-                "converted_from": {"file": raw.name, "env": info["env"],
-                                   "repository_version": info["repository_version"],
-                                   "segment": list(segment) if segment else None}}
-    with h5py.File(raw, "r") as f, DatasetWriter(output, env_args,
-                                                 {"converter": "keypose convert robosuite"}) as out:
+    env_args = {
+        "env_name": name,
+        "env_version": robosuite.__version__,
+        "type": 1,
+        "env_kwargs": {**kwargs, "controller_configs": info["controller_configs"]},
+        "converted_from": {
+            "file": raw.name,
+            "env": info["env"],
+            "repository_version": info["repository_version"],
+            "segment": list(segment) if segment else None,
+        },
+    }
+    with h5py.File(raw, "r") as f, DatasetWriter(output, env_args, {"converter": "keypose convert robosuite"}) as out:
         for demo in info["demos"]:
             group = f["data"][demo]
             try:
@@ -165,13 +192,13 @@ def convert_robosuite(raw: str | Path, output: str | Path, *, env_name: str | No
             except KeyError as error:
                 raise DatasetError(f"{raw}: {demo}: missing {error}") from None
             if states.ndim != 2 or actions.ndim != 2 or len(states) != len(actions):
-                raise DatasetError(f"{raw}: {demo}: states {states.shape} and actions "
-                                   f"{actions.shape} do not pair up frame for frame")
+                raise DatasetError(
+                    f"{raw}: {demo}: states {states.shape} and actions {actions.shape} do not pair up frame for frame"
+                )
             first, last = segment or (0, None)
             last = len(states) if last is None else min(last, len(states))
             if first >= last:
-                raise DatasetError(f"{raw}: {demo}: segment [{first}, {last}) is empty "
-                                   f"({len(states)} frames)")
+                raise DatasetError(f"{raw}: {demo}: segment [{first}, {last}) is empty ({len(states)} frames)")
             states, actions = states[first:last], actions[first:last]
             renamed = []
             model_file = str(group.attrs.get("model_file", ""))
@@ -183,13 +210,18 @@ def convert_robosuite(raw: str | Path, output: str | Path, *, env_name: str | No
                 try:
                     simenv.set_state(env, state)
                 except simenv.SimError as error:
-                    raise DatasetError(f"{raw}: {demo}: {error}: the recording's model differs from "
-                                       f"{name}'s; pick an environment with its layout (--env)") from None
+                    raise DatasetError(
+                        f"{raw}: {demo}: {error}: the recording's model differs from "
+                        f"{name}'s; pick an environment with its layout (--env)"
+                    ) from None
                 rows.append(simenv.observe(env))
-            obs = {key: np.stack([row[key] for row in rows]) for key in simenv.OBS_KEYS}
-            out.add_demo(obs=obs, actions=actions, states=states,
-                         actions_abs10=absolute_actions(obs, actions[:, -1]),
-                         model_file=env.sim.model.get_xml(),
-                         attrs={"source_demo": demo, "source_start": first,
-                                "renamed_joints": json.dumps(renamed)})
+            obs = {key: np.stack([row[key] for row in rows]) for key in simenv.DATASET_OBS_KEYS}
+            out.add_demo(
+                obs=obs,
+                actions=actions,
+                states=states,
+                actions_abs10=absolute_actions(obs, actions[:, -1]),
+                model_file=env.sim.model.get_xml(),
+                attrs={"source_demo": demo, "source_start": first, "renamed_joints": json.dumps(renamed)},
+            )
         return out.close(valid_fraction=0.0)

@@ -5,6 +5,7 @@ Every environment made here uses absolute world-frame operational-space control:
 clipped, with the gripper command -1 open and +1 closed. Quaternions are ``xyzw`` (robosuite's
 order) everywhere.
 """
+
 from __future__ import annotations
 
 import copy
@@ -44,7 +45,8 @@ ROBOTS = ("Panda", "Kinova3", "UR5e")
 CONTROL_FREQ = 20
 DT = 1.0 / CONTROL_FREQ
 
-#: Observation keys written to datasets; ``object`` is robosuite's 14-D ``object-state``.
+#: Observation keys written to datasets (the policy's 23-D observation, keypose.layout, takes four);
+#: ``object`` is robosuite's 14-D ``object-state``.
 ROBOT_OBS_KEYS = (
     "robot0_eef_pos",
     "robot0_eef_quat",
@@ -52,7 +54,7 @@ ROBOT_OBS_KEYS = (
     "robot0_gripper_qpos",
     "robot0_joint_pos",
 )
-OBS_KEYS = ("object",) + ROBOT_OBS_KEYS
+DATASET_OBS_KEYS = ("object",) + ROBOT_OBS_KEYS
 
 
 def task_spec(task: str) -> TaskSpec:
@@ -85,8 +87,9 @@ def import_robosuite():
     try:
         import robosuite
     except ImportError as error:  # pragma: no cover - depends on the installation
-        raise SimError(f"robosuite is needed for simulation but cannot be imported ({error}); "
-                       "pip install 'keypose[sim]'") from error
+        raise SimError(
+            f"robosuite is needed for simulation but cannot be imported ({error}); pip install 'keypose[sim]'"
+        ) from error
     return robosuite
 
 
@@ -106,8 +109,14 @@ def controller_config(robot: str) -> dict:
     return config
 
 
-def env_kwargs(task: str, robot: str = "Panda", gripper: str | None = "PandaGripper",
-               render: bool = False, camera: str = "agentview", size: int = 256) -> dict:
+def env_kwargs(
+    task: str,
+    robot: str = "Panda",
+    gripper: str | None = "PandaGripper",
+    render: bool = False,
+    camera: str = "agentview",
+    size: int = 256,
+) -> dict:
     """robosuite keyword arguments of a generator environment (JSON-serialisable).
 
     ``gripper="default"`` (or None) keeps the robot's own gripper (Robotiq85 on Kinova3 and UR5e);
@@ -138,9 +147,15 @@ def env_kwargs(task: str, robot: str = "Panda", gripper: str | None = "PandaGrip
     return kwargs
 
 
-def make_env(task: str, robot: str = "Panda", gripper: str | None = "PandaGripper",
-             seed: int | None = None, render: bool = False, camera: str = "agentview",
-             size: int = 256):
+def make_env(
+    task: str,
+    robot: str = "Panda",
+    gripper: str | None = "PandaGripper",
+    seed: int | None = None,
+    render: bool = False,
+    camera: str = "agentview",
+    size: int = 256,
+):
     """A robosuite environment for ``task`` with absolute world-frame OSC at 20 Hz.
 
     The model is kept across resets (``hard_reset=False``). ``env.keypose_env_args`` holds
@@ -151,8 +166,12 @@ def make_env(task: str, robot: str = "Panda", gripper: str | None = "PandaGrippe
     env = _make(spec.env_name, kwargs, seed)
     import robosuite
 
-    env.keypose_env_args = {"env_name": spec.env_name, "env_version": robosuite.__version__,
-                            "type": 1, "env_kwargs": kwargs}
+    env.keypose_env_args = {
+        "env_name": spec.env_name,
+        "env_version": robosuite.__version__,
+        "type": 1,
+        "env_kwargs": kwargs,
+    }
     return env
 
 
@@ -161,12 +180,15 @@ def _make(env_name: str, kwargs: dict, seed: int | None):
     try:
         return suite.make(env_name, seed=seed, **kwargs)
     except Exception as error:  # robosuite raises many kinds; say which environment failed
-        raise SimError(f"cannot create robosuite environment {env_name} "
-                       f"(robots={kwargs.get('robots')}): {type(error).__name__}: {error}") from error
+        raise SimError(
+            f"cannot create robosuite environment {env_name} "
+            f"(robots={kwargs.get('robots')}): {type(error).__name__}: {error}"
+        ) from error
 
 
-def env_from_args(env_args: dict, render: bool = False, camera: str | None = None,
-                  size: int | None = None, seed: int | None = None):
+def env_from_args(
+    env_args: dict, render: bool = False, camera: str | None = None, size: int | None = None, seed: int | None = None
+):
     """Recreate the environment that a dataset's ``env_args`` describes (ours or robomimic's).
 
     With ``render`` the offscreen renderer is switched on; ``camera`` and ``size`` override the
@@ -192,8 +214,10 @@ def env_from_args(env_args: dict, render: bool = False, camera: str | None = Non
     except SimError:
         if not render or "controller_configs" not in kwargs:
             raise
-        warnings.warn(f"env_args of {env_name}: the stored controller configuration is not "
-                      "usable with this robosuite; replaying states with the default controller")
+        warnings.warn(
+            f"env_args of {env_name}: the stored controller configuration is not "
+            "usable with this robosuite; replaying states with the default controller"
+        )
         kwargs.pop("controller_configs")
         env = _make(env_name, kwargs, seed)
     env.keypose_env_args = copy.deepcopy(env_args)
@@ -247,8 +271,10 @@ def set_state(env, state: np.ndarray) -> None:
     state = np.asarray(state, dtype=np.float64)
     expected = 1 + env.sim.model.nq + env.sim.model.nv
     if state.shape != (expected,):
-        raise SimError(f"state has shape {state.shape}, but this model needs ({expected},) "
-                       f"(1 + nq {env.sim.model.nq} + nv {env.sim.model.nv})")
+        raise SimError(
+            f"state has shape {state.shape}, but this model needs ({expected},) "
+            f"(1 + nq {env.sim.model.nq} + nv {env.sim.model.nv})"
+        )
     env.sim.set_state_from_flattened(state)
     env.sim.forward()
 

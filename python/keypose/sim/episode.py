@@ -1,4 +1,5 @@
 """Run one scripted attempt and record it in robomimic's layout."""
+
 from __future__ import annotations
 
 import json
@@ -50,8 +51,9 @@ def attempt_seeds(seed: int, attempt: int) -> tuple[int, np.random.Generator]:
 class Recorder:
     """Holds one environment and records attempts with it (one per worker process)."""
 
-    def __init__(self, task: str, robot: str = "Panda", gripper: str | None = "PandaGripper",
-                 config: ExpertConfig | None = None):
+    def __init__(
+        self, task: str, robot: str = "Panda", gripper: str | None = "PandaGripper", config: ExpertConfig | None = None
+    ):
         self.task = simenv.task_spec(task).name
         self.config = config or ExpertConfig()
         self.env = simenv.make_env(self.task, robot=robot, gripper=gripper)
@@ -101,26 +103,34 @@ class Recorder:
         success = not reason and simenv.check_success(env)
         if not reason and not success:
             reason = "the task was not solved at the end of the script"
-        episode = Episode(task=self.task, seed=int(seed), attempt=int(attempt),
-                          success=bool(success), reason=reason, info=dict(expert.info),
-                          phases=phases)
+        episode = Episode(
+            task=self.task,
+            seed=int(seed),
+            attempt=int(attempt),
+            success=bool(success),
+            reason=reason,
+            info=dict(expert.info),
+            phases=phases,
+        )
         if not success or not actions:
             return episode
         n = len(actions)
-        episode.obs = {key: np.stack([row[key] for row in obs_rows]) for key in simenv.OBS_KEYS}
-        episode.next_obs = {key: np.concatenate([episode.obs[key][1:], final_obs[key][None]])
-                            for key in simenv.OBS_KEYS}
+        episode.obs = {key: np.stack([row[key] for row in obs_rows]) for key in simenv.DATASET_OBS_KEYS}
+        episode.next_obs = {
+            key: np.concatenate([episode.obs[key][1:], final_obs[key][None]]) for key in simenv.DATASET_OBS_KEYS
+        }
         episode.actions = np.stack([a for a, _ in actions])
         episode.actions_abs10 = np.concatenate(
-            [episode.actions[:, :3], np.stack([r for _, r in actions]), episode.actions[:, 6:7]],
-            axis=1)
+            [episode.actions[:, :3], np.stack([r for _, r in actions]), episode.actions[:, 6:7]], axis=1
+        )
         episode.states = np.stack(states)
         episode.rewards = np.asarray(rewards, dtype=np.float64)
         episode.dones = np.zeros(n, dtype=np.int64)
         episode.dones[-1] = 1
         episode.model_file = self._model_file
-        episode.events = ground_truth(self.task, np.asarray(grips), *(np.asarray(facts[k]) for k in
-                                                                       ("held", "support", "goal", "peg")))
+        episode.events = ground_truth(
+            self.task, np.asarray(grips), *(np.asarray(facts[k]) for k in ("held", "support", "goal", "peg"))
+        )
         return episode
 
     @property

@@ -21,6 +21,7 @@ The Square expert inserts the nut in one of three orientations of its handle (:d
 drawn with stated probabilities, independently of how the nut lies on the table: the
 multimodality of the task. The Can expert has one natural mode.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -29,8 +30,8 @@ from typing import Iterator
 import numpy as np
 
 from .env import DT, SimError
-from .rotations import RotationPath, angle_between, rotz, wrap_angle, yaw_of
 from .modes import EXPERT_PRESETS, GRASP_SIDES, SQUARE_MODE_PROBS, SQUARE_MODES
+from .rotations import RotationPath, angle_between, rotz, wrap_angle, yaw_of
 from .scene import Scene
 
 #: Comfortable heading changes of the closing axis from the home pose, degrees (low, high), per
@@ -113,8 +114,6 @@ class ExpertConfig:
         return cls(**{**EXPERT_PRESETS[name], **overrides})
 
 
-
-
 class Abort(Exception):
     """The expert saw that the attempt failed (object dropped, not grasped)."""
 
@@ -127,7 +126,7 @@ class Tremor:
         self.phase = rng.uniform(0.0, 2 * np.pi, size=(2, 3, 3))
         weights = rng.uniform(0.5, 1.0, size=(2, 3, 3))
         # A sum of sinusoids with amplitudes a_k has RMS sqrt(sum a_k^2 / 2).
-        norm = np.sqrt((weights ** 2).sum(axis=2, keepdims=True) / 2.0)
+        norm = np.sqrt((weights**2).sum(axis=2, keepdims=True) / 2.0)
         self.amp = weights / norm * np.array([rms, rot_rms])[:, None, None]
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -221,9 +220,18 @@ class Expert:
             yield from self.gripper(-1.0, rng.uniform(0.4, 0.7), "miss")
             yield from self.hold(rng.uniform(0.2, 0.5), "miss")
 
-    def move(self, pos, rot=None, seconds: float | None = None, speed: float = 0.16,
-             turn_speed: float = 1.1, via=None, profile=minimum_jerk, phase: str = "move",
-             turn: float | None = None):
+    def move(
+        self,
+        pos,
+        rot=None,
+        seconds: float | None = None,
+        speed: float = 0.16,
+        turn_speed: float = 1.1,
+        via=None,
+        profile=minimum_jerk,
+        phase: str = "move",
+        turn: float | None = None,
+    ):
         """Move the target to ``pos``/``rot`` along a straight line or a quadratic curve via ``via``.
 
         The heading turns by ``turn`` radians about the world z axis (default: the short way to
@@ -250,7 +258,7 @@ class Expert:
             if via is None:
                 self.pos = start_pos + s * (end_pos - start_pos)
             else:
-                self.pos = (1 - s) ** 2 * start_pos + 2 * s * (1 - s) * via + s ** 2 * end_pos
+                self.pos = (1 - s) ** 2 * start_pos + 2 * s * (1 - s) * via + s**2 * end_pos
             self.rot = rotz(s * turn) @ rest(s)
             self.heading = heading + s * turn
             yield self._emit(phase)
@@ -262,11 +270,13 @@ class Expert:
         speed = self.rng.uniform(*self.config.approach_speed)
         if self.rng.random() < self.config.hesitation_prob:
             middle = self.pos + self.rng.uniform(0.35, 0.65) * (pos - self.pos)
-            yield from self.move(middle, rot, seconds=np.linalg.norm(middle - self.pos) / speed,
-                                 profile=crawl, phase=phase)
+            yield from self.move(
+                middle, rot, seconds=np.linalg.norm(middle - self.pos) / speed, profile=crawl, phase=phase
+            )
             yield from self.hold(self.rng.uniform(0.2, 0.5), phase)
-        yield from self.move(pos, rot, seconds=max(0.3, np.linalg.norm(pos - self.pos) / speed),
-                             profile=crawl, phase=phase)
+        yield from self.move(
+            pos, rot, seconds=max(0.3, np.linalg.norm(pos - self.pos) / speed), profile=crawl, phase=phase
+        )
 
     def via_point(self, end, lift: tuple[float, float], sideways: float = 0.03) -> np.ndarray:
         """A random via point between the current target and ``end``, raised by ``lift``."""
@@ -293,13 +303,13 @@ class Expert:
         base = rotz(yaw) @ np.diag([1.0, -1.0, -1.0])  # x along yaw, z down
         return base @ _small_rotation(tilt)
 
-    def settle(self, phase: str, tol: float = 0.004, min_seconds: float = 0.2,
-               max_seconds: float = 1.0) -> Iterator[Command]:
+    def settle(
+        self, phase: str, tol: float = 0.004, min_seconds: float = 0.2, max_seconds: float = 1.0
+    ) -> Iterator[Command]:
         """Keep still until the arm has caught up with the target (as a person waits to see it)."""
         for i in range(self._steps(max_seconds)):
             yield self._emit(phase)
-            if (i + 1) * DT >= min_seconds and \
-                    np.linalg.norm(self.scene.site_pose()[0] - self.pos) < tol:
+            if (i + 1) * DT >= min_seconds and np.linalg.norm(self.scene.site_pose()[0] - self.pos) < tol:
                 break
 
     def unwrap_yaw(self, yaw: float) -> float:
@@ -391,8 +401,7 @@ class CanExpert(Expert):
         can_pos, _ = self.scene.object_pose()
         yaw = self._grasp_yaw(can_pos)
         rot = self.down_rot(yaw)
-        offset = np.array([rng.uniform(-0.004, 0.004), rng.uniform(-0.004, 0.004),
-                           rng.uniform(-0.002, 0.012)])
+        offset = np.array([rng.uniform(-0.004, 0.004), rng.uniform(-0.004, 0.004), rng.uniform(-0.002, 0.012)])
         if miss:  # beside the can, off the closing axis: the fingers close on air
             offset = offset + rot[:, 1] * rng.choice([-1.0, 1.0]) * rng.uniform(0.05, 0.06)
         # Hover with the fingertips (about 1 cm below the grip site) clear of the can's top.
@@ -429,8 +438,7 @@ class CanExpert(Expert):
         # the edge of the Panda's reach, so the can goes down in the near part of the quadrant,
         # clear of the dividers (1 cm half thickness) by its radius and a margin.
         bin2 = self.scene.body_pos("bin2")
-        target = np.array([bin2[0] + rng.uniform(0.045, 0.075), bin2[1] + rng.uniform(0.045, 0.09),
-                           bin2[2]])
+        target = np.array([bin2[0] + rng.uniform(0.045, 0.075), bin2[1] + rng.uniform(0.045, 0.09), bin2[2]])
         release_z = CAN_REST_Z + rng.uniform(0.008, 0.02)  # can centre at release
         carry_z = max(BIN_WALL_TOP + 0.045 + rng.uniform(0.04, 0.09), self.pos[2])
         above = np.array([target[0], target[1], carry_z + rng.uniform(-0.01, 0.01)]) + offset
@@ -451,8 +459,11 @@ class CanExpert(Expert):
                 break
             yield from self.move(self.pos + [0.0, 0.0, error], seconds=self.jitter(0.3), phase="lower")
         yield from self.gripper(-1.0, rng.uniform(0.4, 0.7), "release")
-        yield from self.move(self.pos + [rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02),
-                                         rng.uniform(0.08, 0.13)], speed=0.12, phase="retreat")
+        yield from self.move(
+            self.pos + [rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), rng.uniform(0.08, 0.13)],
+            speed=0.12,
+            phase="retreat",
+        )
         yield from self.settle("retreat", max_seconds=1.5)
 
 
@@ -470,8 +481,7 @@ class SquareExpert(Expert):
         grasps = self._grasp_headings(nut_yaw)
         if self.config.grasp_side == "pose":
             grasps = self._side_from_pose(nut_yaw, grasps)
-        plans = {mode: self._plan_turn(nut_yaw, SQUARE_MODES[mode][1] + yaw_noise, grasps)
-                 for mode in SQUARE_MODES}
+        plans = {mode: self._plan_turn(nut_yaw, SQUARE_MODES[mode][1] + yaw_noise, grasps) for mode in SQUARE_MODES}
         mode = drawn
         if plans[mode] is None:
             # The wrist cannot turn the nut that far from this grasp: choose among the modes it
@@ -500,10 +510,11 @@ class SquareExpert(Expert):
         """The one grasp heading a proficient operator uses for this nut pose: the one from which
         the most insertion modes are reachable, then the least wrist rotation from the start
         (a function of the nut's heading alone: no per-demo noise enters it)."""
+
         def score(grasp):
-            feasible = sum(self._plan_turn(nut_yaw, SQUARE_MODES[m][1], [grasp]) is not None
-                           for m in SQUARE_MODES)
+            feasible = sum(self._plan_turn(nut_yaw, SQUARE_MODES[m][1], [grasp]) is not None for m in SQUARE_MODES)
             return -feasible, abs(grasp - self.heading)
+
         return [min(grasps, key=score)] if grasps else []
 
     def _plan_turn(self, nut_yaw: float, target_yaw: float, grasps: list[float]):
@@ -550,14 +561,25 @@ class SquareExpert(Expert):
         grasp, yaw = plan()
         above = grasp + np.array([0.0, 0.0, rise])
         via = self.via_point(above, lift=(0.01, 0.05))
-        yield from self.move(above, self.down_rot(yaw, tilt=tilt), via=via,
-                             turn=yaw - self.heading, speed=rng.uniform(0.22, 0.3),
-                             turn_speed=rng.uniform(0.9, 1.3), phase="reach")
+        yield from self.move(
+            above,
+            self.down_rot(yaw, tilt=tilt),
+            via=via,
+            turn=yaw - self.heading,
+            speed=rng.uniform(0.22, 0.3),
+            turn_speed=rng.uniform(0.9, 1.3),
+            phase="reach",
+        )
         yield from self.settle("reach")
         grasp, yaw = plan()  # look again: the nut may have been nudged
         if np.linalg.norm(grasp + [0, 0, rise] - self.pos) > 0.003:
-            yield from self.move(grasp + [0, 0, rise], self.down_rot(yaw, tilt=tilt),
-                                 turn=yaw - self.heading, seconds=self.jitter(0.6), phase="reach")
+            yield from self.move(
+                grasp + [0, 0, rise],
+                self.down_rot(yaw, tilt=tilt),
+                turn=yaw - self.heading,
+                seconds=self.jitter(0.6),
+                phase="reach",
+            )
             yield from self.settle("reach")
         yield from self.hesitate("reach")
         yield from self.careful(grasp, "approach")
@@ -589,8 +611,9 @@ class SquareExpert(Expert):
         turn = turn + wrap_angle(target_yaw - yaw_of(nut_rot) - turn)
         # Turning the nut swings it about the grasp on its handle; people turn it gently.
         turn_speed = rng.uniform(0.8, 1.1) * (self.tempo if self.config.gentle_turns else 1.0)
-        yield from self.move(site_pos, site_rot, via=via, speed=rng.uniform(0.12, 0.17),
-                             turn=turn, turn_speed=turn_speed, phase="carry")
+        yield from self.move(
+            site_pos, site_rot, via=via, speed=rng.uniform(0.12, 0.17), turn=turn, turn_speed=turn_speed, phase="carry"
+        )
         self._check_held("during the carry")
         yield from self.hesitate("align", prob=self.config.align_pause_prob)
         for tries in range(3):
@@ -603,8 +626,7 @@ class SquareExpert(Expert):
             if self.scene.peg_enclosed() and nut_rot[2, 2] > np.cos(np.radians(8.0)):
                 break
             # Caught on the peg's top: back off and line it up again.
-            yield from self.move(self.pos + [0, 0, hover_z - (PEG_TOP - 0.015) + 0.01],
-                                 speed=0.05, phase="align")
+            yield from self.move(self.pos + [0, 0, hover_z - (PEG_TOP - 0.015) + 0.01], speed=0.05, phase="align")
         else:
             raise Abort("the nut did not go onto the peg in 3 tries")
         release_z = NUT_REST_Z + rng.uniform(0.03, 0.07)
@@ -613,8 +635,11 @@ class SquareExpert(Expert):
         yield from self.move(down, speed=rng.uniform(0.06, 0.1), phase="insert")
         yield from self.pause(rng.uniform(0.0, 0.3), "insert")
         yield from self.gripper(-1.0, rng.uniform(0.4, 0.7), "release")
-        yield from self.move(self.pos + [rng.uniform(-0.03, 0.0), rng.uniform(-0.02, 0.02),
-                                         rng.uniform(0.08, 0.13)], speed=0.12, phase="retreat")
+        yield from self.move(
+            self.pos + [rng.uniform(-0.03, 0.0), rng.uniform(-0.02, 0.02), rng.uniform(0.08, 0.13)],
+            speed=0.12,
+            phase="retreat",
+        )
         yield from self.settle("retreat", max_seconds=1.5)
 
     def _align(self, peg, hover_z: float, target_yaw: float) -> Iterator[Command]:
@@ -631,8 +656,7 @@ class SquareExpert(Expert):
             # Shift the target by the error seen and turn it about the nut's centre.
             correction = rotz(turn)
             new_pos = nut_pos + error + correction @ (self.pos - nut_pos)
-            yield from self.move(new_pos, correction @ self.rot, seconds=self.jitter(0.45),
-                                 phase="align")
+            yield from self.move(new_pos, correction @ self.rot, seconds=self.jitter(0.45), phase="align")
 
     def _check_held(self, when: str) -> None:
         if not self.holding():

@@ -4,6 +4,7 @@ Attempt ``k`` of a run with seed ``s`` is fully determined by ``(s, k)`` (the en
 placement and the expert's choices both derive from it), so the dataset is the first N successful
 attempts in attempt order whatever the number of worker processes.
 """
+
 from __future__ import annotations
 
 import collections
@@ -43,15 +44,15 @@ class GenerateReport:
         return self.demos / self.attempts if self.attempts else 0.0
 
     def summary(self) -> str:
-        lines = [f"wrote {self.demos} {self.task} demos ({self.frames} frames) to {self.path}",
-                 f"expert success rate {self.success_rate:.3f} ({self.demos}/{self.attempts} "
-                 f"attempts) in {self.seconds:.0f} s with {self.workers} worker(s)"]
+        lines = [
+            f"wrote {self.demos} {self.task} demos ({self.frames} frames) to {self.path}",
+            f"expert success rate {self.success_rate:.3f} ({self.demos}/{self.attempts} "
+            f"attempts) in {self.seconds:.0f} s with {self.workers} worker(s)",
+        ]
         if self.failures:
-            lines.append("failed attempts: " + "; ".join(f"{n}x {why}" for why, n in
-                                                         sorted(self.failures.items())))
+            lines.append("failed attempts: " + "; ".join(f"{n}x {why}" for why, n in sorted(self.failures.items())))
         if self.insertion_modes:
-            lines.append("insertion modes: " + ", ".join(f"{k}: {v}" for k, v in
-                                                         sorted(self.insertion_modes.items())))
+            lines.append("insertion modes: " + ", ".join(f"{k}: {v}" for k, v in sorted(self.insertion_modes.items())))
         if self.retries:
             lines.append(f"demos with a missed grasp and a re-grasp: {self.retries}")
         return "\n".join(lines)
@@ -81,10 +82,19 @@ def _env_args(task: str, robot: str, gripper: str | None) -> dict:
 
 
 # -- driver ---------------------------------------------------------------------------------
-def generate(task: str, n: int, seed: int, out: str | Path, workers: int = 1,
-             robot: str = "Panda", gripper: str | None = "PandaGripper",
-             config: ExpertConfig | None = None, valid_fraction: float = 0.1,
-             max_attempts: int | None = None, progress: bool = True) -> GenerateReport:
+def generate(
+    task: str,
+    n: int,
+    seed: int,
+    out: str | Path,
+    workers: int = 1,
+    robot: str = "Panda",
+    gripper: str | None = "PandaGripper",
+    config: ExpertConfig | None = None,
+    valid_fraction: float = 0.1,
+    max_attempts: int | None = None,
+    progress: bool = True,
+) -> GenerateReport:
     """Write ``n`` successful demos of ``task`` to ``out`` (robomimic HDF5; docs/demos.md)."""
     spec = task_spec(task)
     if n < 1:
@@ -117,12 +127,20 @@ def generate(task: str, n: int, seed: int, out: str | Path, workers: int = 1,
                 failures[episode.reason] += 1
             bar.set_postfix(attempts=next_written, rate=f"{len(writer.names) / next_written:.2f}")
         if len(writer.names) < n and next_written >= max_attempts:
-            raise KeyposeError(f"{spec.name}: only {len(writer.names)} of {n} demos succeeded in "
-                               f"{max_attempts} attempts; failures: {dict(failures)}")
+            raise KeyposeError(
+                f"{spec.name}: only {len(writer.names)} of {n} demos succeeded in "
+                f"{max_attempts} attempts; failures: {dict(failures)}"
+            )
 
-    info = {"task": spec.name, "robot": robot, "gripper": gripper or "default", "seed": int(seed),
-            "expert": config.to_dict(), "keypose_version": __version__,
-            "valid_fraction": valid_fraction}
+    info = {
+        "task": spec.name,
+        "robot": robot,
+        "gripper": gripper or "default",
+        "seed": int(seed),
+        "expert": config.to_dict(),
+        "keypose_version": __version__,
+        "valid_fraction": valid_fraction,
+    }
     try:
         if workers == 1:
             recorder = Recorder(spec.name, robot=robot, gripper=gripper, config=config)
@@ -138,15 +156,22 @@ def generate(task: str, n: int, seed: int, out: str | Path, workers: int = 1,
         else:
             env_args = _env_args(spec.name, robot, gripper)
             context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                                     initargs=(spec.name, robot, gripper, config.to_dict())) as pool:
+            with ProcessPoolExecutor(
+                workers,
+                mp_context=context,
+                initializer=_init_worker,
+                initargs=(spec.name, robot, gripper, config.to_dict()),
+            ) as pool:
                 in_flight = {}
                 try:
                     with DatasetWriter(out, env_args, info) as writer:
                         while len(writer.names) < n:
                             # Keep every worker busy, but do not run far ahead of the writer.
-                            while (len(in_flight) < 2 * workers and next_attempt < max_attempts
-                                   and next_attempt < next_written + 4 * workers + (n - len(writer.names))):
+                            while (
+                                len(in_flight) < 2 * workers
+                                and next_attempt < max_attempts
+                                and next_attempt < next_written + 4 * workers + (n - len(writer.names))
+                            ):
                                 future = pool.submit(_work, seed, next_attempt)
                                 in_flight[future] = next_attempt
                                 next_attempt += 1
@@ -160,18 +185,31 @@ def generate(task: str, n: int, seed: int, out: str | Path, workers: int = 1,
                         future.cancel()
     finally:
         bar.close()
-    return GenerateReport(path=out, task=spec.name, demos=n, attempts=next_written,
-                          seconds=time.perf_counter() - started, workers=workers,
-                          failures=dict(failures), insertion_modes=dict(modes), retries=retries,
-                          frames=writer.total)
+    return GenerateReport(
+        path=out,
+        task=spec.name,
+        demos=n,
+        attempts=next_written,
+        seconds=time.perf_counter() - started,
+        workers=workers,
+        failures=dict(failures),
+        insertion_modes=dict(modes),
+        retries=retries,
+        frames=writer.total,
+    )
 
 
-def _finish(writer: DatasetWriter, seed: int, valid_fraction: float, attempts: int,
-            failures, modes) -> None:
-    writer.close(valid_fraction=valid_fraction, split_seed=seed,
-                 info={"attempts": attempts, "success_rate": len(writer.names) / attempts,
-                       "failures": dict(failures),
-                       "insertion_modes": {str(k): v for k, v in sorted(modes.items())}})
+def _finish(writer: DatasetWriter, seed: int, valid_fraction: float, attempts: int, failures, modes) -> None:
+    writer.close(
+        valid_fraction=valid_fraction,
+        split_seed=seed,
+        info={
+            "attempts": attempts,
+            "success_rate": len(writer.names) / attempts,
+            "failures": dict(failures),
+            "insertion_modes": {str(k): v for k, v in sorted(modes.items())},
+        },
+    )
 
 
 def default_workers() -> int:

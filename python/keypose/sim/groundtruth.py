@@ -20,6 +20,7 @@ Events (each an int array, one entry per effective grasp, so a retry does not ad
 - ``land``: first frame at or after the release in which the object touches its goal surface
   (the right bin for Can, the table under the peg for Square).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -40,8 +41,9 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), ends.tolist()))
 
 
-def ground_truth(task: str, grip: np.ndarray, held: np.ndarray, support: np.ndarray,
-                 goal: np.ndarray, peg: np.ndarray) -> dict[str, np.ndarray]:
+def ground_truth(
+    task: str, grip: np.ndarray, held: np.ndarray, support: np.ndarray, goal: np.ndarray, peg: np.ndarray
+) -> dict[str, np.ndarray]:
     """Event frames from per-frame arrays of length T (see the module docstring).
 
     ``grip`` is the gripper command (-1 open, +1 closed); the others are booleans per frame.
@@ -60,7 +62,7 @@ def ground_truth(task: str, grip: np.ndarray, held: np.ndarray, support: np.ndar
             events["release"].append(end)
         off = ~support[start:end]
         for t in range(end - start):
-            window = off[t:t + MIN_OFF_FRAMES]
+            window = off[t : t + MIN_OFF_FRAMES]
             if window.all() and held[start + t]:
                 events["detach"].append(start + t)
                 break

@@ -1,5 +1,6 @@
 """Insertion modes and presets of the scripted experts (kept free of heavy imports for the
 command line)."""
+
 import math
 
 #: Insertion modes of the Square nut: the world heading (radians) of the handle once the nut is
@@ -21,7 +22,14 @@ GRASP_SIDES = ("mode", "pose")
 #: approaches, short waits, one grasp side per nut pose.
 EXPERT_PRESETS = {
     "mh": {},
-    "ph": {"hesitation_prob": 0.0, "align_pause_prob": 0.0, "pause_scale": 0.5, "grip_wait_scale": 0.7,
-           "tempo": (0.5, 0.62), "approach_speed": (0.06, 0.09), "grasp_side": "pose",
-           "gentle_turns": True},
+    "ph": {
+        "hesitation_prob": 0.0,
+        "align_pause_prob": 0.0,
+        "pause_scale": 0.5,
+        "grip_wait_scale": 0.7,
+        "tempo": (0.5, 0.62),
+        "approach_speed": (0.06, 0.09),
+        "grasp_side": "pose",
+        "gentle_turns": True,
+    },
 }

@@ -4,6 +4,7 @@ The frames are what the VLM reads (and what people look at): images of a fixed c
 uniformly in time, each stamped with its trajectory frame index (0-indexed, 20 Hz), so that any
 frame the VLM names maps back to the trajectory without arithmetic on sampled indices.
 """
+
 from __future__ import annotations
 
 import glob
@@ -40,8 +41,9 @@ def configure_gl() -> str:
     return backend
 
 
-def sample_frames(num_samples: int, fps: float, source_fps: float = CONTROL_FREQ,
-                  include_last: bool = True) -> list[int]:
+def sample_frames(
+    num_samples: int, fps: float, source_fps: float = CONTROL_FREQ, include_last: bool = True
+) -> list[int]:
     """Trajectory frames sampled uniformly at ``fps`` from a ``source_fps`` recording.
 
     Frame 0 is always included, and the last frame too with ``include_last`` (so the outcome is
@@ -59,7 +61,7 @@ def sample_frames(num_samples: int, fps: float, source_fps: float = CONTROL_FREQ
     return frames
 
 
-def stamp(image: np.ndarray, text: str) -> "Image":
+def stamp(image: np.ndarray, text: str) -> "PIL.Image.Image":  # noqa: F821 (PIL is imported when called)
     """A PIL image of ``image`` with ``text`` in a dark box at the top-left corner."""
     from PIL import Image, ImageDraw, ImageFont
 
@@ -77,9 +79,16 @@ def stamp(image: np.ndarray, text: str) -> "Image":
     return picture
 
 
-def render_demo(dataset: str | Path, demo: str | int, out_dir: str | Path, fps: float = 10.0,
-                camera: str = "agentview", size: int = 512, force: bool = False,
-                progress: bool = True) -> list[Path]:
+def render_demo(
+    dataset: str | Path,
+    demo: str | int,
+    out_dir: str | Path,
+    fps: float = 10.0,
+    camera: str = "agentview",
+    size: int = 512,
+    force: bool = False,
+    progress: bool = True,
+) -> list[Path]:
     """Render ``demo`` of a robomimic dataset into ``out_dir``; returns the PNG paths.
 
     Writes ``frame_NNNNN.png`` (NNNNN = trajectory frame index) and ``frames.json`` (the source,
@@ -106,8 +115,10 @@ def render_demo(dataset: str | Path, demo: str | int, out_dir: str | Path, fps: 
     out_dir.mkdir(parents=True, exist_ok=True)
     old = sorted(out_dir.glob("frame_*.png"))
     if old and not force:
-        raise KeyposeError(f"{out_dir} already holds {len(old)} frame_*.png files; "
-                           "choose another directory or pass --force to replace them")
+        raise KeyposeError(
+            f"{out_dir} already holds {len(old)} frame_*.png files; "
+            "choose another directory or pass --force to replace them"
+        )
     for path in old:
         path.unlink()
 
@@ -115,8 +126,15 @@ def render_demo(dataset: str | Path, demo: str | int, out_dir: str | Path, fps: 
     written = []
     try:
         bar = progress_bar(len(frames), desc="render", unit="frame", enabled=progress)
-        for t, image in rendered_states(states, frames, env_args=env_args, model_file=model_file,
-                                        camera=camera, size=size, where=f"{dataset}: {name}"):
+        for t, image in rendered_states(
+            states,
+            frames,
+            env_args=env_args,
+            model_file=model_file,
+            camera=camera,
+            size=size,
+            where=f"{dataset}: {name}",
+        ):
             path = out_dir / FRAME_PATTERN.format(t)
             stamp(image, str(t)).save(path)
             written.append(path)
@@ -125,18 +143,29 @@ def render_demo(dataset: str | Path, demo: str | int, out_dir: str | Path, fps: 
     except (SimError, DatasetError):
         raise
     except Exception as error:  # OpenGL context failures are the usual cause
-        raise SimError(f"rendering failed with MUJOCO_GL={os.environ.get('MUJOCO_GL')}: "
-                       f"{type(error).__name__}: {error}; on a machine without a GPU install "
-                       "libosmesa6 and set MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa") from error
-    manifest = {"dataset": str(dataset), "demo": name, "camera": camera, "size": size,
-                "fps": fps, "source_fps": CONTROL_FREQ, "num_samples": len(states),
-                "frames": frames, "files": [p.name for p in written]}
+        raise SimError(
+            f"rendering failed with MUJOCO_GL={os.environ.get('MUJOCO_GL')}: "
+            f"{type(error).__name__}: {error}; on a machine without a GPU install "
+            "libosmesa6 and set MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa"
+        ) from error
+    manifest = {
+        "dataset": str(dataset),
+        "demo": name,
+        "camera": camera,
+        "size": size,
+        "fps": fps,
+        "source_fps": CONTROL_FREQ,
+        "num_samples": len(states),
+        "frames": frames,
+        "files": [p.name for p in written],
+    }
     (out_dir / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
     return written
 
 
-def rendered_states(states: np.ndarray, frames: list[int], *, env_args: dict, model_file,
-                    camera: str, size: int, where: str):
+def rendered_states(
+    states: np.ndarray, frames: list[int], *, env_args: dict, model_file, camera: str, size: int, where: str
+):
     """Yields ``(t, pixels)`` for each frame ``t``: the scene reset to ``states[t]`` and rendered
     offscreen, ``(size, size, 3)`` uint8, upright. ``where`` names the demo in errors."""
     configure_gl()

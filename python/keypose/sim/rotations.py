@@ -3,6 +3,7 @@
 The 6-D rotation has one implementation, in the C++ core (``keypose.quat_to_r6d``); quaternion
 to matrix is ``keypose.geometry.quat_to_matrix``.
 """
+
 from __future__ import annotations
 
 import numpy as np

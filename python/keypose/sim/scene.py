@@ -3,12 +3,13 @@
 Poses are world-frame; quaternions ``xyzw``. Contacts are taken from MuJoCo's contact list of the
 current state (after ``mj_forward``), so they are a function of the saved state.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from .env import SimError, task_spec
 from ..geometry import quat_to_matrix
+from .env import SimError, task_spec
 
 #: A contact counts when the surfaces are closer than this (metres; negative = penetrating).
 CONTACT_DISTANCE = 1e-3
@@ -55,8 +56,11 @@ class Scene:
     def _body_collision_geoms(self, body: str) -> np.ndarray:
         model = self.env.sim.model
         body_id = model.body_name2id(body)
-        ids = [g for g in range(model.ngeom)
-               if model.geom_bodyid[g] == body_id and (model.geom_contype[g] or model.geom_conaffinity[g])]
+        ids = [
+            g
+            for g in range(model.ngeom)
+            if model.geom_bodyid[g] == body_id and (model.geom_contype[g] or model.geom_conaffinity[g])
+        ]
         return np.array(ids, dtype=int)
 
     def _object_geoms(self, name: str) -> np.ndarray:
@@ -123,12 +127,13 @@ class Scene:
         """The contact facts the ground truth needs, for the current state."""
         pairs = self.contact_pairs()
         return {
-            "held": (self.touching(self.object_geoms, self.finger_geoms[0], pairs)
-                     and self.touching(self.object_geoms, self.finger_geoms[1], pairs)),
+            "held": (
+                self.touching(self.object_geoms, self.finger_geoms[0], pairs)
+                and self.touching(self.object_geoms, self.finger_geoms[1], pairs)
+            ),
             "support": self.touching(self.object_geoms, self.support_geoms, pairs),
             "goal": self.touching(self.object_geoms, self.goal_geoms, pairs),
-            "peg": (self.touching(self.object_geoms, self.peg_geoms, pairs)
-                    or self.peg_enclosed()),
+            "peg": (self.touching(self.object_geoms, self.peg_geoms, pairs) or self.peg_enclosed()),
         }
 
 

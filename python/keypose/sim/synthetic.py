@@ -27,6 +27,7 @@ Ground truth (each an int64 array of frames, in time order):
 * ``gt_phases`` ``(P, 3)``: ``[start, end, code]`` of the arm's motion phases with the codes of
   :data:`PHASE_CODES` (pause, move, slow approach); the gripper acts during pauses.
 """
+
 from __future__ import annotations
 
 import math
@@ -58,24 +59,34 @@ PANDA_HOME = np.array([0.0, np.pi / 16, 0.0, -np.pi / 2 - np.pi / 3, 0.0, np.pi 
 #: Fixed rotation from the grip site to the hand body (xyzw): 90 degrees about the local z axis.
 SITE_TO_HAND = np.array([0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)])
 #: Placeholder MJCF stored as each demo's ``model_file`` attribute.
-MODEL_FILE_PLACEHOLDER = ('<mujoco model="keypose_synthetic"><!-- scripted synthetic demo, '
-                          'not a simulation model --><worldbody/></mujoco>')
-ENV_ARGS = {"env_name": "Synthetic", "type": 1,
-            "env_kwargs": {"robots": ["Panda"], "control_freq": 20, "synthetic": True}}
+MODEL_FILE_PLACEHOLDER = (
+    '<mujoco model="keypose_synthetic"><!-- scripted synthetic demo, not a simulation model --><worldbody/></mujoco>'
+)
+ENV_ARGS = {
+    "env_name": "Synthetic",
+    "type": 1,
+    "env_kwargs": {"robots": ["Panda"], "control_freq": 20, "synthetic": True},
+}
 
 
 # --------------------------------------------------------------------------------------------
 # Quaternion helpers (xyzw).
 # --------------------------------------------------------------------------------------------
 
+
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a * b`` of xyzw quaternions (broadcast over leading axes)."""
     ax, ay, az, aw = np.moveaxis(a, -1, 0)
     bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
 
 
 def _quat_conj(q: np.ndarray) -> np.ndarray:
@@ -119,10 +130,11 @@ def _site_quat(yaw: np.ndarray, tilt: np.ndarray) -> np.ndarray:
 # Scripts.
 # --------------------------------------------------------------------------------------------
 
+
 def _min_jerk(n: int) -> np.ndarray:
     """Fractions of the way done after each of ``n`` frames: 10s^3 - 15s^4 + 6s^5, s = j/n."""
     s = np.arange(1, n + 1) / n
-    return 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
 
 
 class _Script:
@@ -138,8 +150,9 @@ class _Script:
         self.steps: list[dict] = []
 
     def move(self, n, pos, yaw=None, slow=False, tag=None):
-        self.steps.append(dict(kind="slow" if slow else "move", n=int(n), pos=np.asarray(pos, float),
-                               yaw=yaw, flexible=True, tag=tag))
+        self.steps.append(
+            dict(kind="slow" if slow else "move", n=int(n), pos=np.asarray(pos, float), yaw=yaw, flexible=True, tag=tag)
+        )
 
     def pause(self, n, tag=None):
         self.steps.append(dict(kind="pause", n=int(n), flexible=True, tag=tag))
@@ -147,9 +160,18 @@ class _Script:
     def grip(self, n, command, finger, ramp, tag=None, hold_object=None):
         # ``n`` frames with the command set; the fingers ramp to ``finger`` over ``ramp``
         # frames starting one frame after the step begins (ramp < n).
-        self.steps.append(dict(kind="grip", n=int(n), command=float(command),
-                               finger=float(finger), ramp=int(ramp), flexible=False, tag=tag,
-                               hold_object=hold_object))
+        self.steps.append(
+            dict(
+                kind="grip",
+                n=int(n),
+                command=float(command),
+                finger=float(finger),
+                ramp=int(ramp),
+                flexible=False,
+                tag=tag,
+                hold_object=hold_object,
+            )
+        )
 
     def fit(self, n_frames: int | None) -> None:
         """Stretch or shrink the flexible steps so that the script lasts ``n_frames``."""
@@ -160,8 +182,7 @@ class _Script:
         nominal = sum(s["n"] for s in flexible)
         minimum = sum(3 if s["kind"] == "pause" else 8 for s in flexible)
         if n_frames - fixed < minimum:
-            raise ValueError(f"n_frames={n_frames} is too short for this script "
-                             f"(needs at least {fixed + minimum})")
+            raise ValueError(f"n_frames={n_frames} is too short for this script (needs at least {fixed + minimum})")
         scale = (n_frames - fixed) / nominal
         for s in flexible:
             s["n"] = max(3 if s["kind"] == "pause" else 8, int(round(s["n"] * scale)))
@@ -186,15 +207,22 @@ class _Script:
 
 def _sample_layout(rng: np.random.Generator) -> dict:
     """Start pose, object, target and heights of one pick-and-place."""
-    obj = np.array([rng.uniform(-0.08, 0.08), rng.uniform(-0.25, -0.10),
-                    TABLE_Z + OBJECT_HALF_HEIGHT])
-    target = np.array([rng.uniform(-0.05, 0.10), rng.uniform(0.10, 0.25),
-                       TABLE_Z + OBJECT_HALF_HEIGHT + rng.uniform(0.0, 0.02)])
+    obj = np.array([rng.uniform(-0.08, 0.08), rng.uniform(-0.25, -0.10), TABLE_Z + OBJECT_HALF_HEIGHT])
+    target = np.array(
+        [rng.uniform(-0.05, 0.10), rng.uniform(0.10, 0.25), TABLE_Z + OBJECT_HALF_HEIGHT + rng.uniform(0.0, 0.02)]
+    )
     home = np.array([rng.uniform(-0.12, -0.04), rng.uniform(-0.05, 0.05), rng.uniform(1.00, 1.08)])
-    return dict(home=home, obj=obj, target=target,
-                approach_h=rng.uniform(0.06, 0.09), lift_h=rng.uniform(0.14, 0.22),
-                retreat_h=rng.uniform(0.10, 0.16), yaw0=rng.uniform(-0.3, 0.3),
-                yaw_grasp=rng.uniform(-0.6, 0.6), yaw_place=rng.uniform(-0.6, 0.6))
+    return dict(
+        home=home,
+        obj=obj,
+        target=target,
+        approach_h=rng.uniform(0.06, 0.09),
+        lift_h=rng.uniform(0.14, 0.22),
+        retreat_h=rng.uniform(0.10, 0.16),
+        yaw0=rng.uniform(-0.3, 0.3),
+        yaw_grasp=rng.uniform(-0.6, 0.6),
+        yaw_place=rng.uniform(-0.6, 0.6),
+    )
 
 
 def _script_for(kind: str, rng: np.random.Generator, layout: dict) -> _Script:
@@ -208,12 +236,14 @@ def _script_for(kind: str, rng: np.random.Generator, layout: dict) -> _Script:
     n_open = int(rng.integers(6, 10))
 
     def grasp():
-        sc.grip(n_close + 1 + int(rng.integers(0, 3)), COMMAND_CLOSED, FINGER_HOLD, n_close,
-                tag="grasp", hold_object=True)
+        sc.grip(
+            n_close + 1 + int(rng.integers(0, 3)), COMMAND_CLOSED, FINGER_HOLD, n_close, tag="grasp", hold_object=True
+        )
 
     def release():
-        sc.grip(n_open + 1 + int(rng.integers(0, 3)), COMMAND_OPEN, FINGER_OPEN, n_open,
-                tag="release", hold_object=False)
+        sc.grip(
+            n_open + 1 + int(rng.integers(0, 3)), COMMAND_OPEN, FINGER_OPEN, n_open, tag="release", hold_object=False
+        )
 
     sc.pause(int(rng.integers(3, 10)))
     if kind == "regrasp":
@@ -223,8 +253,7 @@ def _script_for(kind: str, rng: np.random.Generator, layout: dict) -> _Script:
         sc.move(int(rng.integers(30, 45)), obj + miss, slow=True)
         sc.pause(int(rng.integers(5, 10)))
         n_shut = int(rng.integers(10, 13))
-        sc.grip(n_shut + 1 + int(rng.integers(20, 28)), COMMAND_CLOSED, FINGER_SHUT, n_shut,
-                tag="missed_grasp")
+        sc.grip(n_shut + 1 + int(rng.integers(20, 28)), COMMAND_CLOSED, FINGER_SHUT, n_shut, tag="missed_grasp")
         sc.grip(11 + int(rng.integers(0, 3)), COMMAND_OPEN, FINGER_OPEN, 10, tag="missed_open")
         sc.pause(int(rng.integers(3, 7)))
         sc.move(int(rng.integers(25, 35)), obj, slow=True)
@@ -323,7 +352,7 @@ def _render(sc: _Script, layout: dict) -> dict:
         if step["kind"] == "grip" and step.get("hold_object") is not None:
             # The object is held from the end of the closing and free from the release start.
             holding = bool(step["hold_object"])
-            held[(t + 1 + step["ramp"]) if holding else (t + 1):] = holding
+            held[(t + 1 + step["ramp"]) if holding else (t + 1) :] = holding
         t += m
 
     # Fingers: each command change starts a rate-limited ramp one frame later (the action of
@@ -342,14 +371,21 @@ def _render(sc: _Script, layout: dict) -> dict:
             k = j - first
             current = origin + done[min(k, len(done) - 1)] * (target - origin)
         finger[j] = current
-    return dict(pos=pos, yaw=yaw, finger=finger, command=command, held=held,
-                gt={k: np.array(v, dtype=np.int64) for k, v in gt.items()},
-                corrections=np.array(corrections, dtype=np.int64).reshape(-1, 2),
-                phases=np.array(phases, dtype=np.int64).reshape(-1, 3))
+    return dict(
+        pos=pos,
+        yaw=yaw,
+        finger=finger,
+        command=command,
+        held=held,
+        gt={k: np.array(v, dtype=np.int64) for k, v in gt.items()},
+        corrections=np.array(corrections, dtype=np.int64).reshape(-1, 2),
+        phases=np.array(phases, dtype=np.int64).reshape(-1, 3),
+    )
 
 
-def _smooth_noise(rng: np.random.Generator, n: int, dims: int, amplitude: float,
-                  frequencies=(0.3, 0.7, 1.3)) -> np.ndarray:
+def _smooth_noise(
+    rng: np.random.Generator, n: int, dims: int, amplitude: float, frequencies=(0.3, 0.7, 1.3)
+) -> np.ndarray:
     """Low-frequency tremor: a sum of sinusoids (Hz) with random phases, peak ~ amplitude."""
     t = np.arange(n) * DT
     out = np.zeros((n, dims))
@@ -360,9 +396,15 @@ def _smooth_noise(rng: np.random.Generator, n: int, dims: int, amplitude: float,
     return amplitude * out / len(frequencies)
 
 
-def make_synthetic_demo(rng: np.random.Generator, *, n_frames: int | None = None,
-                        kind: str = "pick_place", noise: float = 1e-4, tremor: float = 3e-4,
-                        gripper_noise: float = 5e-6) -> dict:
+def make_synthetic_demo(
+    rng: np.random.Generator,
+    *,
+    n_frames: int | None = None,
+    kind: str = "pick_place",
+    noise: float = 1e-4,
+    tremor: float = 3e-4,
+    gripper_noise: float = 5e-6,
+) -> dict:
     """One scripted Panda demonstration at 20 Hz with known event frames.
 
     Parameters
@@ -445,15 +487,14 @@ def make_synthetic_demo(rng: np.random.Generator, *, n_frames: int | None = None
     # a slow wander; plausible, smooth, not kinematically exact.
     response = rng.normal(0.0, 1.0, size=(7, 4)) * np.array([1.2, 1.2, 1.2, 0.3])
     response[6, 3] = 1.0
-    displacement = np.concatenate([clean["pos"] - layout["home"],
-                                   (clean["yaw"] - layout["yaw0"])[:, None]], axis=1)
-    joint_pos = (PANDA_HOME + displacement @ response.T
-                 + _smooth_noise(rng, n, 7, 0.01, frequencies=(0.1, 0.25)))
+    displacement = np.concatenate([clean["pos"] - layout["home"], (clean["yaw"] - layout["yaw0"])[:, None]], axis=1)
+    joint_pos = PANDA_HOME + displacement @ response.T + _smooth_noise(rng, n, 7, 0.01, frequencies=(0.1, 0.25))
 
     # Actions: the next frame's clean site pose (the controller's absolute target).
     nxt = np.minimum(np.arange(n) + 1, n - 1)
-    actions = np.concatenate([clean["pos"][nxt], _quat_to_axis_angle(site_quat[nxt]),
-                              clean["command"][:, None]], axis=1)
+    actions = np.concatenate(
+        [clean["pos"][nxt], _quat_to_axis_angle(site_quat[nxt]), clean["command"][:, None]], axis=1
+    )
 
     finger_vel = np.zeros((n, 2))
     finger_vel[1:] = np.diff(gripper_qpos, axis=0) / DT
@@ -462,13 +503,15 @@ def make_synthetic_demo(rng: np.random.Generator, *, n_frames: int | None = None
     obj_vel = np.zeros((n, 6))
     obj_vel[1:, :3] = np.diff(obj_pos, axis=0) / DT
     obj_quat_wxyz = obj_quat[:, [3, 0, 1, 2]]
-    states = np.concatenate([np.arange(n)[:, None] * DT, joint_pos, gripper_qpos, obj_pos,
-                             obj_quat_wxyz, joint_vel, finger_vel, obj_vel], axis=1)
+    states = np.concatenate(
+        [np.arange(n)[:, None] * DT, joint_pos, gripper_qpos, obj_pos, obj_quat_wxyz, joint_vel, finger_vel, obj_vel],
+        axis=1,
+    )
 
     gt = clean["gt"]
     rewards = np.zeros(n)
     if gt["land"].size:
-        rewards[gt["land"][-1]:] = 1.0
+        rewards[gt["land"][-1] :] = 1.0
     dones = np.zeros(n, dtype=np.int64)
     dones[-1] = 1
 
@@ -513,7 +556,8 @@ def synthetic_workflow(demo: dict) -> list[tuple[str, int, int]]:
     return events
 
 
-OBS_KEYS = {
+#: The dataset key of each observation and the synthetic demo's field that holds it.
+DEMO_FIELD_OF_KEY = {
     "object": "object",
     "robot0_eef_pos": "eef_pos",
     "robot0_eef_quat": "eef_quat",
@@ -521,13 +565,17 @@ OBS_KEYS = {
     "robot0_gripper_qpos": "gripper_qpos",
     "robot0_joint_pos": "robot0_joint_pos",
 }
-GT_ATTRS = ("gt_grasp", "gt_detach", "gt_release", "gt_land", "gt_missed_grasp",
-            "gt_corrections", "gt_phases")
+GT_ATTRS = ("gt_grasp", "gt_detach", "gt_release", "gt_land", "gt_missed_grasp", "gt_corrections", "gt_phases")
 
 
-def write_synthetic_dataset(path, n_demos: int = 10, seed: int = 0,
-                            kinds=("pick_place", "hesitant", "correction", "regrasp"),
-                            n_frames: int | None = None, **demo_options) -> Path:
+def write_synthetic_dataset(
+    path,
+    n_demos: int = 10,
+    seed: int = 0,
+    kinds=("pick_place", "hesitant", "correction", "regrasp"),
+    n_frames: int | None = None,
+    **demo_options,
+) -> Path:
     """Write ``n_demos`` synthetic demos to a robomimic-format HDF5 file; returns its path.
 
     Demo ``i`` has kind ``kinds[i % len(kinds)]`` and its own generator spawned from ``seed``,
@@ -560,12 +608,18 @@ def write_synthetic_dataset(path, n_demos: int = 10, seed: int = 0,
     info = {"generator": "keypose.sim.synthetic", "seed": int(seed), "kinds": list(kinds)}
     with DatasetWriter(path, ENV_ARGS, info) as writer:
         for i in range(n_demos):
-            demo = make_synthetic_demo(np.random.default_rng(children[i]), n_frames=n_frames,
-                                       kind=kinds[i % len(kinds)], **demo_options)
+            demo = make_synthetic_demo(
+                np.random.default_rng(children[i]), n_frames=n_frames, kind=kinds[i % len(kinds)], **demo_options
+            )
             attrs = {"kind": demo["kind"], **{key: np.asarray(demo[key], dtype=np.int64) for key in GT_ATTRS}}
-            writer.add_demo(obs={key: np.asarray(demo[source], dtype=np.float64) for key, source in OBS_KEYS.items()},
-                            actions=demo["actions"].astype(np.float64), states=demo["states"].astype(np.float64),
-                            rewards=demo["rewards"].astype(np.float64), dones=demo["dones"].astype(np.int64),
-                            model_file=MODEL_FILE_PLACEHOLDER, attrs=attrs)
+            writer.add_demo(
+                obs={key: np.asarray(demo[source], dtype=np.float64) for key, source in DEMO_FIELD_OF_KEY.items()},
+                actions=demo["actions"].astype(np.float64),
+                states=demo["states"].astype(np.float64),
+                rewards=demo["rewards"].astype(np.float64),
+                dones=demo["dones"].astype(np.int64),
+                model_file=MODEL_FILE_PLACEHOLDER,
+                attrs=attrs,
+            )
         writer.close(valid=valid)
     return path

@@ -4,6 +4,7 @@ The file is written under a temporary name in the destination's directory and re
 only when complete, so a crash or an interruption never leaves a half-written dataset behind and
 never touches an existing file of that name until the new one is whole.
 """
+
 from __future__ import annotations
 
 import json
@@ -57,22 +58,44 @@ class DatasetWriter:
 
         if not episode.success or episode.actions is None:
             raise KeyposeError(f"attempt {episode.attempt}: only successful episodes are written")
-        attrs = {f"gt_{event}": np.asarray(episode.events.get(event, []), dtype=np.int64)
-                 for event in EVENT_TYPES + ("missed_grasp",)}
+        attrs = {
+            f"gt_{event}": np.asarray(episode.events.get(event, []), dtype=np.int64)
+            for event in EVENT_TYPES + ("missed_grasp",)
+        }
         if "insertion_mode" in episode.info:
             attrs["insertion_mode"] = int(episode.info["insertion_mode"])
             attrs["insertion_mode_redrawn"] = bool(episode.info.get("insertion_mode_redrawn", False))
-        attrs.update(retry=bool(episode.info.get("retry", False)), seed=int(episode.seed),
-                     attempt=int(episode.attempt), expert_phases=phases_json(episode.phases))
-        return self.add_demo(obs=episode.obs, next_obs=episode.next_obs, actions=episode.actions,
-                             actions_abs10=episode.actions_abs10, states=episode.states,
-                             rewards=episode.rewards, dones=episode.dones,
-                             model_file=episode.model_file, attrs=attrs)
+        attrs.update(
+            retry=bool(episode.info.get("retry", False)),
+            seed=int(episode.seed),
+            attempt=int(episode.attempt),
+            expert_phases=phases_json(episode.phases),
+        )
+        return self.add_demo(
+            obs=episode.obs,
+            next_obs=episode.next_obs,
+            actions=episode.actions,
+            actions_abs10=episode.actions_abs10,
+            states=episode.states,
+            rewards=episode.rewards,
+            dones=episode.dones,
+            model_file=episode.model_file,
+            attrs=attrs,
+        )
 
-    def add_demo(self, *, obs: dict, actions: np.ndarray, states: np.ndarray, model_file: str,
-                 actions_abs10: np.ndarray | None = None, next_obs: dict | None = None,
-                 rewards: np.ndarray | None = None, dones: np.ndarray | None = None,
-                 attrs: dict | None = None) -> str:
+    def add_demo(
+        self,
+        *,
+        obs: dict,
+        actions: np.ndarray,
+        states: np.ndarray,
+        model_file: str,
+        actions_abs10: np.ndarray | None = None,
+        next_obs: dict | None = None,
+        rewards: np.ndarray | None = None,
+        dones: np.ndarray | None = None,
+        attrs: dict | None = None,
+    ) -> str:
         """Write the next demo from its arrays (robomimic layout); ``next_obs`` defaults to the
         observations shifted by one (the last repeated), rewards to 0, dones to the last step;
         ``actions_abs10`` is written when given."""
@@ -84,6 +107,7 @@ class DatasetWriter:
             dones[-1] = 1
         name = f"demo_{len(self.names)}"
         group = self._data.create_group(name)
+
         def put(key, value):  # no timestamps: the same demos give the same bytes
             group.create_dataset(key, data=value, track_times=False)
 
@@ -104,8 +128,9 @@ class DatasetWriter:
         self.total += n
         return name
 
-    def close(self, valid_fraction: float = 0.1, split_seed: int = 0, info: dict | None = None,
-              valid: list[str] | None = None) -> Path:
+    def close(
+        self, valid_fraction: float = 0.1, split_seed: int = 0, info: dict | None = None, valid: list[str] | None = None
+    ) -> Path:
         """Write ``total``, the train/valid masks (``valid`` names the validation demos, else a
         seeded draw of ``valid_fraction``) and the generator record, then publish."""
         if not self.names:

@@ -1,8 +1,15 @@
 """Cross-embodiment transfer by propose-filter-generate (docs/transfer.md): the candidate
 filter against a target robot's reachability map, and the one conversion between the hand and
 grip-site frames."""
+
 from .filter import FilterResult, filter_candidates, select_candidates
 from .frames import HAND_TO_SITE, keyposes_to_site_poses, r6d_hand_to_site
 
-__all__ = ["HAND_TO_SITE", "FilterResult", "filter_candidates", "keyposes_to_site_poses", "r6d_hand_to_site",
-           "select_candidates"]
+__all__ = [
+    "HAND_TO_SITE",
+    "FilterResult",
+    "filter_candidates",
+    "keyposes_to_site_poses",
+    "r6d_hand_to_site",
+    "select_candidates",
+]

@@ -7,6 +7,7 @@ of every weight file the run kept; every episode row names the sha256 of the pol
 two are joined on that hash, so neither file names nor folder layout matter, and a log of other
 weights can never be counted for a run.
 """
+
 from __future__ import annotations
 
 import json
@@ -41,17 +42,34 @@ def learning_curves(records, logs) -> list[dict]:
             epoch = int(kept.group(1))
             for row in by_policy.get(sha, []):
                 cells.setdefault((row["task"], row["robot"], row["method"]), {}).setdefault(epoch, []).append(
-                    row["success"])
+                    row["success"]
+                )
         for (task, robot, method), by_epoch in sorted(cells.items()):
-            points = [{"epoch": e, "step": history[e]["step"],
-                       "cpu_hours": history[e]["seconds"] * threads / 3600.0,
-                       "valid_loss": history[e]["valid_loss"], "episodes": len(s),
-                       "success": float(np.mean(s))} for e, s in sorted(by_epoch.items())]
-            curves.append({"record": path.name, "kind": record["kind"], "seed": record["train_config"]["seed"],
-                           "task": task, "robot": robot, "method": method,
-                           "precision": record["train_config"].get("precision", "fp32"),
-                           "obs_norm": record["train_config"].get("obs_norm", "minmax"),
-                           "machine": record["machine"], "points": points})
+            points = [
+                {
+                    "epoch": e,
+                    "step": history[e]["step"],
+                    "cpu_hours": history[e]["seconds"] * threads / 3600.0,
+                    "valid_loss": history[e]["valid_loss"],
+                    "episodes": len(s),
+                    "success": float(np.mean(s)),
+                }
+                for e, s in sorted(by_epoch.items())
+            ]
+            curves.append(
+                {
+                    "record": path.name,
+                    "kind": record["kind"],
+                    "seed": record["train_config"]["seed"],
+                    "task": task,
+                    "robot": robot,
+                    "method": method,
+                    "precision": record["train_config"].get("precision", "fp32"),
+                    "obs_norm": record["train_config"].get("obs_norm", "minmax"),
+                    "machine": record["machine"],
+                    "points": points,
+                }
+            )
     return curves
 
 
@@ -69,8 +87,7 @@ def plot_curves(curves: list[dict], path) -> Path:
             style = "--" if curve["method"] == "dp" else "-"
             for col, key in enumerate(("step", "cpu_hours")):
                 x = [p[key] / (1000.0 if key == "step" else 1.0) for p in curve["points"]]
-                axes[row, col].plot(x, [100 * p["success"] for p in curve["points"]], style, marker="o",
-                                    label=label)
+                axes[row, col].plot(x, [100 * p["success"] for p in curve["points"]], style, marker="o", label=label)
         for col, name in enumerate(("gradient steps (thousands)", "CPU-hours")):
             ax = axes[row, col]
             ax.set_xlabel(name)

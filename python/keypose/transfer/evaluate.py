@@ -5,10 +5,10 @@ The output file is the cache: episodes already in it are not run again, so an in
 evaluation continues where it stopped. Episode e starts from :func:`episode_seed` (seed, e),
 the same initial state for every method and robot.
 """
+
 from __future__ import annotations
 
 import json
-import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -71,8 +71,16 @@ def make_planner(spec: EvalSpec):
     policy = Policy(spec.policy, threads=1)
     predictor = Predictor(spec.predictor, threads=1) if spec.predictor else None
     reach_map = ReachMap.load(spec.reach) if spec.reach and spec.method.startswith("kp+reach") else None
-    return Planner(spec.method, policy, predictor, reach_map, candidates=spec.candidates,
-                   sampler=spec.sampler, steps=spec.steps, gripper=spec.gripper)
+    return Planner(
+        spec.method,
+        policy,
+        predictor,
+        reach_map,
+        candidates=spec.candidates,
+        sampler=spec.sampler,
+        steps=spec.steps,
+        gripper=spec.gripper,
+    )
 
 
 def _worker_state(spec: EvalSpec):
@@ -82,8 +90,12 @@ def _worker_state(spec: EvalSpec):
 
         planner = make_planner(spec)
         _WORKER.clear()
-        _WORKER.update(spec=spec, env=simenv.make_env(spec.task, spec.robot, spec.gripper), planner=planner,
-                       home_env=demo_robot_env(spec.task, spec.robot, spec.gripper))
+        _WORKER.update(
+            spec=spec,
+            env=simenv.make_env(spec.task, spec.robot, spec.gripper),
+            planner=planner,
+            home_env=demo_robot_env(spec.task, spec.robot, spec.gripper),
+        )
     return _WORKER["env"], _WORKER["planner"], _WORKER["home_env"]
 
 
@@ -95,8 +107,16 @@ def run_one(spec: EvalSpec, episode: int) -> dict:
 
     torch.set_num_threads(1)
     env, planner, home_env = _worker_state(spec)
-    return run_episode(env, planner, task=spec.task, robot=spec.robot, seed=spec.seed, episode=episode,
-                       max_steps=spec.max_steps, home_env=home_env).to_dict()
+    return run_episode(
+        env,
+        planner,
+        task=spec.task,
+        robot=spec.robot,
+        seed=spec.seed,
+        episode=episode,
+        max_steps=spec.max_steps,
+        home_env=home_env,
+    ).to_dict()
 
 
 def input_hashes(spec: EvalSpec) -> dict:
@@ -104,8 +124,11 @@ def input_hashes(spec: EvalSpec) -> dict:
     episode row so that a number can be traced to the weights behind it."""
     from ..robomimic import file_sha256
 
-    return {f"{name}_sha256": file_sha256(path) for name, path in
-            (("policy", spec.policy), ("predictor", spec.predictor), ("reach", spec.reach)) if path}
+    return {
+        f"{name}_sha256": file_sha256(path)
+        for name, path in (("policy", spec.policy), ("predictor", spec.predictor), ("reach", spec.reach))
+        if path
+    }
 
 
 def _done_episodes(output: Path, spec: EvalSpec, hashes: dict) -> dict[int, dict]:
@@ -120,16 +143,25 @@ def _done_episodes(output: Path, spec: EvalSpec, hashes: dict) -> dict[int, dict
         except json.JSONDecodeError:
             raise KeyposeError(f"{output}: line {n} is not JSON; remove it or choose another output") from None
         # Logs written before the sampler was recorded used DDIM with 10 steps.
-        if (row.get("task"), row.get("robot"), row.get("method"), row.get("seed"),
-                row.get("sampler", "ddim"), row.get("denoise_steps", 10)) != (
-                spec.task, spec.robot, spec.method, spec.seed, spec.sampler, spec.steps):
-            raise KeyposeError(f"{output}: line {n} belongs to another evaluation ({row.get('task')}, "
-                               f"{row.get('robot')}, {row.get('method')}, seed {row.get('seed')}, "
-                               f"{row.get('sampler', 'ddim')} {row.get('denoise_steps', 10)} steps)")
+        if (
+            row.get("task"),
+            row.get("robot"),
+            row.get("method"),
+            row.get("seed"),
+            row.get("sampler", "ddim"),
+            row.get("denoise_steps", 10),
+        ) != (spec.task, spec.robot, spec.method, spec.seed, spec.sampler, spec.steps):
+            raise KeyposeError(
+                f"{output}: line {n} belongs to another evaluation ({row.get('task')}, "
+                f"{row.get('robot')}, {row.get('method')}, seed {row.get('seed')}, "
+                f"{row.get('sampler', 'ddim')} {row.get('denoise_steps', 10)} steps)"
+            )
         changed = [k for k, v in hashes.items() if k in row and row[k] != v]
         if changed:
-            raise KeyposeError(f"{output}: line {n} was evaluated with other files ({', '.join(changed)} differ); "
-                               f"choose another output for these weights")
+            raise KeyposeError(
+                f"{output}: line {n} was evaluated with other files ({', '.join(changed)} differ); "
+                f"choose another output for these weights"
+            )
         done[int(row["episode"])] = row
     return done
 
@@ -142,14 +174,27 @@ def summarise(rows: list[dict]) -> dict:
     planning = times["predictor"] + times["filter"] + times["policy"]
     acc = [r["acceptance"] for r in rows if r["acceptance"] is not None]
     fb = [r["fallback_rate"] for r in rows if r["fallback_rate"] is not None]
-    return {"episodes": len(rows), "success_rate": float(np.mean([r["success"] for r in rows])),
-            "mean_steps": float(np.mean([r["steps"] for r in rows])),
-            "acceptance": float(np.mean(acc)) if acc else None, "fallback_rate": float(np.mean(fb)) if fb else None,
-            "seconds": times, "planning_share_of_simulation": planning / times["simulation"] if times["simulation"] else None}
+    return {
+        "episodes": len(rows),
+        "success_rate": float(np.mean([r["success"] for r in rows])),
+        "mean_steps": float(np.mean([r["steps"] for r in rows])),
+        "acceptance": float(np.mean(acc)) if acc else None,
+        "fallback_rate": float(np.mean(fb)) if fb else None,
+        "seconds": times,
+        "planning_share_of_simulation": planning / times["simulation"] if times["simulation"] else None,
+    }
 
 
-def evaluate(spec: EvalSpec, episodes: int, output: str | Path, *, workers: int = 1, backend: str = "local",
-             address: str | None = None, progress: bool = True) -> dict:
+def evaluate(
+    spec: EvalSpec,
+    episodes: int,
+    output: str | Path,
+    *,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+) -> dict:
     """Runs the episodes `0 .. episodes - 1` not yet in `output` and returns the summary of all."""
     spec.check()
     if backend not in BACKENDS:
@@ -163,8 +208,13 @@ def evaluate(spec: EvalSpec, episodes: int, output: str | Path, *, workers: int 
     hashes = input_hashes(spec)
     done = _done_episodes(output, spec, hashes)
     todo = [e for e in range(episodes) if e not in done]
-    bar = progress_bar(episodes, initial=episodes - len(todo), enabled=progress, unit="episode",
-                       desc=f"{spec.task} {spec.robot} {spec.method}")
+    bar = progress_bar(
+        episodes,
+        initial=episodes - len(todo),
+        enabled=progress,
+        unit="episode",
+        desc=f"{spec.task} {spec.robot} {spec.method}",
+    )
 
     def record(row: dict) -> None:
         row = {**row, "sampler": spec.sampler, "denoise_steps": spec.steps, **hashes}
@@ -182,8 +232,9 @@ def evaluate(spec: EvalSpec, episodes: int, output: str | Path, *, workers: int 
     elif todo:
         import multiprocessing
 
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo)),
-                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(
+            max_workers=min(workers, len(todo)), mp_context=multiprocessing.get_context("spawn")
+        ) as pool:
             futures = [pool.submit(run_one, spec, e) for e in todo]
             for future in as_completed(futures):
                 record(future.result())
@@ -199,8 +250,13 @@ def _run_ray(spec: EvalSpec, todo: list[int], record, workers: int, address: str
         raise KeyposeError("--backend ray needs Ray: pip install 'keypose[ray]'") from None
     started = False
     if not ray.is_initialized():
-        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
-                 log_to_driver=False, runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}})
+        ray.init(
+            address=address,
+            num_cpus=None if address else workers,
+            include_dashboard=False,
+            log_to_driver=False,
+            runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}},
+        )
         started = True
     try:
         task = ray.remote(num_cpus=1)(run_one)

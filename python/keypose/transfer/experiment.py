@@ -15,15 +15,13 @@ from its episode log), so that an interrupted run continues where it stopped:
 Every stage runs the `keypose` command it stands for, in this process, so the experiment uses
 exactly the code paths a user does.
 """
+
 from __future__ import annotations
 
-import json
 import sys
 import time
-from dataclasses import dataclass, replace, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-
-import numpy as np
 
 from ..errors import KeyposeError
 from .rollout import METHODS
@@ -49,13 +47,38 @@ class ExperimentPreset:
 
 
 PRESETS = {
-    "cpu": ExperimentPreset(demos=200, policy_preset="cpu", predictor_preset="default", seeds=[0], epochs=70,
-                            keep_epochs=[60, 65, 70], episodes=20),
+    "cpu": ExperimentPreset(
+        demos=200,
+        policy_preset="cpu",
+        predictor_preset="default",
+        seeds=[0],
+        epochs=70,
+        keep_epochs=[60, 65, 70],
+        episodes=20,
+    ),
     # Every stage from nothing in minutes: checks an installation end to end, measures nothing.
-    "smoke": ExperimentPreset(demos=4, policy_preset="cpu", predictor_preset="small", seeds=[0], epochs=1,
-                              keep_epochs=[1], episodes=1, sampler="ddim", denoise_steps=10, map_samples=100_000),
-    "paper": ExperimentPreset(demos=200, policy_preset="paper", predictor_preset="default", seeds=[0, 1, 2],
-                              epochs=3000, keep_epochs=[2000, 2500, 3000], episodes=50, map_samples=20_000_000),
+    "smoke": ExperimentPreset(
+        demos=4,
+        policy_preset="cpu",
+        predictor_preset="small",
+        seeds=[0],
+        epochs=1,
+        keep_epochs=[1],
+        episodes=1,
+        sampler="ddim",
+        denoise_steps=10,
+        map_samples=100_000,
+    ),
+    "paper": ExperimentPreset(
+        demos=200,
+        policy_preset="paper",
+        predictor_preset="default",
+        seeds=[0, 1, 2],
+        epochs=3000,
+        keep_epochs=[2000, 2500, 3000],
+        episodes=50,
+        map_samples=20_000_000,
+    ),
 }
 
 
@@ -119,14 +142,39 @@ class Experiment:
             if self._out_of_time():
                 return False
             if not self.data(task).exists():
-                self._cli(["demos", "--task", task, "-n", str(p.demos), "--seed", "0", "-o", str(self.data(task)),
-                           "--workers", str(p.workers), "--quiet"])
+                self._cli(
+                    [
+                        "demos",
+                        "--task",
+                        task,
+                        "-n",
+                        str(p.demos),
+                        "--seed",
+                        "0",
+                        "-o",
+                        str(self.data(task)),
+                        "--workers",
+                        str(p.workers),
+                        "--quiet",
+                    ]
+                )
             if not self.labels(task).exists():
                 self._cli(["label", str(self.data(task)), "--task", task, "-o", str(self.labels(task))])
             if not self.predictor(task).with_suffix(".kpw").exists():  # written when training ends
                 resume = ["--resume", str(self.predictor(task))] if self.predictor(task).exists() else []
-                self._cli(["train", "predictor", str(self.labels(task)), "--preset", p.predictor_preset,
-                           "-o", str(self.predictor(task)), "--quiet", *resume])
+                self._cli(
+                    [
+                        "train",
+                        "predictor",
+                        str(self.labels(task)),
+                        "--preset",
+                        p.predictor_preset,
+                        "-o",
+                        str(self.predictor(task)),
+                        "--quiet",
+                        *resume,
+                    ]
+                )
         for task in self.tasks:
             for kind in ("dp", "kp"):
                 for seed in p.seeds:
@@ -142,8 +190,19 @@ class Experiment:
                     return False
                 if any(m.startswith("kp+reach") for m in self.methods) and not self.reach_map(robot, task).exists():
                     samples = [] if p.map_samples is None else ["--samples", str(p.map_samples)]
-                    self._cli(["reach", "build", "--robot", robot, "--task", task, *samples,
-                               "-o", str(self.reach_map(robot, task))])
+                    self._cli(
+                        [
+                            "reach",
+                            "build",
+                            "--robot",
+                            robot,
+                            "--task",
+                            task,
+                            *samples,
+                            "-o",
+                            str(self.reach_map(robot, task)),
+                        ]
+                    )
         for task, robot, method, seed, epoch in self.cells():
             if self._out_of_time():
                 return False
@@ -156,9 +215,24 @@ class Experiment:
     def _train(self, task, kind, seed) -> None:
         p = self.preset
         ckpt = self.policy(task, kind, seed)
-        argv = ["train", "policy", str(self.labels(task)), "--kind", kind, "--preset", p.policy_preset,
-                "--epochs", str(p.epochs), "--seed", str(seed), "-o", str(ckpt), "--quiet",
-                "--keep-epochs", ",".join(str(e) for e in p.keep_epochs)]
+        argv = [
+            "train",
+            "policy",
+            str(self.labels(task)),
+            "--kind",
+            kind,
+            "--preset",
+            p.policy_preset,
+            "--epochs",
+            str(p.epochs),
+            "--seed",
+            str(seed),
+            "-o",
+            str(ckpt),
+            "--quiet",
+            "--keep-epochs",
+            ",".join(str(e) for e in p.keep_epochs),
+        ]
         if ckpt.exists():
             argv += ["--resume", str(ckpt)]
         left = self._minutes_left()
@@ -178,12 +252,28 @@ class Experiment:
 
     def _eval(self, task, robot, method, seed, epoch) -> None:
         kind = "dp" if method == "dp" else "kp"
-        argv = ["eval", "--task", task, "--robot", robot, "--method", method,
-                "--policy", str(self.kept(task, kind, seed, epoch)), "--episodes", str(self.preset.episodes),
-                "--workers", str(self.preset.workers), "--sampler", self.preset.sampler,
-                "--denoise-steps", str(self.preset.denoise_steps),
-                "-o", str(self.episodes_log(task, robot, method, seed, epoch)),
-                "--quiet"]
+        argv = [
+            "eval",
+            "--task",
+            task,
+            "--robot",
+            robot,
+            "--method",
+            method,
+            "--policy",
+            str(self.kept(task, kind, seed, epoch)),
+            "--episodes",
+            str(self.preset.episodes),
+            "--workers",
+            str(self.preset.workers),
+            "--sampler",
+            self.preset.sampler,
+            "--denoise-steps",
+            str(self.preset.denoise_steps),
+            "-o",
+            str(self.episodes_log(task, robot, method, seed, epoch)),
+            "--quiet",
+        ]
         if method != "dp":
             argv += ["--predictor", str(self.predictor(task).with_suffix(".kpw"))]
         if method.startswith("kp+reach"):
@@ -218,11 +308,26 @@ def choose_preset(preset: str, *, workers: int | None = None, seeds=None) -> Exp
     return chosen
 
 
-def run_experiment(root: str | Path, preset: str = "cpu", *, tasks=TASKS, robots=ROBOTS, methods=METHODS,
-                   max_minutes: float = 0.0, workers: int | None = None, seeds=None) -> Experiment:
+def run_experiment(
+    root: str | Path,
+    preset: str = "cpu",
+    *,
+    tasks=TASKS,
+    robots=ROBOTS,
+    methods=METHODS,
+    max_minutes: float = 0.0,
+    workers: int | None = None,
+    seeds=None,
+) -> Experiment:
     chosen = choose_preset(preset, workers=workers, seeds=seeds)
-    exp = Experiment(Path(root), chosen, tuple(tasks), tuple(robots), tuple(methods),
-                     deadline=time.time() + 60.0 * max_minutes if max_minutes > 0 else None)
+    exp = Experiment(
+        Path(root),
+        chosen,
+        tuple(tasks),
+        tuple(robots),
+        tuple(methods),
+        deadline=time.time() + 60.0 * max_minutes if max_minutes > 0 else None,
+    )
     exp.root.mkdir(parents=True, exist_ok=True)
     exp.run()
     return exp

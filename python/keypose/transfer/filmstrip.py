@@ -4,6 +4,7 @@ The episode is the one `keypose eval` runs at the same index (same initial state
 noise), rendered offscreen while it runs: a few frames evenly spaced over the episode and its
 last frame, each titled with its control step, in one PNG.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,8 +12,9 @@ from pathlib import Path
 from .evaluate import EvalSpec, make_planner
 
 
-def filmstrip(spec: EvalSpec, output, *, episode: int = 0, frames: int = 6, camera: str = "agentview",
-              size: int = 224) -> dict:
+def filmstrip(
+    spec: EvalSpec, output, *, episode: int = 0, frames: int = 6, camera: str = "agentview", size: int = 224
+) -> dict:
     """Runs episode `episode` of `spec` with an offscreen camera and writes `frames` of it (the
     last one included) to `output` (PNG); returns the episode's log line."""
     from ..plotting import _pyplot, save_figure
@@ -35,9 +37,17 @@ def filmstrip(spec: EvalSpec, output, *, episode: int = 0, frames: int = 6, came
             shots[step] = render()
 
     try:
-        result = run_episode(env, make_planner(spec), task=spec.task, robot=spec.robot, seed=spec.seed,
-                             episode=episode, max_steps=spec.max_steps, on_step=grab,
-                             home_env=demo_robot_env(spec.task, spec.robot, spec.gripper)).to_dict()
+        result = run_episode(
+            env,
+            make_planner(spec),
+            task=spec.task,
+            robot=spec.robot,
+            seed=spec.seed,
+            episode=episode,
+            max_steps=spec.max_steps,
+            on_step=grab,
+            home_env=demo_robot_env(spec.task, spec.robot, spec.gripper),
+        ).to_dict()
         last = result["steps"]
         last_image = shots[last] if last in shots else render()  # the scene as the episode ended
     finally:
@@ -49,8 +59,7 @@ def filmstrip(spec: EvalSpec, output, *, episode: int = 0, frames: int = 6, came
         ax.imshow(image)
         ax.set_title(f"step {step}", fontsize=8)
         ax.axis("off")
-    fig.suptitle(f"{spec.task} {spec.robot} {spec.method.upper()}, episode {episode}: {result['outcome']}",
-                 fontsize=9)
+    fig.suptitle(f"{spec.task} {spec.robot} {spec.method.upper()}, episode {episode}: {result['outcome']}", fontsize=9)
     fig.tight_layout()
     save_figure(fig, Path(output), dpi=100)
     plt.close(fig)

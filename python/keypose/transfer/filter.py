@@ -3,6 +3,7 @@ three orientation modes, each candidate's reachability looked up in the target r
 and per state the most confident reachable member of the best mode chosen, or the most
 confident candidate overall when none is reachable (a fallback). The procedure is defined in
 ``cpp/include/keypose/select.hpp``; the work is C++ (batched, OpenMP)."""
+
 from __future__ import annotations
 
 import math
@@ -10,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..layout import KEYPOSE_DIM, POS, R6D
 from .frames import keyposes_to_site_poses
 
 ANGLE_THRESHOLD_DEG = 20.0
@@ -43,9 +45,16 @@ class FilterResult:
         return float(self.fallback.mean())
 
 
-def select_candidates(keyposes, confidence, reachable, *, max_modes: int = MAX_MODES,
-                      angle_threshold_deg: float = ANGLE_THRESHOLD_DEG,
-                      distance_threshold: float = DISTANCE_THRESHOLD_M, threads: int = 0) -> FilterResult:
+def select_candidates(
+    keyposes,
+    confidence,
+    reachable,
+    *,
+    max_modes: int = MAX_MODES,
+    angle_threshold_deg: float = ANGLE_THRESHOLD_DEG,
+    distance_threshold: float = DISTANCE_THRESHOLD_M,
+    threads: int = 0,
+) -> FilterResult:
     """Clustering and choice given each candidate's reachability: keyposes (B, N, 11) or
     (N, 11), confidence (B, N), reachable (B, N) bool."""
     from .. import _core
@@ -54,17 +63,32 @@ def select_candidates(keyposes, confidence, reachable, *, max_modes: int = MAX_M
     single = k.ndim == 2
     if single:
         k, confidence, reachable = k[None], np.asarray(confidence)[None], np.asarray(reachable)[None]
-    if k.ndim != 3 or k.shape[-1] != 11:
+    if k.ndim != 3 or k.shape[-1] != KEYPOSE_DIM:
         raise ValueError(f"keyposes must have shape (B, N, 11) or (N, 11), got {np.shape(keyposes)}")
     r = np.asarray(reachable, bool)
-    out = _core.filter_candidates(np.ascontiguousarray(k[..., :3]), np.ascontiguousarray(k[..., 3:9]),
-                                  np.asarray(confidence, np.float64), r.astype(np.uint8), int(max_modes),
-                                  math.radians(angle_threshold_deg), float(distance_threshold), int(threads))
+    out = _core.filter_candidates(
+        np.ascontiguousarray(k[..., POS]),
+        np.ascontiguousarray(k[..., R6D]),
+        np.asarray(confidence, np.float64),
+        r.astype(np.uint8),
+        int(max_modes),
+        math.radians(angle_threshold_deg),
+        float(distance_threshold),
+        int(threads),
+    )
     return FilterResult(out["chosen"], out["fallback"], out["mode"], out["n_modes"], out["score"], r)
 
 
-def filter_candidates(keyposes, confidence, reach_map, *, gripper: str = "PandaGripper", rule: str = "exact",
-                      interpolate: bool = False, **options) -> FilterResult:
+def filter_candidates(
+    keyposes,
+    confidence,
+    reach_map,
+    *,
+    gripper: str = "PandaGripper",
+    rule: str = "exact",
+    interpolate: bool = False,
+    **options,
+) -> FilterResult:
     """The whole filter: keyposes (B, N, 11) in the hand frame (as labelled and predicted) are
     converted to grip-site poses, looked up in ``reach_map`` (a :class:`keypose.reach.ReachMap`
     of the target robot; ``rule`` / ``interpolate`` as in its ``query``), then clustered and
@@ -98,8 +122,9 @@ def projection_offsets(max_tilt_deg: float = 40.0, max_shift: float = 0.05) -> t
     return np.repeat(rot, len(sh), axis=0), np.tile(sh, (len(rot), 1))
 
 
-def project_to_reachable(keypose: np.ndarray, reach_map, *, gripper: str = "PandaGripper",
-                         rule: str = "exact") -> tuple[np.ndarray, bool]:
+def project_to_reachable(
+    keypose: np.ndarray, reach_map, *, gripper: str = "PandaGripper", rule: str = "exact"
+) -> tuple[np.ndarray, bool]:
     """The reachable pose nearest a keypose (11-D, hand frame) among tilted, turned and shifted
     versions of it (:func:`projection_offsets`), by the filter's pose distance |dp| / 5 cm +
     angle / 20 degrees; returns (keypose, found). The gripper opening is kept. When no trial pose
@@ -109,12 +134,13 @@ def project_to_reachable(keypose: np.ndarray, reach_map, *, gripper: str = "Pand
 
     k = np.asarray(keypose, np.float64)
     offset = hand_to_site_rotation(gripper)
-    r_site = r6d_to_matrix(k[3:9]) @ offset
+    r_site = r6d_to_matrix(k[R6D]) @ offset
     rot, shift = projection_offsets()
     trial_r = rot @ r_site
-    trial_p = k[:3] + shift
-    reachable, _ = reach_map.query(trial_p, r6d_to_quat(np.concatenate([trial_r[:, :, 0], trial_r[:, :, 1]], axis=1)),
-                                   rule=rule)
+    trial_p = k[POS] + shift
+    reachable, _ = reach_map.query(
+        trial_p, r6d_to_quat(np.concatenate([trial_r[:, :, 0], trial_r[:, :, 1]], axis=1)), rule=rule
+    )
     if not reachable.any():
         return k.copy(), False
     angles = np.arccos(np.clip((np.trace(rot, axis1=1, axis2=2) - 1) / 2, -1, 1))
@@ -123,6 +149,6 @@ def project_to_reachable(keypose: np.ndarray, reach_map, *, gripper: str = "Pand
     best = int(np.argmin(cost))
     r_hand = trial_r[best] @ offset.T
     out = k.copy()
-    out[:3] = trial_p[best]
-    out[3:9] = np.concatenate([r_hand[:, 0], r_hand[:, 1]])
+    out[POS] = trial_p[best]
+    out[R6D] = np.concatenate([r_hand[:, 0], r_hand[:, 1]])
     return out, True

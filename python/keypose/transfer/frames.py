@@ -7,12 +7,14 @@ controller use the grip site (``robot0_eef_quat_site``). Both share the position
 by a constant rotation: ``R_site = R_hand @ HAND_TO_SITE[gripper]`` (measured on the scripted
 Panda demos: -90 degrees about the hand's z axis at every frame, to 1e-7 rad).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 from ..errors import KeyposeError
 from ..geometry import r6d_to_matrix
+from ..layout import POS, R6D
 
 _RZ_MINUS_90 = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
@@ -24,8 +26,9 @@ def hand_to_site_rotation(gripper: str = "PandaGripper") -> np.ndarray:
     try:
         return HAND_TO_SITE[gripper]
     except KeyError:
-        raise KeyposeError(f"no hand-to-site rotation known for gripper {gripper!r} "
-                           f"(known: {', '.join(sorted(HAND_TO_SITE))})") from None
+        raise KeyposeError(
+            f"no hand-to-site rotation known for gripper {gripper!r} (known: {', '.join(sorted(HAND_TO_SITE))})"
+        ) from None
 
 
 def r6d_hand_to_site(r6d: np.ndarray, gripper: str = "PandaGripper") -> np.ndarray:
@@ -40,4 +43,4 @@ def keyposes_to_site_poses(keyposes: np.ndarray, gripper: str = "PandaGripper") 
     from ..geometry import r6d_to_quat
 
     k = np.asarray(keyposes, np.float64)
-    return k[..., :3], r6d_to_quat(r6d_hand_to_site(k[..., 3:9], gripper))
+    return k[..., POS], r6d_to_quat(r6d_hand_to_site(k[..., R6D], gripper))

@@ -5,6 +5,7 @@ Everything here reads the JSON lines that :func:`keypose.transfer.evaluate.evalu
 file per (task, robot, method, seed, checkpoint), so the report can be rebuilt from the logs
 alone, on any machine.
 """
+
 from __future__ import annotations
 
 import json
@@ -54,15 +55,17 @@ def summarise(rows: list[dict]) -> dict:
         for r in episodes:
             by_log.setdefault(r["log"], []).append(r["success"])
         rates = [float(np.mean(v)) for v in by_log.values()]
-        seconds = {k: sum(r["seconds"][k] for r in episodes) for k in ("predictor", "filter", "policy",
-                                                                       "simulation")}
+        seconds = {k: sum(r["seconds"][k] for r in episodes) for k in ("predictor", "filter", "policy", "simulation")}
         acceptance = [r["acceptance"] for r in episodes if r.get("acceptance") is not None]
         fallback = [r["fallback_rate"] for r in episodes if r.get("fallback_rate") is not None]
         projected = [r["projected"] for r in episodes if r.get("projected") is not None]
         outcomes = Counter(r.get("outcome") or ("success" if r["success"] else "unknown") for r in episodes)
         out[key] = {
-            "mean": float(np.mean(rates)), "std": float(np.std(rates)), "checkpoints": len(rates),
-            "episodes": len(episodes), "outcomes": {o: outcomes.get(o, 0) for o in OUTCOMES},
+            "mean": float(np.mean(rates)),
+            "std": float(np.std(rates)),
+            "checkpoints": len(rates),
+            "episodes": len(episodes),
+            "outcomes": {o: outcomes.get(o, 0) for o in OUTCOMES},
             "object_lift": float(np.mean([r.get("object_lift", 0.0) for r in episodes])),
             "acceptance": float(np.mean(acceptance)) if acceptance else None,
             "fallback": float(np.mean(fallback)) if fallback else None,
@@ -84,14 +87,17 @@ def grasp_summary(episodes: list[dict]) -> dict:
     episodes whose fingers closed, the medians of the closing point's offset from the grasp
     point (m) and angle to the handle (degrees), of the first lift's step and of the largest
     absolute normalised observation; per outcome, the same medians."""
+
     def medians(rows):
         facts = [r.get("grasp") or {} for r in rows]
-        return {"episodes": len(rows),
-                "closed": float(np.mean([f.get("close_step") is not None for f in facts])) if rows else None,
-                "close_offset": _median(f.get("close_offset") for f in facts),
-                "close_angle_deg": _median(f.get("close_angle_deg") for f in facts),
-                "lift_step": _median(f.get("lift_step") for f in facts),
-                "max_abs_obs": _median(f.get("max_abs_obs") for f in facts)}
+        return {
+            "episodes": len(rows),
+            "closed": float(np.mean([f.get("close_step") is not None for f in facts])) if rows else None,
+            "close_offset": _median(f.get("close_offset") for f in facts),
+            "close_angle_deg": _median(f.get("close_angle_deg") for f in facts),
+            "lift_step": _median(f.get("lift_step") for f in facts),
+            "max_abs_obs": _median(f.get("max_abs_obs") for f in facts),
+        }
 
     if not any(r.get("grasp") for r in episodes):  # logs written before the probe existed
         return {}
@@ -116,40 +122,61 @@ def markdown(table: dict) -> str:
     filter per arm, failure modes and planning time."""
     methods = _methods(table)
     groups = _groups(table)
-    lines = ["| task | robot | " + " | ".join(methods) + " | paper DP / KP / KP+Reach |",
-             "|---|---|" + "---|" * (len(methods) + 1)]
+    lines = [
+        "| task | robot | " + " | ".join(methods) + " | paper DP / KP / KP+Reach |",
+        "|---|---|" + "---|" * (len(methods) + 1),
+    ]
     for task, robot in groups:
         cells = []
         for m in methods:
             c = table.get((task, robot, m))
-            cells.append("-" if c is None else
-                         f"{100 * c['mean']:.1f} +- {100 * c['std']:.1f} ({c['checkpoints']} x {c['episodes'] // max(1, c['checkpoints'])})")
+            cells.append(
+                "-"
+                if c is None
+                else f"{100 * c['mean']:.1f} +- {100 * c['std']:.1f} ({c['checkpoints']} x {c['episodes'] // max(1, c['checkpoints'])})"
+            )
         paper = PAPER_TABLE.get((task, robot), {})
         paper_text = " / ".join(f"{v:.1f}" for v in paper.values()) or "-"
         lines.append(f"| {task} | {robot} | " + " | ".join(cells) + f" | {paper_text} |")
-    lines += ["", "| task | robot | method | acceptance | fallback | projections / episode |", "|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "| task | robot | method | acceptance | fallback | projections / episode |",
+        "|---|---|---|---|---|---|",
+    ]
     for (task, robot, m), c in sorted(table.items()):
         if c["acceptance"] is None:
             continue
         proj = "-" if c["projected_per_episode"] is None else f"{c['projected_per_episode']:.1f}"
-        lines.append(f"| {task} | {robot} | {m} | {100 * c['acceptance']:.1f} % | {100 * c['fallback']:.1f} % | {proj} |")
-    lines += ["", "| task | robot | method | " + " | ".join(OUTCOMES) + " | mean lift (cm) | planning / simulation |",
-              "|---|---|---|" + "---|" * (len(OUTCOMES) + 2)]
+        lines.append(
+            f"| {task} | {robot} | {m} | {100 * c['acceptance']:.1f} % | {100 * c['fallback']:.1f} % | {proj} |"
+        )
+    lines += [
+        "",
+        "| task | robot | method | " + " | ".join(OUTCOMES) + " | mean lift (cm) | planning / simulation |",
+        "|---|---|---|" + "---|" * (len(OUTCOMES) + 2),
+    ]
     for (task, robot, m), c in sorted(table.items()):
         counts = " | ".join(str(c["outcomes"][o]) for o in OUTCOMES)
-        lines.append(f"| {task} | {robot} | {m} | {counts} | {100 * c['object_lift']:.1f} | {100 * c['planning_share']:.1f} % |")
+        lines.append(
+            f"| {task} | {robot} | {m} | {counts} | {100 * c['object_lift']:.1f} | {100 * c['planning_share']:.1f} % |"
+        )
     grasp = [(k, c["grasp"]) for k, c in sorted(table.items()) if c.get("grasp")]
     if grasp:
-        lines += ["", "| task | robot | method | outcome | episodes | closed | close offset (cm) | "
-                      "angle to handle (deg) | first lift (step) | max abs normalised obs |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            "| task | robot | method | outcome | episodes | closed | close offset (cm) | "
+            "angle to handle (deg) | first lift (step) | max abs normalised obs |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for (task, robot, m), g in grasp:
             for outcome, f in [("all", g)] + list(g["by_outcome"].items()):
                 if not f["episodes"]:
                     continue
-                lines.append(f"| {task} | {robot} | {m} | {outcome} | {f['episodes']} | {100 * f['closed']:.0f} % | "
-                             f"{_fmt(f['close_offset'], 100)} | {_fmt(f['close_angle_deg'])} | "
-                             f"{_fmt(f['lift_step'], digits=0)} | {_fmt(f['max_abs_obs'])} |")
+                lines.append(
+                    f"| {task} | {robot} | {m} | {outcome} | {f['episodes']} | {100 * f['closed']:.0f} % | "
+                    f"{_fmt(f['close_offset'], 100)} | {_fmt(f['close_angle_deg'])} | "
+                    f"{_fmt(f['lift_step'], digits=0)} | {_fmt(f['max_abs_obs'])} |"
+                )
     return "\n".join(lines) + "\n"
 
 

@@ -8,9 +8,10 @@ keypose; KP takes the most confident candidate unfiltered; KP+Reach+Project repl
 fallback (no candidate reachable) by the nearest reachable tilt, turn or shift of it in the map
 (:func:`keypose.transfer.filter.project_to_reachable`). The observation is built exactly as
 in the training data (:func:`keypose.sim.env.observe`, the 23-D layout of
-:data:`keypose.predictor.OBS_KEYS`); the environment is the demos' (absolute world-frame OSC,
+:data:`keypose.layout.OBS_KEYS`); the environment is the demos' (absolute world-frame OSC,
 the Panda gripper on every arm). Success is the environment's own check.
 """
+
 from __future__ import annotations
 
 import time
@@ -21,7 +22,7 @@ import numpy as np
 
 from ..errors import KeyposeError
 from ..geometry import r6d_to_matrix
-from ..predictor.dataset import OBS_KEYS
+from ..layout import EEF_QUAT, GRIPPER_QPOS, OBJECT_Z, OBS_KEYS, R6D
 
 METHODS = ("dp", "kp", "kp+reach", "kp+reach+project")
 #: Tag mixed into evaluation seeds, so that no episode starts where a scripted demo did (the
@@ -38,19 +39,6 @@ def episode_seed(seed: int, episode: int) -> int:
 def obs_vector(obs: dict) -> np.ndarray:
     """The 23-D observation of the training data from an :func:`observe` dictionary."""
     return np.concatenate([np.asarray(obs[key], np.float64).reshape(-1)[:width] for key, width in OBS_KEYS])
-
-
-def _columns(name: str) -> slice:
-    start = 0
-    for key, width in OBS_KEYS:
-        if key == name:
-            return slice(start, start + width)
-        start += width
-    raise KeyError(name)
-
-
-#: Columns of the hand's quaternion (robot0_eef_quat, xyzw) in the 23-D observation.
-EEF_QUAT = _columns("robot0_eef_quat")
 
 
 def quaternion_reference(policy) -> np.ndarray:
@@ -112,9 +100,9 @@ def copy_objects(source_env, target_env) -> None:
             continue
         s = source.model.joint_name2id(target.model.joint_id2name(j))
         qt, qs = target.model.jnt_qposadr[j], source.model.jnt_qposadr[s]
-        target.data.qpos[qt:qt + 7] = source.data.qpos[qs:qs + 7]
+        target.data.qpos[qt : qt + 7] = source.data.qpos[qs : qs + 7]
         dof = target.model.jnt_dofadr[j]
-        target.data.qvel[dof:dof + 6] = 0.0
+        target.data.qvel[dof : dof + 6] = 0.0
     target.forward()
 
 
@@ -146,7 +134,7 @@ def action_to_env(action10: np.ndarray) -> np.ndarray:
     if a.shape[-1] != 10:
         raise ValueError(f"actions must have 10 columns, got shape {a.shape}")
     flat = a.reshape(-1, 10)
-    rotvec = Rotation.from_matrix(r6d_to_matrix(flat[:, 3:9])).as_rotvec()
+    rotvec = Rotation.from_matrix(r6d_to_matrix(flat[:, R6D])).as_rotvec()
     return np.concatenate([flat[:, :3], rotvec, flat[:, 9:10]], axis=1).reshape(a.shape[:-1] + (7,))
 
 
@@ -169,13 +157,13 @@ class EpisodeResult:
     success: bool
     steps: int
     plans: int
-    acceptance: float | None      # share of candidates the map called reachable (kp+reach)
-    fallback_rate: float | None   # share of plans with no reachable candidate (kp+reach)
+    acceptance: float | None  # share of candidates the map called reachable (kp+reach)
+    fallback_rate: float | None  # share of plans with no reachable candidate (kp+reach)
     projected: int | None = None  # fallbacks replaced by a reachable projection (kp+reach+project)
     seconds: StageTimes = field(default_factory=StageTimes)
-    object_lift: float = 0.0      # highest rise of the object above its start (m)
-    outcome: str = ""             # success, "not lifted" or "lifted, not placed" (OUTCOMES)
-    homing_steps: int = 0         # steps that brought the grip site to the Panda's start pose
+    object_lift: float = 0.0  # highest rise of the object above its start (m)
+    outcome: str = ""  # success, "not lifted" or "lifted, not placed" (OUTCOMES)
+    homing_steps: int = 0  # steps that brought the grip site to the Panda's start pose
     grasp: dict = field(default_factory=dict)  # where the fingers first closed (GraspProbe.facts)
 
     def to_dict(self) -> dict:
@@ -186,10 +174,9 @@ class EpisodeResult:
 #: above its start (grasp missed or lost at once), or it did but the task was not completed.
 OUTCOMES = ("success", "not lifted", "lifted, not placed")
 LIFTED_M = 0.03
-#: The object's world height in the observation: robosuite's object-state of Can and Square is
-#: [object-to-eef position, quaternion, object position, quaternion] (checked on the demos: entry 9
-#: rests on the table or bin floor and rises with the grasp).
-OBJECT_Z = 9
+#: The fingers count as closed once their opening is this much (m) below the episode's start:
+#: a Panda closing on the can (6.6 cm) from 8 cm narrows by 1.4 cm, on the nut's handle by more.
+CLOSED_BY = 0.01
 
 
 def outcome_of(success: bool, object_lift: float) -> str:
@@ -199,11 +186,12 @@ def outcome_of(success: bool, object_lift: float) -> str:
 
 
 class GraspProbe:
-    """What an episode's failure class rests on: the step and place of the first closing command
-    (distance from the grip site to the grasp point: the can's centre, or the middle of the
-    nut's handle; on Square the angle between the closing axis and the handle's cross axis,
-    folded to [0, 90] degrees), the step of the first lift by LIFTED_M, and the largest absolute
-    normalised observation the policy saw (far above 1: outside its training data)."""
+    """What an episode's failure class rests on: where the fingers first closed (the first step
+    at which their opening is CLOSED_BY less than at the start), as the distance from the grip
+    site to the grasp point (the can's centre, or the middle of the nut's handle) and, on
+    Square, the angle between the closing axis and the handle's cross axis (folded to [0, 90]
+    degrees); the step of the first lift by LIFTED_M; and the largest absolute normalised
+    observation the policy saw (well above 1: outside its training data)."""
 
     def __init__(self, env, task: str, obs_norm):
         from ..sim.scene import Scene
@@ -211,6 +199,7 @@ class GraspProbe:
         self.scene = Scene(env, task)
         self.half = obs_norm.half_range
         self.centre = obs_norm.centre
+        self.open_width = None
         self.close_step = self.lift_step = None
         self.offset = self.angle = None
         self.max_abs_obs = 0.0
@@ -223,9 +212,14 @@ class GraspProbe:
             return pos + NUT_HANDLE_OFFSET * rot[:, 0], rot[:, 1]
         return pos, None
 
-    def observe(self, step: int, obs: np.ndarray, grip_command: float, rise: float) -> None:
+    def observe(self, step: int, obs: np.ndarray, rise: float) -> None:
+        """The observation after control step ``step`` and the object's rise so far (m)."""
         self.max_abs_obs = max(self.max_abs_obs, float(np.max(np.abs((obs - self.centre) / self.half))))
-        if self.close_step is None and grip_command > 0:
+        fingers = obs[GRIPPER_QPOS]
+        width = float(fingers[0] - fingers[-1])
+        if self.open_width is None:
+            self.open_width = width
+        if self.close_step is None and width <= self.open_width - CLOSED_BY:
             self.close_step = step
             site, site_rot = self.scene.site_pose()
             point, across = self._grasp_point()
@@ -239,20 +233,37 @@ class GraspProbe:
             self.lift_step = step
 
     def facts(self) -> dict:
-        return {"close_step": self.close_step, "close_offset": self.offset, "close_angle_deg": self.angle,
-                "lift_step": self.lift_step, "max_abs_obs": self.max_abs_obs}
+        return {
+            "close_step": self.close_step,
+            "close_offset": self.offset,
+            "close_angle_deg": self.angle,
+            "lift_step": self.lift_step,
+            "max_abs_obs": self.max_abs_obs,
+        }
 
 
 class Planner:
     """Chooses the keypose and generates the next Ta actions for one method."""
 
-    def __init__(self, method: str, policy, predictor=None, reach_map=None, *, candidates: int = 24,
-                 sampler: str = "ddim", steps: int = 10, gripper: str = "PandaGripper", filter_rule: str = "exact"):
+    def __init__(
+        self,
+        method: str,
+        policy,
+        predictor=None,
+        reach_map=None,
+        *,
+        candidates: int = 24,
+        sampler: str = "ddim",
+        steps: int = 10,
+        gripper: str = "PandaGripper",
+        filter_rule: str = "exact",
+    ):
         if method not in METHODS:
             raise KeyposeError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
         if (method == "dp") != (policy.kind == "dp"):
-            raise KeyposeError(f"method {method} needs a {'DP' if method == 'dp' else 'KP'} policy, "
-                               f"got a {policy.kind.upper()} one")
+            raise KeyposeError(
+                f"method {method} needs a {'DP' if method == 'dp' else 'KP'} policy, got a {policy.kind.upper()} one"
+            )
         if method != "dp" and predictor is None:
             raise KeyposeError(f"method {method} needs the keypose predictor")
         if method.startswith("kp+reach") and reach_map is None:
@@ -277,12 +288,14 @@ class Planner:
             if self.method == "kp":
                 keypose = c.most_confident()[0]
             else:
-                result = filter_candidates(c.keyposes, c.confidence, self.reach_map, gripper=self.gripper,
-                                           rule=self.filter_rule)
+                result = filter_candidates(
+                    c.keyposes, c.confidence, self.reach_map, gripper=self.gripper, rule=self.filter_rule
+                )
                 keypose = result.keyposes(c.keyposes)[0]
                 if self.method == "kp+reach+project" and result.fallback[0]:
-                    keypose, found = project_to_reachable(keypose, self.reach_map, gripper=self.gripper,
-                                                          rule=self.filter_rule)
+                    keypose, found = project_to_reachable(
+                        keypose, self.reach_map, gripper=self.gripper, rule=self.filter_rule
+                    )
                     self.projected += int(found)
                 self.accepted += int(result.reachable.sum())
                 self.proposed += result.reachable.size
@@ -295,8 +308,18 @@ class Planner:
         return actions
 
 
-def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, episode: int,
-                max_steps: int = 400, on_step=None, home_env=None) -> EpisodeResult:
+def run_episode(
+    env,
+    planner: Planner,
+    *,
+    task: str,
+    robot: str,
+    seed: int,
+    episode: int,
+    max_steps: int = 400,
+    on_step=None,
+    home_env=None,
+) -> EpisodeResult:
     """One evaluation episode: reset to the episode's seed, plan every Ta steps, stop at success
     or after `max_steps` control steps. `on_step(env, step)`, when given, is called after the
     reset (step 0) and after every control step (e.g. to render frames). With `home_env` (the
@@ -324,6 +347,7 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
     planner.times.simulation += time.perf_counter() - t0
     start_z = top_z = obs[OBJECT_Z]
     probe = GraspProbe(env, task, planner.policy.obs_norm)
+    probe.observe(-1, obs, 0.0)  # the start: the fingers' open width
     success, step, queue = False, 0, []
     if on_step:
         on_step(env, 0)
@@ -336,17 +360,29 @@ def run_episode(env, planner: Planner, *, task: str, robot: str, seed: int, epis
         env.step(action)
         history.append(canonical_quaternion(obs_vector(simenv.observe(env)), reference))
         top_z = max(top_z, history[-1][OBJECT_Z])
-        probe.observe(step, history[-1], float(action[-1]), float(top_z - start_z))
+        probe.observe(step, history[-1], float(top_z - start_z))
         success = simenv.check_success(env)
         planner.times.simulation += time.perf_counter() - t1
         step += 1
         if on_step:
             on_step(env, step)
     reach = planner.method.startswith("kp+reach")
-    return EpisodeResult(task, robot, planner.method, int(seed), int(episode), env_seed, bool(success), step,
-                         planner.plans,
-                         planner.accepted / planner.proposed if reach and planner.proposed else None,
-                         planner.fallbacks / planner.plans if reach and planner.plans else None,
-                         planner.projected if planner.method == "kp+reach+project" else None, planner.times,
-                         float(top_z - start_z), outcome_of(bool(success), float(top_z - start_z)), homing,
-                         probe.facts())
+    return EpisodeResult(
+        task,
+        robot,
+        planner.method,
+        int(seed),
+        int(episode),
+        env_seed,
+        bool(success),
+        step,
+        planner.plans,
+        planner.accepted / planner.proposed if reach and planner.proposed else None,
+        planner.fallbacks / planner.plans if reach and planner.plans else None,
+        planner.projected if planner.method == "kp+reach+project" else None,
+        planner.times,
+        float(top_z - start_z),
+        outcome_of(bool(success), float(top_z - start_z)),
+        homing,
+        probe.facts(),
+    )

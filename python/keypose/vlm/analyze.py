@@ -1,4 +1,5 @@
 """The VLM step end to end: frames of one demo, the prompt, the model's answer, the workflow."""
+
 from __future__ import annotations
 
 import json
@@ -8,39 +9,43 @@ from pathlib import Path
 
 from .._version import __version__
 from ..errors import WorkflowError
+from ..outputs import write_text
 from ..workflow import Workflow
 from .client import ChatAnswer, ChatClient
 from .context import TaskContext, shipped_context
 from .frames import DemoImages, demo_images, to_data_url
 from .parse import SampledFrames, parse_answer
 from .prompt import build_messages, repair_message
-from ..outputs import write_text
 
 
 @dataclass
 class Analysis:
     """What one analysis produced."""
 
-    workflow: Workflow      # parsed, frames in trajectory frames of the reference demo
-    document: dict          # the workflow file's JSON (with "meta")
-    answer: ChatAnswer      # the answer that was used
+    workflow: Workflow  # parsed, frames in trajectory frames of the reference demo
+    document: dict  # the workflow file's JSON (with "meta")
+    answer: ChatAnswer  # the answer that was used
     sampled: SampledFrames  # what the VLM was shown
     images: DemoImages
-    messages: list[dict]    # the conversation that produced the answer
-    attempts: int           # answers read (1 + repairs)
+    messages: list[dict]  # the conversation that produced the answer
+    attempts: int  # answers read (1 + repairs)
 
     def summary(self) -> str:
         meta = self.document["meta"]
-        lines = [f"workflow of {meta['reference_demo']} ({meta['reference_length']} frames; "
-                 f"{len(self.sampled.frames)} images, {self.images.source}) by {self.answer.model}"
-                 + (" (cached answer)" if self.answer.cached else "")
-                 + (f" after {self.attempts} answers" if self.attempts > 1 else "")]
+        lines = [
+            f"workflow of {meta['reference_demo']} ({meta['reference_length']} frames; "
+            f"{len(self.sampled.frames)} images, {self.images.source}) by {self.answer.model}"
+            + (" (cached answer)" if self.answer.cached else "")
+            + (f" after {self.attempts} answers" if self.attempts > 1 else "")
+        ]
         shown = {t: k for k, t in enumerate(self.sampled.frames)}
         for event in self.workflow.events:
             k = shown.get(event.frame)
-            via = (f"image {k} -> " if k is not None and self.sampled.labels == "sampled" else "")
-            lines.append(f"  subtask{event.subtask + 1} {event.phase:<12}{event.primitive:<9}"
-                         f"{'-'.join(event.edge):<18}{via}frame {event.frame}")
+            via = f"image {k} -> " if k is not None and self.sampled.labels == "sampled" else ""
+            lines.append(
+                f"  subtask{event.subtask + 1} {event.phase:<12}{event.primitive:<9}"
+                f"{'-'.join(event.edge):<18}{via}frame {event.frame}"
+            )
         return "\n".join(lines)
 
 
@@ -59,18 +64,28 @@ def _context(task: str | None, context: TaskContext | str | Path | None) -> Task
     if context is not None:
         return TaskContext.load(context)
     if task is None:
-        raise WorkflowError("give a task with a shipped context (can, square) or a task context "
-                            "file (--context)")
+        raise WorkflowError("give a task with a shipped context (can, square) or a task context file (--context)")
     return shipped_context(task)
 
 
-def analyze_demo(dataset: str | Path, demo: str | int = 0, *, task: str | None = None,
-                 context: TaskContext | str | Path | None = None,
-                 client: ChatClient | None = None, fps: float | None = 5.0,
-                 count: int | None = None, images: str = "auto", image_key: str | None = None,
-                 frames_dir: str | Path | None = None, camera: str = "agentview",
-                 size: int = 384, repair: int = 1, use_cache: bool = True,
-                 progress: bool = True) -> Analysis:
+def analyze_demo(
+    dataset: str | Path,
+    demo: str | int = 0,
+    *,
+    task: str | None = None,
+    context: TaskContext | str | Path | None = None,
+    client: ChatClient | None = None,
+    fps: float | None = 5.0,
+    count: int | None = None,
+    images: str = "auto",
+    image_key: str | None = None,
+    frames_dir: str | Path | None = None,
+    camera: str = "agentview",
+    size: int = 384,
+    repair: int = 1,
+    use_cache: bool = True,
+    progress: bool = True,
+) -> Analysis:
     """Asks the VLM what happens in one demo and returns the workflow, in trajectory frames.
 
     ``fps`` or ``count`` chooses the sampled frames; ``images`` their source (see
@@ -80,10 +95,21 @@ def analyze_demo(dataset: str | Path, demo: str | int = 0, *, task: str | None =
     dataset = Path(dataset)
     name = resolve_demo_name(dataset, demo)
     context = _context(task, context)
-    shown = demo_images(dataset, name, fps=fps, count=count, source=images, image_key=image_key,
-                        frames_dir=frames_dir, camera=camera, size=size, progress=progress)
-    messages = build_messages(context, shown.sampled, [to_data_url(i) for i in shown.images],
-                              source_fps=shown.source_fps)
+    shown = demo_images(
+        dataset,
+        name,
+        fps=fps,
+        count=count,
+        source=images,
+        image_key=image_key,
+        frames_dir=frames_dir,
+        camera=camera,
+        size=size,
+        progress=progress,
+    )
+    messages = build_messages(
+        context, shown.sampled, [to_data_url(i) for i in shown.images], source_fps=shown.source_fps
+    )
     client = client or ChatClient()
     where = f"{dataset.name}: {name}"
 
@@ -104,9 +130,15 @@ def analyze_demo(dataset: str | Path, demo: str | int = 0, *, task: str | None =
         }
         document = {"meta": meta, **body}
         workflow = Workflow.from_document(document, where=where)
-        return Analysis(workflow=workflow, document=document, answer=answer,
-                        sampled=shown.sampled, images=shown, messages=conversation,
-                        attempts=attempts)
+        return Analysis(
+            workflow=workflow,
+            document=document,
+            answer=answer,
+            sampled=shown.sampled,
+            images=shown,
+            messages=conversation,
+            attempts=attempts,
+        )
 
     # The cache holds the usable answer to the first request (frames, prompt, model), whatever
     # repairs it took; a cached answer that no longer parses is asked again.
@@ -128,8 +160,7 @@ def analyze_demo(dataset: str | Path, demo: str | int = 0, *, task: str | None =
             if attempt == repair:
                 tries = f" (after {attempt + 1} answers)" if attempt else ""
                 raise WorkflowError(f"{where}{tries}: {reason}") from None
-            conversation = conversation + [{"role": "assistant", "content": answer.text},
-                                           repair_message(reason)]
+            conversation = conversation + [{"role": "assistant", "content": answer.text}, repair_message(reason)]
             continue
         if use_cache:
             client.remember(messages, answer)
@@ -139,6 +170,7 @@ def analyze_demo(dataset: str | Path, demo: str | int = 0, *, task: str | None =
 
 def format_workflow(document: dict) -> str:
     """The workflow JSON with objects indented and lists on one line."""
+
     def dump(value, indent: int) -> str:
         if isinstance(value, dict):
             if not value:

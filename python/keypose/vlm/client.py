@@ -12,6 +12,7 @@ Configuration, each an argument or else an environment variable:
 
 Only the standard library is used for HTTP (``urllib``).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -88,9 +89,13 @@ class ResponseCache:
         path = self._path(key)
         try:
             entry = json.loads(path.read_text())
-            return ChatAnswer(text=entry["answer"], model=entry["model"],
-                              finish_reason=entry.get("finish_reason"), cached=True,
-                              usage=entry.get("usage"))
+            return ChatAnswer(
+                text=entry["answer"],
+                model=entry["model"],
+                finish_reason=entry.get("finish_reason"),
+                cached=True,
+                usage=entry.get("usage"),
+            )
         except FileNotFoundError:
             return None
         except (OSError, ValueError, KeyError, TypeError):
@@ -98,10 +103,14 @@ class ResponseCache:
 
     def put(self, key: str, answer: ChatAnswer) -> Path:
         self.directory.mkdir(parents=True, exist_ok=True)
-        entry = {"model": answer.model, "answer": answer.text,
-                 "finish_reason": answer.finish_reason, "usage": answer.usage,
-                 "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                 "keypose_version": __version__}
+        entry = {
+            "model": answer.model,
+            "answer": answer.text,
+            "finish_reason": answer.finish_reason,
+            "usage": answer.usage,
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "keypose_version": __version__,
+        }
         return write_text(self._path(key), json.dumps(entry))
 
 
@@ -129,16 +138,28 @@ class ChatClient:
     to wherever they point), and the key never appears in a message.
     """
 
-    def __init__(self, base_url: str | None = None, model: str | None = None, *,
-                 api_key_env: str = DEFAULT_API_KEY_ENV, timeout: float = 120.0,
-                 retries: int = 4, backoff: float = 1.0, max_backoff: float = 30.0,
-                 temperature: float = 0.0, max_tokens: int = 4096,
-                 cache: ResponseCache | None = None, verbose: bool = True,
-                 max_answer_bytes: int = MAX_ANSWER_BYTES):
+    def __init__(
+        self,
+        base_url: str | None = None,
+        model: str | None = None,
+        *,
+        api_key_env: str = DEFAULT_API_KEY_ENV,
+        timeout: float = 120.0,
+        retries: int = 4,
+        backoff: float = 1.0,
+        max_backoff: float = 30.0,
+        temperature: float = 0.0,
+        max_tokens: int = 4096,
+        cache: ResponseCache | None = None,
+        verbose: bool = True,
+        max_answer_bytes: int = MAX_ANSWER_BYTES,
+    ):
         base_url = base_url or os.environ.get(BASE_URL_ENV)
         if not base_url:
-            raise VLMError(f"no VLM server configured: pass --base-url or set {BASE_URL_ENV} "
-                           "(e.g. http://localhost:8000/v1 for a local vLLM server)")
+            raise VLMError(
+                f"no VLM server configured: pass --base-url or set {BASE_URL_ENV} "
+                "(e.g. http://localhost:8000/v1 for a local vLLM server)"
+            )
         self.url = chat_url(base_url)
         self.model = model or os.environ.get(MODEL_ENV) or DEFAULT_MODEL
         self.api_key_env = api_key_env
@@ -156,8 +177,12 @@ class ChatClient:
     # -- requests ------------------------------------------------------------------------------
 
     def body(self, messages: list[dict]) -> dict:
-        return {"model": self.model, "messages": messages, "temperature": self.temperature,
-                "max_tokens": self.max_tokens}
+        return {
+            "model": self.model,
+            "messages": messages,
+            "temperature": self.temperature,
+            "max_tokens": self.max_tokens,
+        }
 
     def request_key(self, messages: list[dict]) -> str:
         """The cache key of a request: SHA-256 of its canonical JSON body."""
@@ -172,8 +197,11 @@ class ChatClient:
             self.cache.put(self.request_key(messages), answer)
 
     def _headers(self) -> dict:
-        headers = {"Content-Type": "application/json", "Accept": "application/json",
-                   "User-Agent": f"keypose/{__version__}"}
+        headers = {
+            "Content-Type": "application/json",
+            "Accept": "application/json",
+            "User-Agent": f"keypose/{__version__}",
+        }
         key = os.environ.get(self.api_key_env, "").strip()
         if key:
             headers["Authorization"] = f"Bearer {key}"
@@ -186,8 +214,7 @@ class ChatClient:
         last = ""
         for attempt in range(attempts):
             retry_after = None
-            request = urllib.request.Request(self.url, data=data, headers=self._headers(),
-                                             method="POST")
+            request = urllib.request.Request(self.url, data=data, headers=self._headers(), method="POST")
             try:
                 deadline = time.monotonic() + self.timeout
                 with _OPENER.open(request, timeout=self.timeout) as response:
@@ -195,11 +222,14 @@ class ChatClient:
                 return self._answer(raw)
             except urllib.error.HTTPError as error:
                 if 300 <= error.code < 400:
-                    raise VLMError(self._redact(
-                        f"VLM server {self.url} answered HTTP {error.code}, a redirect to "
-                        f"{error.headers.get('Location') if error.headers else '?'}; keypose does "
-                        "not follow redirects (they would carry the API key): use the final URL "
-                        "as --base-url")) from None
+                    raise VLMError(
+                        self._redact(
+                            f"VLM server {self.url} answered HTTP {error.code}, a redirect to "
+                            f"{error.headers.get('Location') if error.headers else '?'}; keypose does "
+                            "not follow redirects (they would carry the API key): use the final URL "
+                            "as --base-url"
+                        )
+                    ) from None
                 detail = self._redact(_error_detail(error))
                 if error.code not in RETRY_STATUSES:
                     raise VLMError(self._refusal(error.code, detail)) from None
@@ -210,22 +240,29 @@ class ChatClient:
                 if isinstance(reason, (socket.timeout, TimeoutError)):
                     last = f"no answer within {self.timeout:g} s (timeout; raise --timeout)"
                 else:
-                    last = (f"cannot connect ({getattr(reason, 'strerror', None) or reason}); "
-                            f"is the server running? set --base-url or {BASE_URL_ENV}")
+                    last = (
+                        f"cannot connect ({getattr(reason, 'strerror', None) or reason}); "
+                        f"is the server running? set --base-url or {BASE_URL_ENV}"
+                    )
             except (socket.timeout, TimeoutError):
                 last = f"no answer within {self.timeout:g} s (timeout; raise --timeout)"
             except (ConnectionError, OSError, http.client.HTTPException) as error:
                 last = f"connection failed ({type(error).__name__}: {error})"
             if attempt + 1 < attempts:
-                delay = min(self.max_backoff, self.backoff * 2 ** attempt)
+                delay = min(self.max_backoff, self.backoff * 2**attempt)
                 if retry_after is not None:
                     delay = min(self.max_backoff, max(retry_after, 0.0))
                 if self.verbose:
-                    print(f"keypose: VLM request failed ({last}); retrying in {delay:.1f} s "
-                          f"({attempt + 2}/{attempts})", file=sys.stderr)
+                    print(
+                        f"keypose: VLM request failed ({last}); retrying in {delay:.1f} s ({attempt + 2}/{attempts})",
+                        file=sys.stderr,
+                    )
                 time.sleep(delay)
-        raise VLMError(self._redact(f"VLM server {self.url}: {last} (gave up after {attempts} "
-                                    f"attempt{'s' if attempts > 1 else ''})"))
+        raise VLMError(
+            self._redact(
+                f"VLM server {self.url}: {last} (gave up after {attempts} attempt{'s' if attempts > 1 else ''})"
+            )
+        )
 
     def _read_bounded(self, response, deadline: float) -> bytes:
         """The answer's bytes, within the deadline and the size limit."""
@@ -238,8 +275,10 @@ class ChatClient:
                 return b"".join(chunks)
             size += len(chunk)
             if size > self.max_answer_bytes:
-                raise VLMError(f"VLM server {self.url} sent more than {self.max_answer_bytes} "
-                               "bytes; refusing the answer (raise max_answer_bytes if it is real)")
+                raise VLMError(
+                    f"VLM server {self.url} sent more than {self.max_answer_bytes} "
+                    "bytes; refusing the answer (raise max_answer_bytes if it is real)"
+                )
             chunks.append(chunk)
 
     def _redact(self, text: str) -> str:
@@ -250,8 +289,11 @@ class ChatClient:
     def _refusal(self, code: int, detail: str) -> str:
         hint = ""
         if code in (401, 403):
-            hint = (f"; check the API key in ${self.api_key_env}" if os.environ.get(self.api_key_env)
-                    else f"; the server wants an API key: set ${self.api_key_env}")
+            hint = (
+                f"; check the API key in ${self.api_key_env}"
+                if os.environ.get(self.api_key_env)
+                else f"; the server wants an API key: set ${self.api_key_env}"
+            )
         elif code == 404:
             hint = f"; check the base URL (usually ending in /v1) and the model name {self.model!r}"
         elif code == 400:
@@ -265,17 +307,21 @@ class ChatClient:
             message = choice["message"]
             content = message.get("content")
         except (ValueError, KeyError, IndexError, TypeError, AttributeError):
-            raise VLMError(self._redact(f"VLM server {self.url} sent a response that is not a "
-                                        f"chat completion: {raw[:200]!r}")) from None
+            raise VLMError(
+                self._redact(f"VLM server {self.url} sent a response that is not a chat completion: {raw[:200]!r}")
+            ) from None
         if isinstance(content, list):  # content parts
             content = "".join(part.get("text", "") for part in content if isinstance(part, dict))
         if content is None:
             content = ""
         if not isinstance(content, str):
-            raise VLMError(f"VLM server {self.url}: message content is {type(content).__name__}, "
-                           "not text")
-        return ChatAnswer(text=content, model=str(body.get("model") or self.model),
-                          finish_reason=choice.get("finish_reason"), usage=body.get("usage"))
+            raise VLMError(f"VLM server {self.url}: message content is {type(content).__name__}, not text")
+        return ChatAnswer(
+            text=content,
+            model=str(body.get("model") or self.model),
+            finish_reason=choice.get("finish_reason"),
+            usage=body.get("usage"),
+        )
 
 
 def _error_detail(error: urllib.error.HTTPError) -> str:

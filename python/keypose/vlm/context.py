@@ -13,6 +13,7 @@ entity that a VLM answer names must be one of ``robot``, ``objects`` and ``surfa
 of one (matched without regard to case or surrounding spaces). Contexts of the shipped tasks live
 in ``keypose/vlm/contexts/``.
 """
+
 from __future__ import annotations
 
 import json
@@ -65,8 +66,10 @@ class TaskContext:
             raise WorkflowError(f"{where}: 'aliases' must be an object of alias: entity")
         for alias, target in self.aliases.items():
             if not isinstance(target, str) or _name(target) not in names:
-                raise WorkflowError(f"{where}: alias {alias!r} points to {target!r}, which is not "
-                                    f"an entity ({', '.join(self.entities)})")
+                raise WorkflowError(
+                    f"{where}: alias {alias!r} points to {target!r}, which is not "
+                    f"an entity ({', '.join(self.entities)})"
+                )
         if not isinstance(self.notes, str):
             raise WorkflowError(f"{where}: 'notes' must be a string")
 
@@ -87,9 +90,15 @@ class TaskContext:
         return None
 
     def to_dict(self) -> dict:
-        return {"task": self.task, "description": self.description, "robot": self.robot,
-                "objects": list(self.objects), "surfaces": list(self.surfaces),
-                "aliases": dict(self.aliases), "notes": self.notes}
+        return {
+            "task": self.task,
+            "description": self.description,
+            "robot": self.robot,
+            "objects": list(self.objects),
+            "surfaces": list(self.surfaces),
+            "aliases": dict(self.aliases),
+            "notes": self.notes,
+        }
 
     @classmethod
     def from_dict(cls, values: object, where: str = "task context") -> "TaskContext":
@@ -97,15 +106,19 @@ class TaskContext:
             raise WorkflowError(f"{where}: expected a JSON object")
         unknown = sorted(set(values) - set(_FIELDS))
         if unknown:
-            raise WorkflowError(f"{where}: unknown key(s) {', '.join(unknown)}; "
-                                f"known: {', '.join(_FIELDS)}")
+            raise WorkflowError(f"{where}: unknown key(s) {', '.join(unknown)}; known: {', '.join(_FIELDS)}")
         missing = [k for k in ("description", "objects", "surfaces") if k not in values]
         if missing:
             raise WorkflowError(f"{where}: missing {', '.join(missing)}")
-        return cls(description=values["description"], objects=list(values["objects"]),
-                   surfaces=list(values["surfaces"]), robot=values.get("robot", "robot"),
-                   task=values.get("task"), aliases=dict(values.get("aliases") or {}),
-                   notes=values.get("notes", ""))
+        return cls(
+            description=values["description"],
+            objects=list(values["objects"]),
+            surfaces=list(values["surfaces"]),
+            robot=values.get("robot", "robot"),
+            task=values.get("task"),
+            aliases=dict(values.get("aliases") or {}),
+            notes=values.get("notes", ""),
+        )
 
     @classmethod
     def load(cls, path: str | Path) -> "TaskContext":
@@ -116,7 +129,8 @@ def shipped_context(task: str) -> TaskContext:
     """The context of a task that ships with the package (``can`` or ``square``)."""
     key = task.lower()
     if key not in SHIPPED_CONTEXTS:
-        raise WorkflowError(f"no shipped task context for {task!r}; shipped: "
-                            f"{', '.join(SHIPPED_CONTEXTS)} (pass --context FILE)")
+        raise WorkflowError(
+            f"no shipped task context for {task!r}; shipped: {', '.join(SHIPPED_CONTEXTS)} (pass --context FILE)"
+        )
     text = resources.files("keypose.vlm").joinpath("contexts", f"{key}.json").read_text()
     return TaskContext.from_dict(json.loads(text), where=f"shipped task context {key}")

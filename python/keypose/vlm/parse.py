@@ -13,6 +13,7 @@ the VLM's number by 20 as if it counted seconds of the 20 Hz recording; at 5 fps
 puts every event at a quarter of its time.) With ``labels="trajectory"`` the images carry their
 trajectory frame and the number is used as it is, checked to lie inside the demo.
 """
+
 from __future__ import annotations
 
 import json
@@ -56,8 +57,7 @@ ANSWER_SCHEMA = {
         "connection": {
             "type": "array",
             "prefixItems": [
-                {"type": "array", "items": {"type": "string", "minLength": 1},
-                 "minItems": 2, "maxItems": 2},
+                {"type": "array", "items": {"type": "string", "minLength": 1}, "minItems": 2, "maxItems": 2},
                 {"type": "string", "minLength": 1},
                 _FRAME,
             ],
@@ -84,15 +84,15 @@ class SampledFrames:
 
     def __post_init__(self) -> None:
         if self.labels not in FRAME_LABELS:
-            raise WorkflowError(f"frame labels must be one of {', '.join(FRAME_LABELS)}, "
-                                f"got {self.labels!r}")
+            raise WorkflowError(f"frame labels must be one of {', '.join(FRAME_LABELS)}, got {self.labels!r}")
         if not self.frames:
             raise WorkflowError("no frames were sampled")
         if list(self.frames) != sorted(set(self.frames)):
             raise WorkflowError("sampled frames must be strictly increasing")
         if self.frames[0] < 0 or self.frames[-1] >= self.num_frames:
-            raise WorkflowError(f"sampled frames must lie in [0, {self.num_frames}), got "
-                                f"{self.frames[0]} ... {self.frames[-1]}")
+            raise WorkflowError(
+                f"sampled frames must lie in [0, {self.num_frames}), got {self.frames[0]} ... {self.frames[-1]}"
+            )
 
     def label(self, k: int) -> int:
         """The number drawn on image k."""
@@ -103,12 +103,13 @@ class SampledFrames:
         if self.labels == "sampled":
             if not 0 <= value < len(self.frames):
                 raise WorkflowError(
-                    f"{where}: frame {value} was never shown (the images are numbered 0 to "
-                    f"{len(self.frames) - 1})")
+                    f"{where}: frame {value} was never shown (the images are numbered 0 to {len(self.frames) - 1})"
+                )
             return int(self.frames[value])
         if not 0 <= value < self.num_frames:
-            raise WorkflowError(f"{where}: frame {value} is outside the demo "
-                                f"({self.num_frames} frames, 0 to {self.num_frames - 1})")
+            raise WorkflowError(
+                f"{where}: frame {value} is outside the demo ({self.num_frames} frames, 0 to {self.num_frames - 1})"
+            )
         return int(value)
 
 
@@ -138,20 +139,19 @@ def extract_json(text: str, where: str = "VLM answer") -> object:
             if first_error is None:
                 first_error = (error, candidate)
         except RecursionError:
-            raise WorkflowError(f"{where}: the JSON object is nested too deeply for a "
-                                "workflow") from None
+            raise WorkflowError(f"{where}: the JSON object is nested too deeply for a workflow") from None
         except ValueError as error:  # e.g. an integer of thousands of digits
             raise WorkflowError(f"{where}: unreadable JSON ({error})") from None
     if first_error is None:
-        raise WorkflowError(f"{where}: no JSON object in the answer "
-                            f"(it begins {text.strip()[:60]!r})")
+        raise WorkflowError(f"{where}: no JSON object in the answer (it begins {text.strip()[:60]!r})")
     error, candidate = first_error
-    if not candidate[error.pos:].strip() or "Unterminated" in error.msg:
-        raise WorkflowError(f"{where}: the JSON object is incomplete: the answer ends at "
-                            f"character {len(candidate.rstrip())} before the object closes "
-                            f"(truncated? raise max_tokens)")
-    raise WorkflowError(f"{where}: not valid JSON ({error.msg} at line {error.lineno}, "
-                        f"column {error.colno})")
+    if not candidate[error.pos :].strip() or "Unterminated" in error.msg:
+        raise WorkflowError(
+            f"{where}: the JSON object is incomplete: the answer ends at "
+            f"character {len(candidate.rstrip())} before the object closes "
+            f"(truncated? raise max_tokens)"
+        )
+    raise WorkflowError(f"{where}: not valid JSON ({error.msg} at line {error.lineno}, column {error.colno})")
 
 
 def _path(parts) -> str:
@@ -174,17 +174,18 @@ def check_schema(document: object, where: str = "VLM answer") -> None:
     if error.validator == "additionalProperties" and isinstance(error.instance, dict):
         known = error.schema.get("properties", {})
         patterns = error.schema.get("patternProperties", {})
-        extras = [k for k in error.instance
-                  if k not in known and not any(re.search(p, k) for p in patterns)]
+        extras = [k for k in error.instance if k not in known and not any(re.search(p, k) for p in patterns)]
         expected = ", ".join(known) if known else "subtask1, subtask2, ..."
-        message = (f"unknown key{'s' if len(extras) > 1 else ''} "
-                   f"{', '.join(repr(k) for k in extras)}; expected {expected}")
+        message = (
+            f"unknown key{'s' if len(extras) > 1 else ''} {', '.join(repr(k) for k in extras)}; expected {expected}"
+        )
     more = f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})" if len(errors) > 1 else ""
     raise WorkflowError(f"{where}{_path(error.absolute_path)}: {message}{more}")
 
 
-def parse_answer(text: str, sampled: SampledFrames, context: TaskContext | None = None,
-                 where: str = "VLM answer") -> dict:
+def parse_answer(
+    text: str, sampled: SampledFrames, context: TaskContext | None = None, where: str = "VLM answer"
+) -> dict:
     """The workflow document (paper's format, trajectory frames, no ``meta``) of an answer.
 
     Raises :class:`~keypose.WorkflowError` naming the entry at fault when the answer cannot be
@@ -192,11 +193,12 @@ def parse_answer(text: str, sampled: SampledFrames, context: TaskContext | None 
     """
     document = extract_json(text, where)
     check_schema(document, where)
-    subtasks = sorted(document.items(), key=lambda item: int(item[0][len("subtask"):]))
-    numbers = [int(key[len("subtask"):]) for key, _ in subtasks]
+    subtasks = sorted(document.items(), key=lambda item: int(item[0][len("subtask") :]))
+    numbers = [int(key[len("subtask") :]) for key, _ in subtasks]
     if numbers != list(range(1, len(numbers) + 1)):
-        raise WorkflowError(f"{where}: subtasks must be numbered 1..{len(numbers)}, got "
-                            f"{', '.join(key for key, _ in subtasks)}")
+        raise WorkflowError(
+            f"{where}: subtasks must be numbered 1..{len(numbers)}, got {', '.join(key for key, _ in subtasks)}"
+        )
     out: dict = {}
     events = []  # (VLM number, trajectory frame, label) in workflow order
     for key, body in subtasks:
@@ -215,21 +217,23 @@ def parse_answer(text: str, sampled: SampledFrames, context: TaskContext | None 
                     bounds[bound] = int(content[bound])
                     new[bound] = sampled.to_trajectory(bounds[bound], f"{here}.{bound}")
             if len(bounds) == 2 and bounds["end"] < bounds["start"]:
-                raise WorkflowError(f"{here}: end {bounds['end']} is before start "
-                                    f"{bounds['start']}")
+                raise WorkflowError(f"{here}: end {bounds['end']} is before start {bounds['start']}")
             connections = []
             for i, (edge, primitive, frame) in enumerate(content.get("connections", [])):
                 at = f"{here}.connections[{i}]"
                 name = ALIASES.get(primitive.strip().lower(), primitive.strip().lower())
                 if name not in PRIMITIVES:
-                    raise WorkflowError(f"{at}: unknown primitive {primitive!r}; expected one of "
-                                        f"{', '.join(PRIMITIVES + tuple(ALIASES))}")
+                    raise WorkflowError(
+                        f"{at}: unknown primitive {primitive!r}; expected one of "
+                        f"{', '.join(PRIMITIVES + tuple(ALIASES))}"
+                    )
                 entities = []
                 for entity in edge:
                     canonical = context.canonical(entity) if context is not None else entity
                     if canonical is None:
-                        raise WorkflowError(f"{at}: entity {entity!r} is not in the task context "
-                                            f"({', '.join(context.entities)})")
+                        raise WorkflowError(
+                            f"{at}: entity {entity!r} is not in the task context ({', '.join(context.entities)})"
+                        )
                     entities.append(canonical)
                 trajectory = sampled.to_trajectory(int(frame), at)
                 connections.append([entities, name, trajectory])
@@ -242,6 +246,5 @@ def parse_answer(text: str, sampled: SampledFrames, context: TaskContext | None 
         raise WorkflowError(f"{where}: no connections: the answer names no event")
     for (_, before, label_before), (_, after, label_after) in zip(events, events[1:]):
         if after < before:
-            raise WorkflowError(f"{where}: events out of time order: {label_after} comes after "
-                                f"{label_before}")
+            raise WorkflowError(f"{where}: events out of time order: {label_after} comes after {label_before}")
     return out

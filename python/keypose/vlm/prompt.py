@@ -7,6 +7,7 @@ number drawn in the corner, and answers with the paper's JSON object: subtasks, 
 frame]``. :func:`build_messages` returns the chat messages; :func:`prompt_text` the text part
 alone (what ``keypose analyze --print-prompt`` shows).
 """
+
 from __future__ import annotations
 
 import json
@@ -25,8 +26,7 @@ SYSTEM_PROMPT = (
 PRIMITIVE_MEANINGS = (
     ("grasp", "the gripper closes on an object and holds it", "[robot, object]"),
     ("detach", "the held object leaves the surface it was resting on", "[object, surface]"),
-    ("interact", "the carried object first touches or engages the thing it is brought to",
-     "[object, target]"),
+    ("interact", "the carried object first touches or engages the thing it is brought to", "[object, target]"),
     ("release", "the gripper opens and lets the object go", "[robot, object]"),
     ("land", "the released object comes to rest on or in its target", "[object, target]"),
 )
@@ -39,6 +39,7 @@ def _listing(names: list[str]) -> str:
 def example_answer(context: TaskContext, sampled: SampledFrames | None = None) -> dict:
     """A two-subtask answer in the context's own entity names, with illustrative frames spread
     over the numbers the images carry (a 0-25 scale when ``sampled`` is None)."""
+
     def at(x: int) -> int:
         if sampled is None:
             return x
@@ -47,27 +48,35 @@ def example_answer(context: TaskContext, sampled: SampledFrames | None = None) -
     robot = context.robot
     thing = context.objects[0]
     support = context.surfaces[0] if context.surfaces else "table"
-    target = context.surfaces[-1] if len(context.surfaces) > 1 else (
-        context.objects[1] if len(context.objects) > 1 else support)
+    target = (
+        context.surfaces[-1]
+        if len(context.surfaces) > 1
+        else (context.objects[1] if len(context.objects) > 1 else support)
+    )
     return {
         "subtask1": {
-            "targeting": {"start": at(0), "end": at(6),
-                          "description": f"move the gripper to the {thing}"},
-            "interaction": {"start": at(6), "end": at(10),
-                            "description": f"close on the {thing} and lift it",
-                            "connections": [[[robot, thing], "grasp", at(7)],
-                                            [[thing, support], "detach", at(9)]]},
+            "targeting": {"start": at(0), "end": at(6), "description": f"move the gripper to the {thing}"},
+            "interaction": {
+                "start": at(6),
+                "end": at(10),
+                "description": f"close on the {thing} and lift it",
+                "connections": [[[robot, thing], "grasp", at(7)], [[thing, support], "detach", at(9)]],
+            },
         },
         "subtask2": {
-            "targeting": {"start": at(10), "end": at(19),
-                          "description": f"carry the {thing} to the {target}"},
-            "interaction": {"start": at(19), "end": at(23),
-                            "description": f"bring the {thing} onto the {target} and let go",
-                            "connections": [[[thing, target], "interact", at(20)],
-                                            [[robot, thing], "release", at(22)]]},
-            "result": {"start": at(23), "end": at(25),
-                       "description": f"the {thing} settles on the {target}",
-                       "connections": [[[thing, target], "land", at(24)]]},
+            "targeting": {"start": at(10), "end": at(19), "description": f"carry the {thing} to the {target}"},
+            "interaction": {
+                "start": at(19),
+                "end": at(23),
+                "description": f"bring the {thing} onto the {target} and let go",
+                "connections": [[[thing, target], "interact", at(20)], [[robot, thing], "release", at(22)]],
+            },
+            "result": {
+                "start": at(23),
+                "end": at(25),
+                "description": f"the {thing} settles on the {target}",
+                "connections": [[[thing, target], "land", at(24)]],
+            },
         },
     }
 
@@ -76,19 +85,21 @@ def prompt_text(context: TaskContext, sampled: SampledFrames, source_fps: float 
     """The instructions of the user message (the images follow it)."""
     count = len(sampled.frames)
     seconds = sampled.num_frames / source_fps
-    rate = (f"sampled uniformly at {sampled.fps:g} frames per second" if sampled.fps
-            else "sampled uniformly in time")
+    rate = f"sampled uniformly at {sampled.fps:g} frames per second" if sampled.fps else "sampled uniformly in time"
     if sampled.labels == "sampled":
-        numbering = (f'Each image comes after a text label "frame k" and shows the same number k '
-                     f"in its top-left corner; k counts the images, from 0 to {count - 1}. "
-                     "Whenever you give a frame, give this number k.")
+        numbering = (
+            f'Each image comes after a text label "frame k" and shows the same number k '
+            f"in its top-left corner; k counts the images, from 0 to {count - 1}. "
+            "Whenever you give a frame, give this number k."
+        )
     else:
-        numbering = (f'Each image comes after a text label "frame t" and shows the same number t '
-                     f"in its top-left corner; t is the frame of the recording (0 to "
-                     f"{sampled.num_frames - 1}). Whenever you give a frame, give one of the "
-                     "numbers shown.")
-    primitives = "\n".join(f'- "{name}": {meaning}; the pair is {pair}.'
-                           for name, meaning, pair in PRIMITIVE_MEANINGS)
+        numbering = (
+            f'Each image comes after a text label "frame t" and shows the same number t '
+            f"in its top-left corner; t is the frame of the recording (0 to "
+            f"{sampled.num_frames - 1}). Whenever you give a frame, give one of the "
+            "numbers shown."
+        )
+    primitives = "\n".join(f'- "{name}": {meaning}; the pair is {pair}.' for name, meaning, pair in PRIMITIVE_MEANINGS)
     lines = [
         f"Task: {context.description.strip()}",
         f'Entities, the only names to use: the robot "{context.robot}"; objects it moves: '
@@ -114,14 +125,17 @@ def prompt_text(context: TaskContext, sampled: SampledFrames, source_fps: float 
     ]
     if context.notes.strip():
         lines += ["", context.notes.strip()]
-    lines += ["", "Reply with a single JSON object shaped like this example (its frames are "
-                  "only an illustration):",
-              json.dumps(example_answer(context, sampled), separators=(", ", ": "))]
+    lines += [
+        "",
+        "Reply with a single JSON object shaped like this example (its frames are only an illustration):",
+        json.dumps(example_answer(context, sampled), separators=(", ", ": ")),
+    ]
     return "\n".join(lines)
 
 
-def build_messages(context: TaskContext, sampled: SampledFrames, image_urls: list[str],
-                   source_fps: float = 1.0 / DEMO_DT) -> list[dict]:
+def build_messages(
+    context: TaskContext, sampled: SampledFrames, image_urls: list[str], source_fps: float = 1.0 / DEMO_DT
+) -> list[dict]:
     """Chat messages: the system prompt, then one user message with the instructions and every
     image after its label. ``image_urls[k]`` is image k, usually a ``data:`` URL."""
     if len(image_urls) != len(sampled.frames):
@@ -135,6 +149,10 @@ def build_messages(context: TaskContext, sampled: SampledFrames, image_urls: lis
 
 def repair_message(error: str) -> dict:
     """The follow-up that asks for a corrected answer after an unusable one."""
-    return {"role": "user", "content": (
-        f"That answer cannot be used: {error}. Reply again with the corrected JSON object only, "
-        "in the same format, using only the frames you were shown and the entity names given.")}
+    return {
+        "role": "user",
+        "content": (
+            f"That answer cannot be used: {error}. Reply again with the corrected JSON object only, "
+            "in the same format, using only the frames you were shown and the entity names given."
+        ),
+    }

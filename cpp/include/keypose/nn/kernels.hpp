@@ -19,7 +19,8 @@ namespace keypose::nn::kernels {
 
 //! y[m, n] = b[n] + sum_k x[m, k] w[n, k]: a linear layer with PyTorch's (out, in) weight.
 //! b may be null. Naive reference.
-void linear_ref(const float* x, int ldx, const float* w, const float* b, float* y, int ldy, int M, int K, int N);
+void linear_ref(const float* x, int ldx, const float* w, const float* b, float* y, int ldy, int M, int K,
+                int N);
 
 //! Columns per panel of a packed weight (one 64-byte cache line of floats).
 constexpr int kPanel = 16;
@@ -53,12 +54,12 @@ void activate_ref(Activation a, float* x, std::int64_t n);
 
 //! Layer normalisation over rows of length N: y = (x - mean) / sqrt(var + eps) * gamma + beta
 //! (biased variance, as PyTorch). gamma/beta may be null (no affine part).
-void layer_norm_ref(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M, int N,
-                    float eps);
+void layer_norm_ref(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M,
+                    int N, float eps);
 
 //! The same, optimised (vectorised reductions); gamma and beta both given or both null.
-void layer_norm(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M, int N,
-                float eps);
+void layer_norm(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M,
+                int N, float eps);
 
 //! Multi-head scaled dot-product attention over one sequence. q is (Tq, heads * head_dim) with
 //! row stride ldq, k and v (Tk, heads * head_dim), out (Tq, heads * head_dim); head h uses
@@ -66,33 +67,33 @@ void layer_norm(const float* x, int ldx, const float* gamma, const float* beta, 
 //! mask: the causal mask is key_limit[i] = i + 1); key_limit null: every key. Each limit must be
 //! in 1..Tk (std::invalid_argument otherwise). The reference forms every score, masks with
 //! -infinity and takes the softmax in double.
-void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo, int Tq,
-               int Tk, int heads, int head_dim, const int* key_limit);
-void attention_ref(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo,
-                   int Tq, int Tk, int heads, int head_dim, const int* key_limit);
+void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo,
+               int Tq, int Tk, int heads, int head_dim, const int* key_limit);
+void attention_ref(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out,
+                   int ldo, int Tq, int Tk, int heads, int head_dim, const int* key_limit);
 
 //! The fused FiLM step of a residual block, row by row:
 //!   y = act(LN(x) * scale1 + shift)    with scale1 = 1 + FiLM scale (precomputed),
 //! LN without affine parameters; scale1 and shift are one row (N,) shared by all M rows.
-void film_norm_act(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy, int M, int N,
-                   float eps, Activation act);
+void film_norm_act(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy, int M,
+                   int N, float eps, Activation act);
 //! Its reference: layer_norm_ref, then the modulation, then activate_ref.
-void film_norm_act_ref(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy, int M,
-                       int N, float eps, Activation act);
+void film_norm_act_ref(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy,
+                       int M, int N, float eps, Activation act);
 
 //! The optimised kernels of one instruction-set level, unchecked (the functions above check
 //! sizes and skip empty calls, then run the set simd_level() names).
 struct KernelSet {
   //! y (+)= x W^T + b on a packed weight's panels and padded bias (see PackedLinear).
-  void (*linear)(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy, int M, int K, int N,
-                 bool accumulate);
+  void (*linear)(const float* x, int ldx, const float* wt, const float* bias, float* y, int ldy, int M, int K,
+                 int N, bool accumulate);
   void (*activate)(Activation a, float* x, std::int64_t n);
-  void (*layer_norm)(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M, int N,
-                     float eps);
-  void (*film_norm_act)(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy, int M,
-                        int N, float eps, Activation act);
-  void (*attention)(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out, int ldo,
-                    int Tq, int Tk, int heads, int head_dim, const int* key_limit);
+  void (*layer_norm)(const float* x, int ldx, const float* gamma, const float* beta, float* y, int ldy, int M,
+                     int N, float eps);
+  void (*film_norm_act)(const float* x, int ldx, const float* scale1, const float* shift, float* y, int ldy,
+                        int M, int N, float eps, Activation act);
+  void (*attention)(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, float* out,
+                    int ldo, int Tq, int Tk, int heads, int head_dim, const int* key_limit);
   //! The register-resident FMA loop of the peak measurement: returns a checksum, *flops the work.
   double (*fma)(std::int64_t iterations, float seed, double* flops);
 };

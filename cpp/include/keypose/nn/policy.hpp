@@ -31,7 +31,7 @@ namespace keypose::nn {
 struct PolicyArchitecture {
   bool keypose_conditioned = true;  //!< "kind": "kp" (true) or "dp"
   int obs_dim = 23;
-  int keypose_dim = 11;             //!< used only by KP
+  int keypose_dim = 11;  //!< used only by KP
   int action_dim = 10;
   int horizon = 10;
   int n_obs_steps = 2;
@@ -58,15 +58,17 @@ class DiffusionPolicy {
   //! A chunk from given noise. obs: (B, To, obs_dim) raw; keypose: (B, To, keypose_dim) raw
   //! (KP; null for DP); noise: (B, H, Da) initial sample; step_noise: (steps, B, H, Da), the
   //! DDPM variance noise of each step (step i uses slice i; null for DDIM).
-  PolicyChunk sample_with_noise(const double* obs, const double* keypose, int batch, Sampler sampler, int steps,
-                                const float* noise, const float* step_noise, bool reference = false) const;
+  PolicyChunk sample_with_noise(const double* obs, const double* keypose, int batch, Sampler sampler,
+                                int steps, const float* noise, const float* step_noise,
+                                bool reference = false) const;
   //! A chunk from the engine's own noise, reproducible from (seed, batch index) whatever the
   //! thread count.
   PolicyChunk sample(const double* obs, const double* keypose, int batch, Sampler sampler, int steps,
                      std::uint64_t seed, bool reference = false) const;
   //! The network alone: eps (B, H, Da) of normalised noisy chunks x (B, H, Da) at one timestep,
   //! given normalised condition tokens cond (B, To, cond_dim).
-  Tensor predict_noise(const float* x, int timestep, const float* cond, int batch, bool reference = false) const;
+  Tensor predict_noise(const float* x, int timestep, const float* cond, int batch,
+                       bool reference = false) const;
 
   //! Normalised condition tokens (B, To, cond_dim) of raw observations and keyposes.
   void condition(const double* obs, const double* keypose, int batch, float* cond) const;
@@ -85,7 +87,7 @@ class DiffusionPolicy {
  private:
   struct Layer {
     LayerNorm norm1, norm2, norm3;
-    Linear self_qkv, self_out;       // self_attn.in_proj (3E), self_attn.out_proj
+    Linear self_qkv, self_out;            // self_attn.in_proj (3E), self_attn.out_proj
     Linear cross_q, cross_kv, cross_out;  // multihead_attn.in_proj rows [0, E) and [E, 3E)
     Linear linear1, linear2;
   };

@@ -80,7 +80,8 @@ class KeyposePredictor {
 
   //! N candidates per observation from the engine's own noise (seed, observation index).
   //! obs: (batch, obs_dim) raw observations, row-major.
-  Prediction sample(const double* obs, int batch, int candidates, std::uint64_t seed, bool reference = false) const;
+  Prediction sample(const double* obs, int batch, int candidates, std::uint64_t seed,
+                    bool reference = false) const;
   //! The same from given noise: z and eps are (batch, candidates, keypose_dim).
   Prediction sample_with_noise(const double* obs, int batch, int candidates, const float* z, const float* eps,
                                bool reference = false) const;

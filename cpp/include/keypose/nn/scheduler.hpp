@@ -35,8 +35,8 @@ struct NoiseSchedule {
   //! One reverse step on n values: x_prev from the predicted noise eps at timestep t, whose
   //! successor in the timestep list is prev_t (-1 after the last). DDPM adds
   //! sqrt(variance) * noise when t > 0 (noise may be null only when t == 0); DDIM ignores noise.
-  void step(Sampler sampler, const float* eps, int t, int prev_t, const float* sample, const float* noise, float* out,
-            std::int64_t n) const;
+  void step(Sampler sampler, const float* eps, int t, int prev_t, const float* sample, const float* noise,
+            float* out, std::int64_t n) const;
 };
 
 }  // namespace keypose::nn

@@ -39,13 +39,12 @@ class WeightFileError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-
 struct WeightFile {
-  std::string source;             //!< file name, or what the bytes came from
+  std::string source;  //!< file name, or what the bytes came from
   std::uint32_t version = 0;
-  std::string header_text;        //!< the JSON header as stored
-  Json header;                    //!< parsed header (paths start with "header")
-  std::vector<std::string> names; //!< tensor names in file order
+  std::string header_text;         //!< the JSON header as stored
+  Json header;                     //!< parsed header (paths start with "header")
+  std::vector<std::string> names;  //!< tensor names in file order
   std::map<std::string, Tensor> tensors;
 };
 
