@@ -152,10 +152,21 @@ def main() -> None:
             for precision in args.precisions.split(","):
                 rate, params = steps_per_second(make, threads, precision, args.steps)
                 base = base or rate
-                rows.append({"denoiser": name, "parameters": params, "threads": threads, "precision": precision,
-                             "steps_per_s": rate, "ratio": rate / base})
-                print(f"{name:<18} {params / 1e6:5.2f} M  {threads} thread(s) {precision}: {rate:6.2f} steps/s "
-                      f"({rate / base:4.2f}x)", flush=True)
+                rows.append(
+                    {
+                        "denoiser": name,
+                        "parameters": params,
+                        "threads": threads,
+                        "precision": precision,
+                        "steps_per_s": rate,
+                        "ratio": rate / base,
+                    }
+                )
+                print(
+                    f"{name:<18} {params / 1e6:5.2f} M  {threads} thread(s) {precision}: {rate:6.2f} steps/s "
+                    f"({rate / base:4.2f}x)",
+                    flush=True,
+                )
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"machine": machine, "steps": args.steps, "rows": rows}, f, indent=1)
