@@ -20,13 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from keypose.geometry import r6d_to_matrix, rotation_angle_deg
+from keypose.geometry import keyposes_to_site_poses, r6d_to_matrix, rotation_angle_deg
 from keypose.predictor.dataset import load_training_data
 from keypose.predictor.engine import Predictor
 from keypose.predictor.evaluate import split_demos
 from keypose.reach import ReachMap
 from keypose.transfer.filter import filter_candidates
-from keypose.transfer.frames import keyposes_to_site_poses
 
 
 def errors(keyposes: np.ndarray, label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -25,6 +25,12 @@ std::string shape_of(const py::array& a) {
 }  // namespace
 
 void register_select(py::module_& m) {
+  const ks::FilterOptions defaults;  // the filter's thresholds are written once, in select.hpp
+  py::dict filter_defaults;
+  filter_defaults["max_modes"] = defaults.max_modes;
+  filter_defaults["angle_threshold"] = defaults.angle_threshold;
+  filter_defaults["distance_threshold"] = defaults.distance_threshold;
+  m.attr("FILTER_DEFAULTS") = filter_defaults;
   m.def(
       "filter_candidates",
       [](const F64& positions, const F64& r6d, const F64& confidence, const U8& reachable, int max_modes,
@@ -71,7 +77,7 @@ void register_select(py::module_& m) {
         return d;
       },
       py::arg("positions"), py::arg("r6d"), py::arg("confidence"), py::arg("reachable"),
-      py::arg("max_modes") = 3, py::arg("angle_threshold") = 0.3490658503988659,
-      py::arg("distance_threshold") = 0.05, py::arg("threads") = 0,
+      py::arg("max_modes") = defaults.max_modes, py::arg("angle_threshold") = defaults.angle_threshold,
+      py::arg("distance_threshold") = defaults.distance_threshold, py::arg("threads") = defaults.threads,
       "The propose-filter-generate filter over B states of N candidates (keypose/select.hpp).");
 }

@@ -187,8 +187,8 @@ class TiltMap:
 
 
 def test_projection_finds_the_nearest_reachable_tilt():
+    from keypose.geometry import hand_to_site_rotation
     from keypose.transfer.filter import project_to_reachable
-    from keypose.transfer.frames import hand_to_site_rotation
 
     hand = Rotation.from_euler("xyz", [180, 0, 30], degrees=True).as_matrix()
     keypose = np.r_[0.1, 0.2, 0.9, hand[:, 0], hand[:, 1], 0.03, 0.03]

@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from keypose import KeyposeError, _core
+from keypose.nn.weights import MAGIC, read_weight_file, write_weight_file
 from keypose.predictor import MinMax, Predictor, TorchPredictor, WeightFileError, export_predictor
-from keypose.predictor.export import MAGIC, read_weight_file, write_weight_file
 from keypose.predictor.model import KeyposeConsistencyModel, PredictorConfig
 
 TOL = 1e-5

@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 import keypose
 from keypose import KeyposeError, _core, cli
+from keypose.nn import WeightFileError, read_weight_file, write_weight_file
 from keypose.policy import (
     PRESETS,
     DiffusionTransformer,
@@ -29,7 +30,6 @@ from keypose.policy.dataset import axis_angle_to_r6d
 from keypose.policy.engine import diffusers_step_noise
 from keypose.policy.export import export_checkpoint
 from keypose.policy.training import PolicyTrainConfig, ema_decay, load_policy_checkpoint, train_policy
-from keypose.predictor.export import WeightFileError, read_weight_file, write_weight_file
 from keypose.sim.synthetic import write_synthetic_dataset
 
 TINY = dict(n_layer=2, n_emb=32, n_head=4, p_drop_attn=0.1)

@@ -371,7 +371,7 @@ def test_grasp_probe_on_the_experts_own_actions():
     command), on the handle and across it; the lift comes after the demo's true detach; no
     observation lies outside the demo's own range."""
     from keypose.layout import GRIPPER_QPOS, OBJECT_Z
-    from keypose.predictor.dataset import MinMax
+    from keypose.nn import MinMax
     from keypose.sim.episode import Recorder, attempt_seeds
     from keypose.sim.expert import ExpertConfig
     from keypose.transfer.rollout import CLOSED_BY, GraspProbe

@@ -267,7 +267,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 def _export(model, state: dict, weights: Path, confidence_sigma: float | None = None) -> Path:
     """Writes a checkpoint's model as a weight file with its normalisers and training record."""
-    from ..predictor.dataset import MinMax
+    from ..nn import MinMax
     from ..predictor.export import export_predictor
 
     if confidence_sigma is not None:

@@ -144,12 +144,14 @@ def _chunk_errors(pred: np.ndarray, demo_actions: np.ndarray, starts: np.ndarray
 def _pose_distance(p_a, yaw_a, p_b, yaw_b):
     """|dp| / distance threshold + |d heading| / angle threshold (the filter's mode scale); 1 or
     less in both terms means the same mode."""
+    from .. import _core
     from ..predictor.evaluate import wrap
-    from ..transfer.filter import ANGLE_THRESHOLD_DEG, DISTANCE_THRESHOLD_M
 
+    scale = _core.FILTER_DEFAULTS  # the filter's own thresholds (keypose::select::FilterOptions)
     dp = np.linalg.norm(np.asarray(p_a) - np.asarray(p_b), axis=-1)
-    return dp / DISTANCE_THRESHOLD_M + np.abs(wrap(np.asarray(yaw_a) - np.asarray(yaw_b))) / np.radians(
-        ANGLE_THRESHOLD_DEG
+    return (
+        dp / scale["distance_threshold"]
+        + np.abs(wrap(np.asarray(yaw_a) - np.asarray(yaw_b))) / scale["angle_threshold"]
     )
 
 
@@ -196,8 +198,8 @@ def _mode_keyposes(data, stage: int) -> dict[int, np.ndarray] | None:
 def _mode_following(
     policy: Policy, data, names: list[str], max_states: int, seed: int, sampler: str, steps: int
 ) -> dict | None:
+    from ..geometry import r6d_hand_to_site
     from ..predictor.evaluate import heading
-    from ..transfer.frames import r6d_hand_to_site
 
     to = policy.n_obs_steps
     stage_modes, candidates = {}, []
@@ -229,7 +231,7 @@ def _mode_following(
     # every mode's keypose: how often a chunk that was not told the mode heads toward it anyway.
     control = policy.act(histories, own, seed=seed, sampler=sampler, steps=steps)
     # Headings in the grip-site frame, the frame of the actions: the keypose and the current
-    # hand orientation converted once (keypose.transfer.frames).
+    # hand orientation converted once (keypose.geometry).
     from ..geometry import quat_to_r6d
 
     target = heading(r6d_to_matrix(r6d_hand_to_site(keyposes[:, R6D])))

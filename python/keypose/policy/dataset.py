@@ -29,7 +29,8 @@ import numpy as np
 from ..datasets import open_dataset
 from ..errors import DatasetError
 from ..layout import ACTION_DIM, R6D
-from ..predictor.dataset import MinMax, TrainingData, load_training_data
+from ..nn import MinMax
+from ..predictor.dataset import TrainingData, load_training_data
 from .config import PolicyConfig
 
 #: Action channels left unnormalised: the 6-D rotation and the gripper command.

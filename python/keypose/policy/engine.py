@@ -14,8 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..predictor.dataset import MinMax
-from ..predictor.export import WeightFileError, load_engine, read_weight_file
+from ..nn import MinMax, WeightFileError, load_engine, read_weight_file
 from .export import POLICY_MODEL
 
 SAMPLERS = ("ddim", "ddpm")

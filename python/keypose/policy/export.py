@@ -1,4 +1,4 @@
-"""The policy's weight file: the predictor's format (keypose.predictor.export, the one writer)
+"""The policy's weight file: the shared format (keypose.nn.weights, the one writer)
 with model ``keypose-diffusion-policy`` and these header sections (docs/policy.md):
 
 * ``architecture``: the PolicyConfig fields the network needs (kind, sizes, horizon, steps);
@@ -15,7 +15,7 @@ from pathlib import Path
 
 from .._version import __version__
 from ..layout import OBS_KEYS
-from ..predictor.export import training_commit, write_weight_file
+from ..nn import training_commit, write_weight_file
 from .config import PolicyConfig
 
 POLICY_MODEL = "keypose-diffusion-policy"

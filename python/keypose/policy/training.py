@@ -29,7 +29,7 @@ import torch
 from torch.nn import functional as F
 
 from ..errors import KeyposeError
-from ..predictor.training import _device, read_checkpoint, save_checkpoint
+from ..nn import read_checkpoint, resolve_device, save_checkpoint
 from ..progress import progress as progress_bar
 from .config import PolicyConfig
 from .dataset import OBS_NORMS, PolicyDataset, fit_obs_norm
@@ -262,7 +262,7 @@ def train_policy(
             f"the data were loaded with another observation normaliser than the "
             f"run's {tc.obs_norm!r}; load them with obs_norm={tc.obs_norm!r}"
         )
-    device = _device(tc.device)
+    device = resolve_device(tc.device)
     autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=tc.precision == "bf16")
     torch.manual_seed(tc.seed)
     np_rng = np.random.default_rng(tc.seed)

@@ -8,9 +8,10 @@ measurements (:func:`assess_predictor`). PyTorch is imported only by the parts t
 """
 
 from ..layout import OBS_KEYS
-from .dataset import MinMax, TrainingData, load_training_data
+from ..nn import MinMax, WeightFileError, read_weight_file, write_weight_file
+from .dataset import TrainingData, load_training_data
 from .engine import Candidates, Predictor, TorchPredictor
-from .export import WeightFileError, export_predictor, read_weight_file, write_weight_file
+from .export import export_predictor
 
 __all__ = [
     "OBS_KEYS",

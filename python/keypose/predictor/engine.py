@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from ..layout import R6D
-from .export import PREDICTOR_MODEL, WeightFileError, load_engine, read_weight_file
+from ..nn import MinMax, WeightFileError, load_engine, read_weight_file
+from .export import PREDICTOR_MODEL
 
 
 @dataclass
@@ -125,7 +126,6 @@ class TorchPredictor:
     def __init__(self, path: str | Path, device: str = "cpu"):
         import torch
 
-        from .dataset import MinMax
         from .model import KeyposeConsistencyModel, PredictorConfig
 
         header, tensors = read_weight_file(path)

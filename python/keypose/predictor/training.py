@@ -36,7 +36,7 @@ from torch.nn import functional as F
 
 from ..errors import KeyposeError
 from ..layout import POS
-from ..outputs import atomic_output
+from ..nn import read_checkpoint, resolve_device, save_checkpoint
 from ..progress import progress as progress_bar
 from .dataset import TrainingData, load_training_data
 from .model import KeyposeConsistencyModel, PredictorConfig
@@ -163,29 +163,6 @@ def pseudo_huber(a: torch.Tensor, b: torch.Tensor, c: float) -> torch.Tensor:
 # ------------------------------------------------------------------------------------------
 
 
-def save_checkpoint(path: Path, state: dict) -> Path:
-    path = Path(path)
-    with atomic_output(path) as temporary:
-        torch.save(state, temporary)
-    return path
-
-
-def read_checkpoint(path: str | Path, fmt: str, version: int, what: str) -> dict:
-    """A checkpoint written by save_checkpoint, checked to be of format `fmt` and `version`."""
-    path = Path(path)
-    if not path.is_file():
-        raise KeyposeError(f"{path}: no such checkpoint file")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as error:  # torch raises many kinds on a corrupt file
-        raise KeyposeError(f"{path}: not a readable checkpoint ({error})") from None
-    if not isinstance(state, dict) or state.get("format") != fmt:
-        raise KeyposeError(f"{path}: not a keypose {what} checkpoint")
-    if state.get("version") != version:
-        raise KeyposeError(f"{path}: checkpoint version {state.get('version')}, this keypose reads {version}")
-    return state
-
-
 def load_checkpoint(path: str | Path) -> dict:
     return read_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, "predictor")
 
@@ -236,14 +213,6 @@ def quick_metrics(
 # ------------------------------------------------------------------------------------------
 # Training
 # ------------------------------------------------------------------------------------------
-
-
-def _device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise KeyposeError(f"device {name!r} requested but CUDA is not available")
-    return torch.device(name)
 
 
 def _ema_update(target: torch.nn.Module, source: torch.nn.Module, decay: float) -> None:
@@ -308,7 +277,7 @@ def train_predictor(
 
     torch.manual_seed(tc.seed)
     np_rng = np.random.default_rng(tc.seed)
-    device = _device(tc.device)
+    device = resolve_device(tc.device)
     model = KeyposeConsistencyModel(mc).to(device)
     target = copy.deepcopy(model).requires_grad_(False)
     ema = copy.deepcopy(model).requires_grad_(False)

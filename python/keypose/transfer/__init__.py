@@ -2,8 +2,8 @@
 filter against a target robot's reachability map, and the one conversion between the hand and
 grip-site frames."""
 
+from ..geometry import HAND_TO_SITE, keyposes_to_site_poses, r6d_hand_to_site
 from .filter import FilterResult, filter_candidates, select_candidates
-from .frames import HAND_TO_SITE, keyposes_to_site_poses, r6d_hand_to_site
 
 __all__ = [
     "HAND_TO_SITE",

@@ -11,12 +11,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import _core
+from ..geometry import keyposes_to_site_poses
 from ..layout import KEYPOSE_DIM, POS, R6D
-from .frames import keyposes_to_site_poses
 
-ANGLE_THRESHOLD_DEG = 20.0
-DISTANCE_THRESHOLD_M = 0.05
-MAX_MODES = 3
+#: The filter's defaults, from the core (keypose::select::FilterOptions): at most 3 modes, a new
+#: mode beyond 20 degrees or 5 cm.
+MAX_MODES = int(_core.FILTER_DEFAULTS["max_modes"])
+ANGLE_THRESHOLD_DEG = math.degrees(_core.FILTER_DEFAULTS["angle_threshold"])
+DISTANCE_THRESHOLD_M = float(_core.FILTER_DEFAULTS["distance_threshold"])
 
 
 @dataclass
@@ -57,7 +60,6 @@ def select_candidates(
 ) -> FilterResult:
     """Clustering and choice given each candidate's reachability: keyposes (B, N, 11) or
     (N, 11), confidence (B, N), reachable (B, N) bool."""
-    from .. import _core
 
     k = np.asarray(keyposes, np.float64)
     single = k.ndim == 2
@@ -129,8 +131,7 @@ def project_to_reachable(
     versions of it (:func:`projection_offsets`), by the filter's pose distance |dp| / 5 cm +
     angle / 20 degrees; returns (keypose, found). The gripper opening is kept. When no trial pose
     is reachable the keypose comes back unchanged with found False."""
-    from ..geometry import r6d_to_matrix, r6d_to_quat
-    from .frames import hand_to_site_rotation
+    from ..geometry import hand_to_site_rotation, r6d_to_matrix, r6d_to_quat
 
     k = np.asarray(keypose, np.float64)
     offset = hand_to_site_rotation(gripper)
