@@ -14,7 +14,7 @@ import sys
 from ._version import __version__
 from .errors import KeyposeError
 
-# Each subcommand and the module that adds it (a module may add several), in help order.
+# Each subcommand and the module that adds it, in help order.
 COMMANDS = {
     "label": "keypose.commands.label",
     "convert": "keypose.commands.convert",
@@ -24,8 +24,8 @@ COMMANDS = {
     "analyze": "keypose.commands.analyze",
     "plot": "keypose.commands.plot",
     "train": "keypose.commands.train",
-    "export": "keypose.commands.train",
-    "assess": "keypose.commands.train",
+    "export": "keypose.commands.export",
+    "assess": "keypose.commands.assess",
     "reach": "keypose.commands.reach",
     "eval": "keypose.commands.eval",
     "experiment": "keypose.commands.experiment",

@@ -318,11 +318,11 @@ def test_bad_training_settings_are_refused(override, message):
 
 
 def test_cpp_matches_pytorch_on_trained_weights(trained, tmp_path):
-    from keypose.commands.train import _export
+    from keypose.predictor.export import export_predictor_checkpoint
 
     _, state = trained
     path = tmp_path / "trained.kpw"
-    _export(model_from_checkpoint(state), state, path)
+    export_predictor_checkpoint(model_from_checkpoint(state), state, path)
     cpp, ref = Predictor(path), TorchPredictor(path)
     assert cpp.header["training"]["step"] == 40
     assert cpp.header["training"]["valid_demos"] == ["demo_9"]
@@ -375,11 +375,11 @@ def test_rotation_helpers_and_mode_classifier():
 
 
 def test_assess_reports_stage_and_pose_errors(labelled, trained, tmp_path):
-    from keypose.commands.train import _export
+    from keypose.predictor.export import export_predictor_checkpoint
 
     _, labels = labelled
     _, state = trained
-    path = _export(model_from_checkpoint(state), state, tmp_path / "w.kpw")
+    path = export_predictor_checkpoint(model_from_checkpoint(state), state, tmp_path / "w.kpw")
     result = assess_predictor(path, labels, candidates=8, stride=5)
     m = result.metrics
     assert m["demos"] == 1 and m["states"] > 5 and m["candidates"] == 8

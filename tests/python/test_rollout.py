@@ -12,12 +12,12 @@ from scipy.spatial.transform import Rotation
 
 import keypose
 from keypose import KeyposeError, reach
-from keypose.commands.train import _export as export_predictor_checkpoint
 from keypose.layout import EEF_QUAT
 from keypose.policy import Policy, PolicyConfig, load_policy_dataset
 from keypose.policy.export import export_checkpoint
 from keypose.policy.training import PolicyTrainConfig, train_policy
 from keypose.predictor import Predictor
+from keypose.predictor.export import export_predictor_checkpoint
 from keypose.predictor.model import PredictorConfig
 from keypose.predictor.training import TrainConfig, model_from_checkpoint, train_predictor
 from keypose.robomimic import RobomimicDataset

@@ -1,12 +1,10 @@
-"""`keypose train|export|assess predictor` and `keypose train|export|assess policy`."""
+"""`keypose train predictor` and `keypose train policy`."""
 
 from __future__ import annotations
 
 import argparse
 import time
 from pathlib import Path
-
-from ..outputs import write_text
 
 #: Model and training settings of `--preset small`: trains in a few minutes on 2 CPU cores.
 SMALL_PRESET = {
@@ -88,95 +86,6 @@ def register(subparsers) -> None:
     t.set_defaults(func=run_train)
     _register_train_policy(sub)
 
-    e = subparsers.add_parser("export", help="export a trained network to the C++ weight file")
-    esub = e.add_subparsers(dest="network", metavar="NETWORK", required=True)
-    ep = esub.add_parser(
-        "predictor",
-        help="the keypose predictor",
-        description="Write a predictor checkpoint's EMA weights as a weight file (format: docs/predictor.md).",
-    )
-    ep.add_argument("checkpoint")
-    ep.add_argument("-o", "--output", required=True, help="weight file to write, e.g. square.kpw")
-    ep.add_argument(
-        "--which",
-        choices=("ema", "model"),
-        default="ema",
-        help="ema: the averaged weights (default); model: the raw student",
-    )
-    ep.add_argument(
-        "--confidence-sigma", type=float, default=None, help="override the confidence noise level stored in the header"
-    )
-    ep.set_defaults(func=run_export)
-    epp = esub.add_parser(
-        "policy",
-        help="a diffusion policy",
-        description="Write a policy checkpoint's EMA weights as a weight file (docs/policy.md).",
-    )
-    epp.add_argument("checkpoint")
-    epp.add_argument("-o", "--output", required=True, help="weight file to write, e.g. square_kp.kpw")
-    epp.add_argument(
-        "--which",
-        choices=("ema", "model"),
-        default="ema",
-        help="ema: the averaged weights (default); model: the raw network",
-    )
-    epp.set_defaults(func=run_export_policy)
-
-    a = subparsers.add_parser("assess", help="measure a trained network on held-out demos")
-    asub = a.add_subparsers(dest="network", metavar="NETWORK", required=True)
-    ap = asub.add_parser(
-        "predictor",
-        help="the keypose predictor",
-        description="Stage accuracy and best-of-N / most-confident position and rotation "
-        "errors against the labelled next keypose on held-out demos; on "
-        "Square, insertion modes among the candidates "
-        "(docs/predictor_quality.md).",
-    )
-    ap.add_argument("weights", help="weight file")
-    ap.add_argument("labels", help="label file")
-    ap.add_argument("--dataset", default=None, help="source dataset (default: beside the label file)")
-    ap.add_argument("--candidates", type=int, default=24)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--stride", type=int, default=1, help="assess every STRIDE-th step")
-    ap.add_argument(
-        "--split",
-        choices=("valid", "train", "all"),
-        default="valid",
-        help="valid: the held-out demos recorded in the weight file (default); train: the training demos; all",
-    )
-    ap.add_argument("--json", default=None, help="also write the metrics as JSON here")
-    ap.add_argument("--no-hash-check", action="store_true")
-    ap.add_argument("--quiet", action="store_true")
-    ap.set_defaults(func=run_assess)
-    pp = asub.add_parser(
-        "policy",
-        help="a diffusion policy",
-        description="Chunk errors (position cm, rotation degrees, gripper) per stage on held-out "
-        "demos, a figure of predicted against demonstrated chunks, and for KP on "
-        "Square the mode-following check (docs/policy.md).",
-    )
-    pp.add_argument("weights", help="policy weight file")
-    pp.add_argument("labels", help="label file")
-    pp.add_argument("--dataset", default=None, help="source dataset (default: beside the label file)")
-    pp.add_argument(
-        "--split",
-        choices=("valid", "train"),
-        default="valid",
-        help="valid: the held-out demos recorded in the weight file (default)",
-    )
-    pp.add_argument("--stride", type=int, default=8, help="assess every STRIDE-th step (default 8, one per chunk)")
-    pp.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim")
-    pp.add_argument("--steps", type=int, default=10, help="sampling steps (default 10 DDIM steps)")
-    pp.add_argument("--seed", type=int, default=0)
-    pp.add_argument("--plot", default=None, help="write the chunk figure of one demo here (.png, .pdf, .svg)")
-    pp.add_argument(
-        "--modes", type=int, default=200, help="held-out Square states for the mode-following check (KP only; 0: skip)"
-    )
-    pp.add_argument("--json", default=None, help="also write the metrics as JSON here")
-    pp.add_argument("--no-hash-check", action="store_true")
-    pp.add_argument("--quiet", action="store_true")
-    pp.set_defaults(func=run_assess_policy)
-
 
 def _output_paths(args) -> tuple[Path, Path]:
     """The checkpoint (-o) and the weight file (--weights, default: the checkpoint's name with
@@ -227,6 +136,7 @@ def run_train(args: argparse.Namespace) -> int:
 
     from ..errors import KeyposeError
     from ..predictor.dataset import load_training_data
+    from ..predictor.export import export_predictor_checkpoint
     from ..predictor.training import TrainConfig, load_checkpoint, model_from_checkpoint, train_predictor
 
     if args.threads > 0:
@@ -251,7 +161,7 @@ def run_train(args: argparse.Namespace) -> int:
     )
     elapsed = time.perf_counter() - start
     model = model_from_checkpoint(state)
-    _export(model, state, weights)
+    export_predictor_checkpoint(model, state, weights)
     last = state["history"][-1] if state["history"] else {}
     print(
         f"trained {model.num_parameters()} parameters for {state['step']} steps in {elapsed:.0f} s "
@@ -262,58 +172,6 @@ def run_train(args: argparse.Namespace) -> int:
             "last validation: "
             + ", ".join(f"{k} {v:.4g}" for k, v in last.items() if k.startswith("valid_") or k == "loss_kp")
         )
-    return 0
-
-
-def _export(model, state: dict, weights: Path, confidence_sigma: float | None = None) -> Path:
-    """Writes a checkpoint's model as a weight file with its normalisers and training record."""
-    from ..nn import MinMax
-    from ..predictor.export import export_predictor
-
-    if confidence_sigma is not None:
-        from ..predictor.model import PredictorConfig
-
-        model.config = PredictorConfig.from_dict({**model.config.to_dict(), "confidence_sigma": confidence_sigma})
-    norm = state["normaliser"]
-    training = {
-        **state["data"],
-        "step": state["step"],
-        "train_config": state["train_config"],
-        "history_last": state["history"][-1] if state["history"] else None,
-    }
-    return export_predictor(
-        model, weights, MinMax.from_dict(norm["observation"]), MinMax.from_dict(norm["keypose"]), training
-    )
-
-
-def run_export(args: argparse.Namespace) -> int:
-    from ..predictor.training import load_checkpoint, model_from_checkpoint
-
-    state = load_checkpoint(args.checkpoint)
-    model = model_from_checkpoint(state, args.which)
-    _export(model, state, Path(args.output), args.confidence_sigma)
-    print(f"wrote {args.output} ({model.num_parameters()} parameters, step {state['step']})")
-    return 0
-
-
-def run_assess(args: argparse.Namespace) -> int:
-    from ..predictor.evaluate import assess_predictor
-
-    result = assess_predictor(
-        args.weights,
-        args.labels,
-        args.dataset,
-        candidates=args.candidates,
-        seed=args.seed,
-        stride=args.stride,
-        split=args.split,
-        check_hash=not args.no_hash_check,
-        progress=not args.quiet,
-    )
-    print(result.table())
-    if args.json:
-        write_text(args.json, result.to_json() + "\n")
-        print(f"wrote {args.json}")
     return 0
 
 
@@ -483,40 +341,4 @@ def run_train_policy(args: argparse.Namespace) -> int:
             f"last epoch: train loss {last['train_loss']:.5f}, validation loss "
             f"{last['valid_loss'] if last['valid_loss'] is None else round(last['valid_loss'], 5)}"
         )
-    return 0
-
-
-def run_export_policy(args: argparse.Namespace) -> int:
-    from ..policy.export import export_checkpoint
-    from ..policy.training import load_policy_checkpoint
-
-    state = load_policy_checkpoint(args.checkpoint)
-    export_checkpoint(state, Path(args.output), args.which)
-    print(f"wrote {args.output} ({state['model_config']['kind']} policy, epoch {state['epoch']})")
-    return 0
-
-
-def run_assess_policy(args: argparse.Namespace) -> int:
-    from ..policy.assess import assess_policy
-
-    result = assess_policy(
-        args.weights,
-        args.labels,
-        args.dataset,
-        split=args.split,
-        stride=args.stride,
-        sampler=args.sampler,
-        steps=args.steps,
-        seed=args.seed,
-        mode_states=args.modes,
-        check_hash=not args.no_hash_check,
-        progress=not args.quiet,
-    )
-    print(result.table())
-    if args.plot:
-        result.plot(args.plot)
-        print(f"wrote {args.plot}")
-    if args.json:
-        write_text(args.json, result.to_json() + "\n")
-        print(f"wrote {args.json}")
     return 0

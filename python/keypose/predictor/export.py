@@ -56,3 +56,24 @@ def export_predictor(
     tensors = {name: value.detach().cpu().float().numpy() for name, value in model.state_dict().items()}
     header = predictor_header(model.config, obs_norm, keypose_norm, training, stage_names)
     return write_weight_file(path, header, tensors)
+
+
+def export_predictor_checkpoint(model, state: dict, weights, confidence_sigma: float | None = None) -> Path:
+    """Writes a checkpoint's model (``model_from_checkpoint``) as a weight file with its
+    normalisers and training record; ``confidence_sigma`` replaces the header's noise level."""
+    from ..nn import MinMax
+
+    if confidence_sigma is not None:
+        from .model import PredictorConfig
+
+        model.config = PredictorConfig.from_dict({**model.config.to_dict(), "confidence_sigma": confidence_sigma})
+    norm = state["normaliser"]
+    training = {
+        **state["data"],
+        "step": state["step"],
+        "train_config": state["train_config"],
+        "history_last": state["history"][-1] if state["history"] else None,
+    }
+    return export_predictor(
+        model, weights, MinMax.from_dict(norm["observation"]), MinMax.from_dict(norm["keypose"]), training
+    )
