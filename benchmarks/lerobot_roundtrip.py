@@ -187,7 +187,7 @@ def _compare(ours, theirs) -> dict:
 def _expected(copy: Path) -> dict[str, np.ndarray]:
     """The label file's per-frame values in the dataset's row order (episodes, then frames)."""
     from keypose.labelfile import read_labels
-    from keypose.lerobot import LABEL_FILE
+    from keypose.lerobot.labelled_copy import LABEL_FILE
     from keypose.workflow import PRIMITIVES
 
     labels = read_labels(copy / LABEL_FILE)
@@ -206,7 +206,8 @@ def _expected(copy: Path) -> dict[str, np.ndarray]:
 
 def drive(args) -> None:
     from keypose.labelling import label
-    from keypose.lerobot import LeRobotFolder, write_labelled_copy
+    from keypose.lerobot import LeRobotFolder
+    from keypose.lerobot.labelled_copy import write_labelled_copy
     from keypose.sim.generate import generate
     from keypose.vlm.frames import demo_images
 

@@ -25,13 +25,8 @@ from keypose.config import preset  # noqa: E402
 from keypose.errors import DatasetError  # noqa: E402
 from keypose.labelfile import read_labels  # noqa: E402
 from keypose.labelling import label  # noqa: E402
-from keypose.lerobot import (  # noqa: E402
-    LABEL_FILE,
-    ColumnMap,
-    LeRobotFolder,
-    folder_sha256,
-    write_labelled_copy,
-)
+from keypose.lerobot import ColumnMap, LeRobotFolder, folder_sha256  # noqa: E402
+from keypose.lerobot.labelled_copy import LABEL_FILE, write_labelled_copy  # noqa: E402
 from keypose.sim.generate import generate  # noqa: E402
 from keypose.workflow import PRIMITIVES  # noqa: E402
 from lerobot_layout import read_robomimic, write_lerobot  # noqa: E402

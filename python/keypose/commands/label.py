@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
         column_map=parse_column_map(args.column_map),
     )
     if lerobot and Path(args.output).suffix.lower() not in LABEL_FILE_SUFFIXES:
-        from ..lerobot import write_labelled_copy
+        from ..lerobot.labelled_copy import write_labelled_copy
 
         write_labelled_copy(result, args.output)
     else:

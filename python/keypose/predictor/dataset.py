@@ -26,7 +26,8 @@ from ..datasets import dataset_sha256, open_dataset
 from ..errors import DatasetError
 from ..labelfile import read_labels
 from ..layout import KEYPOSE_DIM, OBS_DIM, OBS_KEYS
-from ..lerobot import is_lerobot_dataset, labelled_copy_label_file
+from ..lerobot import is_lerobot_dataset
+from ..lerobot.labelled_copy import labelled_copy_label_file
 from ..nn import MinMax
 from ..robomimic import file_sha256
 

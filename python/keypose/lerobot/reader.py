@@ -1,40 +1,24 @@
-"""LeRobot datasets (the v2.x and v3.0 layouts), read with pyarrow, and labels written back the
-LeRobot way (docs/formats.md, "LeRobot datasets").
-
-A LeRobot dataset is a folder: ``meta/info.json`` (frame rate, features, path templates), episode
-metadata (``meta/episodes.jsonl`` in v2.x, ``meta/episodes/*/*.parquet`` in v3.0) and parquet data
-files with one row per frame (``episode_index``, ``frame_index`` and a column per feature). Which
-columns hold the end-effector pose and the gripper is said by a :class:`ColumnMap`.
-
-The folder is opened read-only and never modified; errors name the folder, the episode and the
-column.
-"""
+"""The reader of LeRobot datasets (v2.x and v3.0): episodes, frames, videos and the folder's
+hash; the folder is opened read-only."""
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 import hashlib
 import json
 import re
-import shutil
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .errors import DatasetError
-from .layout import KEYPOSE_DIM
-from .robomimic import labeller_arrays, update_digest
+from ..errors import DatasetError
+from ..robomimic import labeller_arrays, update_digest
+from .columns import COLUMN_MAP_PRESETS, ColumnMap, to_xyzw
 
-#: The codebase versions whose layout this reader knows.
+#: Layouts read.
 CODEBASE_VERSIONS = ("v2.0", "v2.1", "v3.0")
 #: Readers of the frames: lerobot's ``LeRobotDataset`` where installed ("auto"), or pyarrow.
 BACKENDS = ("auto", "pyarrow", "lerobot")
-#: Rotation conventions of the end-effector orientation column.
-ROTATIONS = ("quat_xyzw", "quat_wxyz", "axis_angle")
-_EPISODE_NAME = re.compile(r"^episode_(\d+)$")
-_COLUMN = re.compile(r"^\s*([^\[\]]+?)\s*(?:\[\s*(-?\d*)\s*(?::\s*(-?\d*)\s*)?\])?\s*$")
+EPISODE_NAME = re.compile(r"^episode_(\d+)$")
 _NUMERIC = (
     "float16",
     "float32",
@@ -51,7 +35,7 @@ _NUMERIC = (
 )
 
 
-def _require_pyarrow():
+def require_pyarrow():
     try:
         import pyarrow  # noqa: F401
         import pyarrow.parquet as pq
@@ -64,208 +48,6 @@ def is_lerobot_dataset(path: str | Path) -> bool:
     """True for a folder with ``meta/info.json`` (a LeRobot dataset's root)."""
     path = Path(path)
     return path.is_dir() and (path / "meta" / "info.json").is_file()
-
-
-# --------------------------------------------------------------------------- column maps
-
-
-@dataclass(frozen=True)
-class Column:
-    """A feature, or a range of its entries: ``observation.state``, ``action[-1]``,
-    ``observation.state[3:7]`` (Python's slice rules)."""
-
-    feature: str
-    start: int | None = None
-    stop: int | None = None
-    single: bool = False  # ``name[i]``: one entry
-
-    @classmethod
-    def parse(cls, text: str, where: str) -> "Column":
-        match = _COLUMN.match(str(text))
-        if not match:
-            raise DatasetError(
-                f"{where}: {text!r} is not a column; write FEATURE, FEATURE[i] "
-                "or FEATURE[a:b], e.g. observation.state[0:3]"
-            )
-        feature, start, stop = match.groups()
-        bracket = "[" in str(text)
-        if bracket and stop is None and start in (None, ""):
-            raise DatasetError(f"{where}: {text!r} has an empty index")
-        single = bracket and stop is None and ":" not in str(text)
-        to_int = lambda v: int(v) if v not in (None, "") else None  # noqa: E731
-        return cls(feature, to_int(start), to_int(stop), single)
-
-    def indices(self, width: int, where: str) -> np.ndarray:
-        """The entries of a feature ``width`` wide that this column takes."""
-        if self.single:
-            if not -width <= self.start < width:
-                raise DatasetError(
-                    f"{where}: index {self.start} is outside {self.feature!r}, which has {width} entries"
-                )
-            return np.array([self.start % width])
-        taken = np.arange(width)[self.start : self.stop]
-        if not len(taken):
-            raise DatasetError(f"{where}: {self} selects no entry of {self.feature!r} ({width} entries)")
-        return taken
-
-    def __str__(self) -> str:
-        if self.single:
-            return f"{self.feature}[{self.start}]"
-        if self.start is None and self.stop is None:
-            return self.feature
-        return f"{self.feature}[{'' if self.start is None else self.start}:{'' if self.stop is None else self.stop}]"
-
-
-@dataclass(frozen=True)
-class ColumnMap:
-    """Which columns of a LeRobot dataset hold what the labeller and the trainers read.
-
-    ``eef_pos`` (3 entries, m, world frame), ``eef_rot`` (the orientation in the convention
-    ``rotation``: ``quat_xyzw``, ``quat_wxyz`` or ``axis_angle``), ``gripper`` (2 entries: the
-    finger joints, or 1 entry mapped to the opening width in metres as
-    ``gripper_scale * value + gripper_offset``). Optional: ``gripper_command`` (1 entry; closed
-    where it is above ``command_threshold``, or below it with ``command_closed="below"``),
-    ``joint_pos``, ``object`` (robosuite's 14-D object state), ``actions`` (7-D absolute
-    ``[pos, axis-angle, gripper]``) and ``actions_abs10`` (10-D ``[pos, r6d, gripper]``) for
-    policy training.
-    """
-
-    eef_pos: str
-    eef_rot: str
-    gripper: str
-    rotation: str = "quat_xyzw"
-    gripper_scale: float = 1.0
-    gripper_offset: float = 0.0
-    gripper_command: str | None = None
-    command_threshold: float = 0.0
-    command_closed: str = "above"
-    joint_pos: str | None = None
-    object: str | None = None
-    actions: str | None = None
-    actions_abs10: str | None = None
-
-    COLUMNS = ("eef_pos", "eef_rot", "gripper", "gripper_command", "joint_pos", "object", "actions", "actions_abs10")
-
-    def __post_init__(self) -> None:
-        where = "column map"
-        for name in self.COLUMNS:
-            value = getattr(self, name)
-            if value is not None:
-                Column.parse(value, f"{where}: {name}")
-        if self.rotation not in ROTATIONS:
-            raise DatasetError(f"{where}: rotation must be one of {', '.join(ROTATIONS)}, got {self.rotation!r}")
-        if self.command_closed not in ("above", "below"):
-            raise DatasetError(f"{where}: command_closed must be 'above' or 'below', got {self.command_closed!r}")
-        for name in ("gripper_scale", "gripper_offset", "command_threshold"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-                raise DatasetError(f"{where}: {name} must be a finite number, got {value!r}")
-        if self.gripper_scale == 0:
-            raise DatasetError(f"{where}: gripper_scale must not be 0")
-
-    def column(self, name: str) -> Column | None:
-        value = getattr(self, name)
-        return None if value is None else Column.parse(value, f"column map: {name}")
-
-    def features(self) -> list[str]:
-        """The dataset features this map reads."""
-        return list(dict.fromkeys(self.column(n).feature for n in self.COLUMNS if getattr(self, n)))
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def replace(self, **changes) -> "ColumnMap":
-        """A copy with some entries changed (checked as :meth:`from_dict` checks)."""
-        return ColumnMap.from_dict({**self.to_dict(), **changes})
-
-    @classmethod
-    def from_dict(cls, values: dict, where: str = "column map") -> "ColumnMap":
-        if not isinstance(values, dict):
-            raise DatasetError(f"{where}: expected a JSON object, got {type(values).__name__}")
-        required = [f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING]
-        missing = [name for name in required if name not in values]
-        if missing:
-            raise DatasetError(
-                f"{where}: missing {', '.join(missing)} (the columns of the "
-                "end-effector position, orientation and gripper)"
-            )
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise DatasetError(
-                f"{where}: unknown entr{'y' if len(unknown) == 1 else 'ies'} "
-                f"{', '.join(unknown)}; known: {', '.join(sorted(known))}"
-            )
-        try:
-            return cls(**values)
-        except DatasetError as error:
-            raise DatasetError(f"{where}: {str(error).removeprefix('column map: ')}") from None
-
-    @classmethod
-    def load(cls, spec: "ColumnMap | dict | str | Path | None") -> "ColumnMap | None":
-        """A map from a :class:`ColumnMap`, a dict, a preset name (:data:`COLUMN_MAP_PRESETS`) or
-        a JSON file; None stays None (the reader then picks the preset the features fit)."""
-        if spec is None or isinstance(spec, ColumnMap):
-            return spec
-        if isinstance(spec, dict):
-            return cls.from_dict(spec)
-        text = str(spec)
-        if text in COLUMN_MAP_PRESETS:
-            return COLUMN_MAP_PRESETS[text]
-        path = Path(text)
-        if not path.is_file():
-            raise DatasetError(
-                f"column map {text!r}: neither a preset ({', '.join(COLUMN_MAP_PRESETS)}) nor a JSON file"
-            )
-        try:
-            values = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise DatasetError(f"{path}: not a readable JSON column map ({error})") from None
-        return cls.from_dict(values, str(path))
-
-
-#: Layouts of common LeRobot datasets.
-#: ``robomimic``: a feature per robomimic observation key (``observation.robot0_eef_pos`` ...),
-#: ``action`` robosuite's 7-D action (the layout of ``benchmarks/lerobot_roundtrip.py``).
-#: ``libero``: LIBERO's LeRobot conversions (openpi's and others): ``observation.state`` 8-D
-#: ``[eef_pos(3), axis-angle(3), finger joints(2)]``, ``action`` 7-D with the gripper command
-#: last (-1 open, +1 closed).
-COLUMN_MAP_PRESETS = {
-    "robomimic": ColumnMap(
-        eef_pos="observation.robot0_eef_pos",
-        eef_rot="observation.robot0_eef_quat",
-        gripper="observation.robot0_gripper_qpos",
-        gripper_command="action[-1]",
-        joint_pos="observation.robot0_joint_pos",
-        object="observation.object",
-        actions="action",
-        actions_abs10="action_abs10",
-    ),
-    "libero": ColumnMap(
-        eef_pos="observation.state[0:3]",
-        eef_rot="observation.state[3:6]",
-        rotation="axis_angle",
-        gripper="observation.state[6:8]",
-        gripper_command="action[-1]",
-    ),
-}
-
-
-def _to_xyzw(values: np.ndarray, rotation: str, where: str) -> np.ndarray:
-    """(T, 4) xyzw quaternions of an orientation column in the convention ``rotation``."""
-    expected = 3 if rotation == "axis_angle" else 4
-    if values.shape[1] != expected:
-        raise DatasetError(f"{where}: {rotation} needs {expected} entries, the column has {values.shape[1]}")
-    if rotation == "quat_wxyz":
-        return np.ascontiguousarray(values[:, [1, 2, 3, 0]])
-    if rotation == "axis_angle":
-        from scipy.spatial.transform import Rotation
-
-        return Rotation.from_rotvec(values).as_quat() if len(values) else np.zeros((0, 4))
-    return values
-
-
-# --------------------------------------------------------------------------- the reader
 
 
 class LeRobotFolder:
@@ -439,7 +221,7 @@ class LeRobotFolder:
                         f"{where}: line {number} is not an episode entry with episode_index and length"
                     ) from None
         else:
-            pq = _require_pyarrow()
+            pq = require_pyarrow()
             files = sorted((meta / "episodes").glob("chunk-*/file-*.parquet"))
             if not files:
                 raise DatasetError(f"{self.path}: no meta/episodes/chunk-*/file-*.parquet (v3.0 episode metadata)")
@@ -471,7 +253,7 @@ class LeRobotFolder:
             except Exception as error:  # lerobot's own errors of a dataset it cannot load
                 yield "LeRobotDataset", DatasetError(f"LeRobotDataset cannot load it ({type(error).__name__}: {error})")
             return
-        pq = _require_pyarrow()
+        pq = require_pyarrow()
         for file in self._data_files():
             where = str(file.relative_to(self.path))
             try:
@@ -519,7 +301,7 @@ class LeRobotFolder:
         return name
 
     def episode_index(self, demo: str) -> int:
-        return int(_EPISODE_NAME.match(self.resolve(demo)).group(1))
+        return int(EPISODE_NAME.match(self.resolve(demo)).group(1))
 
     def _episode(self, demo: str) -> dict[str, np.ndarray]:
         index = self.episode_index(demo)
@@ -575,7 +357,7 @@ class LeRobotFolder:
         return labeller_arrays(arrays, where)
 
     def _eef_quat(self, demo: str) -> np.ndarray:
-        return _to_xyzw(self.read_column(demo, "eef_rot"), self.column_map.rotation, f"{self.path}: {demo}: eef_rot")
+        return to_xyzw(self.read_column(demo, "eef_rot"), self.column_map.rotation, f"{self.path}: {demo}: eef_rot")
 
     def _gripper(self, demo: str) -> np.ndarray:
         values = self.read_column(demo, "gripper")
@@ -681,7 +463,7 @@ class LeRobotFolder:
         return file, start
 
     def _episode_entry(self, index: int, columns: list[str]) -> dict:
-        pq = _require_pyarrow()
+        pq = require_pyarrow()
         for file in sorted((self.path / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
             table = _read_table(pq, file, ["episode_index"] + columns, self.path)
             rows = np.flatnonzero(table.column("episode_index").to_numpy() == index)
@@ -694,7 +476,7 @@ class LeRobotFolder:
 
         from PIL import Image
 
-        pq = _require_pyarrow()
+        pq = require_pyarrow()
         index = self.episode_index(demo)
         wanted = {t: None for t in frames}
         for file in self._data_files():
@@ -817,227 +599,3 @@ def folder_sha256(root: str | Path) -> str:
         digest.update(file.relative_to(root).as_posix().encode() + b"\0")
         update_digest(digest, file)
     return digest.hexdigest()
-
-
-# --------------------------------------------------------------------------- labels, the LeRobot way
-
-#: The label file inside a labelled copy.
-LABEL_FILE = "meta/keypose_labels.hdf5"
-#: Names of the 11 keypose entries (``names`` of the new features in ``info.json``).
-KEYPOSE_NAMES = ["x", "y", "z", "r6d_0", "r6d_1", "r6d_2", "r6d_3", "r6d_4", "r6d_5", "finger_left", "finger_right"]
-#: Per-frame features a labelled copy adds: name -> (dtype, width, what it holds).
-LABEL_FEATURES = {
-    "keypose.next": ("float32", 11, "the next keypose (NaN in episodes without labels)"),
-    "keypose.prev": ("float32", 11, "the previous keypose (NaN in episodes without labels)"),
-    "keypose.stage": ("int64", 1, "the subtask stage (-1 in episodes without labels)"),
-    "keypose.event": (
-        "int64",
-        1,
-        "the event on this frame: its primitive's index in keypose.workflow.PRIMITIVES, else -1",
-    ),
-}
-
-
-def labelled_copy_label_file(root: str | Path) -> Path:
-    """The label file of a labelled copy; an error when the folder is not one."""
-    path = Path(root) / LABEL_FILE
-    if not path.is_file():
-        raise DatasetError(
-            f"{root}: a LeRobot dataset without {LABEL_FILE}; label it first (keypose label DATASET -o LABELLED_COPY)"
-        )
-    return path
-
-
-def _label_columns(result, length_of) -> dict[int, dict[str, np.ndarray]]:
-    """Episode index -> the per-frame label arrays of :data:`LABEL_FEATURES`."""
-    from .workflow import PRIMITIVES
-
-    columns = {}
-    for demo in result.demos:
-        match = _EPISODE_NAME.match(demo.name)
-        if not match:
-            continue
-        index = int(match.group(1))
-        length = length_of(index)
-        labelled = demo.ok and "next_keypose" in demo.arrays and len(demo.arrays["next_keypose"]) == length
-        event = np.full(length, -1, np.int64)
-        for e in demo.events:
-            if 0 <= e.frame < length:
-                event[e.frame] = PRIMITIVES.index(e.primitive)
-        nan = np.full((length, KEYPOSE_DIM), np.nan, np.float32)
-        columns[index] = {
-            "keypose.next": np.asarray(demo.arrays["next_keypose"], np.float32) if labelled else nan,
-            "keypose.prev": np.asarray(demo.arrays["prev_keypose"], np.float32) if labelled else nan,
-            "keypose.stage": np.asarray(demo.arrays["stage"], np.int64) if labelled else np.full(length, -1, np.int64),
-            "keypose.event": event if labelled else np.full(length, -1, np.int64),
-        }
-    return columns
-
-
-def _arrow_column(values: np.ndarray, fixed: bool):
-    import pyarrow as pa
-
-    if values.ndim == 1:
-        return pa.array(values)
-    flat = pa.array(values.reshape(-1))
-    if fixed:
-        return pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
-    offsets = pa.array(np.arange(0, values.size + 1, values.shape[1], dtype=np.int32))
-    return pa.ListArray.from_arrays(offsets, flat)
-
-
-def _huggingface_metadata(schema, added: dict[str, tuple[str, int]]) -> dict | None:
-    """The ``huggingface`` schema metadata (the `datasets` features LeRobot's loader reads) with
-    entries for the added columns, written in the style of the file's own vector features."""
-    raw = (schema.metadata or {}).get(b"huggingface")
-    if raw is None:
-        return None
-    meta = json.loads(raw)
-    features = meta.get("info", {}).get("features", {})
-    template = next((f for f in features.values() if isinstance(f, dict) and "length" in f), None)
-    for name, (dtype, width) in added.items():
-        value = {"dtype": dtype, "_type": "Value"}
-        if width == 1:
-            features[name] = value
-        elif template is not None:
-            features[name] = {**template, "feature": value, "length": width}
-        else:
-            features[name] = {"feature": value, "length": width, "_type": "Sequence"}
-    return meta
-
-
-def _write_data_file(pq, source: Path, target: Path, columns: dict, where: str) -> dict[str, np.ndarray]:
-    """Copies one data file with the label columns added; returns the added values (for stats)."""
-    import pyarrow as pa
-
-    table = pq.read_table(source)
-    schema = table.schema  # the file's own, before the label columns
-    episodes = table.column("episode_index").to_numpy()
-    frames = table.column("frame_index").to_numpy()
-    groups = []  # (rows, frames, labels) of each labelled episode in the file
-    for episode in np.unique(episodes):
-        labels = columns.get(int(episode))
-        if labels is None:
-            continue
-        rows = np.flatnonzero(episodes == episode)
-        if frames[rows].max(initial=-1) >= len(labels["keypose.stage"]):
-            raise DatasetError(f"{where}: episode {episode} has frame_index beyond its labels")
-        groups.append((rows, frames[rows], labels))
-    fixed = any(pa.types.is_fixed_size_list(f.type) for f in schema)
-    added = {}
-    for name, (dtype, width, _) in LABEL_FEATURES.items():
-        shape = (len(table),) if width == 1 else (len(table), width)
-        values = np.full(shape, -1 if dtype == "int64" else np.nan, dtype=np.dtype(dtype))
-        for rows, episode_frames, labels in groups:
-            values[rows] = labels[name][episode_frames]
-        added[name] = values
-        if name in table.schema.names:
-            table = table.drop_columns([name])
-        table = table.append_column(name, _arrow_column(values, fixed))
-    meta = _huggingface_metadata(schema, {n: (d, w) for n, (d, w, _) in LABEL_FEATURES.items()})
-    if meta is not None:
-        table = table.replace_schema_metadata(
-            {**(table.schema.metadata or {}), b"huggingface": json.dumps(meta).encode()}
-        )
-    pq.write_table(table, target)
-    return added
-
-
-def _stats(values: np.ndarray) -> dict:
-    """LeRobot's per-feature statistics (min, max, mean, std, count) over finite rows."""
-    matrix = values.reshape(len(values), -1).astype(np.float64)
-    rows = matrix[np.isfinite(matrix).all(axis=1)]
-    if not len(rows):
-        rows = np.zeros((1, matrix.shape[1]))
-    return {
-        "min": rows.min(0).tolist(),
-        "max": rows.max(0).tolist(),
-        "mean": rows.mean(0).tolist(),
-        "std": rows.std(0).tolist(),
-        "count": [int(len(rows))],
-    }
-
-
-def write_labelled_copy(result, output: str | Path) -> Path:
-    """Writes a copy of the LeRobot dataset ``result`` was labelled from, with the per-frame
-    label features of :data:`LABEL_FEATURES` added to every data file and to ``meta/info.json``
-    (and ``meta/stats.json``), and the full label file at :data:`LABEL_FILE`. The source is
-    never modified; the copy appears complete or not at all."""
-    from .labelfile import write_labels
-    from .outputs import atomic_directory
-
-    pq = _require_pyarrow()
-    output = Path(output)
-    if result.source is None or not is_lerobot_dataset(result.source):
-        raise DatasetError(
-            f"{output}: a labelled copy is made of a LeRobot dataset; "
-            f"{result.source} is not one (write a label file: -o LABELS.hdf5)"
-        )
-    source = Path(result.source).resolve()
-    target = output.resolve()
-    if target == source or source in target.parents or target in source.parents:
-        raise DatasetError(
-            f"{output}: the labelled copy must lie outside the dataset {result.source} and must not contain it"
-        )
-    with LeRobotFolder(source, result.column_map) as ds:
-        info, lengths = copy.deepcopy(ds.info), ds._episodes
-    columns = _label_columns(result, lambda index: lengths[index])
-    with atomic_directory(output, lambda p: (p / LABEL_FILE).is_file()) as temporary:
-        shutil.copytree(source, temporary, dirs_exist_ok=True, ignore=_ignore_data_files(source))
-        gathered: dict[str, list] = {name: [] for name in LABEL_FEATURES}
-        for file in sorted((source / "data").glob("**/*.parquet")):
-            relative = file.relative_to(source)
-            (temporary / relative).parent.mkdir(parents=True, exist_ok=True)
-            added = _write_data_file(pq, file, temporary / relative, columns, f"{source}: {relative}")
-            for name, values in added.items():
-                gathered[name].append(values)
-        for name, (dtype, width, _) in LABEL_FEATURES.items():
-            info["features"][name] = {
-                "dtype": dtype,
-                "shape": [width],
-                "names": KEYPOSE_NAMES if width == KEYPOSE_DIM else None,
-            }
-        (temporary / "meta" / "info.json").write_text(json.dumps(info, indent=4))
-        _add_episode_stats(temporary / "meta" / "episodes_stats.jsonl", columns)
-        stats_file = temporary / "meta" / "stats.json"
-        if stats_file.is_file():
-            stats = json.loads(stats_file.read_text())
-            for name, parts in gathered.items():
-                stats[name] = _stats(np.concatenate(parts))
-            stats_file.write_text(json.dumps(stats, indent=4))
-        labelled = dataclasses.replace(result, source=str(output), source_sha256=folder_sha256(temporary))
-        write_labels(labelled, temporary / LABEL_FILE)
-    return output
-
-
-def _add_episode_stats(path: Path, columns: dict[int, dict[str, np.ndarray]]) -> None:
-    """v2.x keeps statistics per episode (``meta/episodes_stats.jsonl``; LeRobot's loader
-    aggregates them): the label features' are added to each labelled episode's entry."""
-    if not path.is_file():
-        return
-    lines = []
-    for line in path.read_text().splitlines():
-        if not line.strip():
-            continue
-        entry = json.loads(line)
-        labels = columns.get(int(entry.get("episode_index", -1)))
-        if labels is not None and isinstance(entry.get("stats"), dict):
-            for name, values in labels.items():
-                entry["stats"][name] = _stats(values)
-        lines.append(json.dumps(entry))
-    path.write_text("\n".join(lines) + "\n")
-
-
-def _ignore_data_files(source: Path):
-    """copytree's ignore: the data files (rewritten, not copied) and an old label file."""
-
-    def ignore(directory: str, names: list[str]) -> list[str]:
-        here = Path(directory).resolve()
-        skipped = []
-        for name in names:
-            path = here / name
-            if (path.suffix == ".parquet" and (source / "data") in path.parents) or path == source / LABEL_FILE:
-                skipped.append(name)
-        return skipped
-
-    return ignore
