@@ -15,7 +15,7 @@ from .config import LabelConfig, preset
 from .datasets import dataset_sha256, open_dataset
 from .errors import DatasetError, KeyposeError
 from .progress import progress as progress_bar
-from .workflow import PRIMITIVES, Workflow, shipped_workflow
+from .workflow import AUTO_PRIMITIVES, PRIMITIVES, Workflow, shipped_workflow
 
 #: Demos handed to the C++ core per call; progress is reported between chunks.
 _CHUNK = 64
@@ -95,7 +95,7 @@ class LabelResult:
     def _primitives(self) -> list[str]:
         """Primitives in workflow order (grasp and release in auto mode)."""
         if self.workflow is None:
-            return ["grasp", "release"]
+            return list(AUTO_PRIMITIVES)
         return list(dict.fromkeys(e.primitive for e in self.workflow.events))
 
     def event_counts(self) -> dict[str, tuple[int, int]]:

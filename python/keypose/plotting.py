@@ -22,15 +22,10 @@ import numpy as np
 
 from .errors import KeyposeError
 from .outputs import atomic_output
+from .workflow import PRIMITIVES
 
-#: Colour of each primitive's events and keyposes.
-PRIMITIVE_COLOURS = {
-    "grasp": "#d62728",
-    "release": "#2ca02c",
-    "detach": "#ff7f0e",
-    "interact": "#9467bd",
-    "land": "#17becf",
-}
+#: Colour of each primitive's events and keyposes, in the core's order of the primitives.
+PRIMITIVE_COLOURS = dict(zip(PRIMITIVES, ("#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#17becf")))
 _AXES = ("x", "y", "z")
 _MOVE_COLOURS = {1: "#fbb4ae", -1: "#b3cde3"}
 

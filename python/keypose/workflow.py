@@ -27,6 +27,8 @@ from .errors import WorkflowError
 
 #: Primitive names in the order of their codes in the C++ core.
 PRIMITIVES = tuple(_core.PRIMITIVES)  # the core's primitive codes, in order
+#: The primitives of auto mode (no workflow): one event per gripper interval.
+AUTO_PRIMITIVES = ("grasp", "release")
 #: Names the authors' prompts and labeller also use, mapped to the primitive they mean.
 ALIASES = {"attach_hang": "interact", "attach_approach": "interact", "attach": "interact", "attach_drop": "land"}
 #: Top-level keys besides the subtasks: ours, and the authors' VLM step's (``{"target_fps"}``).

@@ -25,7 +25,10 @@ from __future__ import annotations
 
 import numpy as np
 
-EVENT_TYPES = ("grasp", "release", "detach", "interact", "land")
+from ..workflow import PRIMITIVES
+
+#: The ground-truth events: one per primitive of the core (keypose.workflow.PRIMITIVES).
+EVENT_TYPES = PRIMITIVES
 #: A closed run must keep the object between both fingers this long to count as a grasp.
 MIN_HELD_FRAMES = 3
 #: Detach needs the object off its support for this many consecutive frames.
