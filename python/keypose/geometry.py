@@ -1,8 +1,10 @@
-"""Rotation helpers on numpy arrays, backed by the C++ core. Quaternions are xyzw."""
+"""The rotation helpers of the package (its one home in Python): the 6-D rotation from the C++
+core, scipy's Rotation for the rest. Quaternions are xyzw."""
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
 
 from . import _core
 from .errors import KeyposeError
@@ -52,6 +54,68 @@ def rotation_angle_deg(ra: np.ndarray, rb: np.ndarray) -> np.ndarray:
     """Geodesic angle between rotation matrices, degrees."""
     tr = np.einsum("...ij,...ij->...", ra, rb)
     return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+
+
+# -- rotations of the scripted experts and headings (scipy) ---------------------------------
+
+
+def heading(r: np.ndarray) -> np.ndarray:
+    """Heading (radians) of rotations' x axes in the world xy plane; (..., 3, 3) -> (...)."""
+    return np.arctan2(r[..., 1, 0], r[..., 0, 0])
+
+
+def wrap(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-pi, pi)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def mat_to_quat(mat, positive_w: bool = False) -> np.ndarray:
+    """``xyzw`` quaternion of a rotation matrix (or an ``(N, 3, 3)`` batch); with ``positive_w``
+    on the side of q ~ -q where w >= 0."""
+    q = Rotation.from_matrix(np.asarray(mat, dtype=np.float64)).as_quat()
+    if positive_w:
+        q = np.where(q[..., 3:] < 0, -q, q)
+    return q
+
+
+def mat_to_rotvec(mat) -> np.ndarray:
+    """Axis-angle vector (radians) of a rotation matrix, as the absolute OSC action expects."""
+    return Rotation.from_matrix(np.asarray(mat, dtype=np.float64)).as_rotvec()
+
+
+def rotvec_to_mat(rotvec) -> np.ndarray:
+    return Rotation.from_rotvec(np.asarray(rotvec, dtype=np.float64)).as_matrix()
+
+
+def rotz(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def yaw_of(mat) -> float:
+    """Heading of a rotation's x axis in the world xy plane, radians (one matrix)."""
+    return float(heading(np.asarray(mat)))
+
+
+def wrap_angle(angle: float) -> float:
+    """Angle wrapped to ``(-pi, pi]``."""
+    wrapped = (angle + np.pi) % (2.0 * np.pi) - np.pi
+    return float(np.pi if wrapped == -np.pi else wrapped)
+
+
+def angle_between(mat_a, mat_b) -> float:
+    """Geodesic angle between two rotations, radians."""
+    return float(Rotation.from_matrix(np.asarray(mat_a).T @ np.asarray(mat_b)).magnitude())
+
+
+class RotationPath:
+    """Spherical interpolation between two rotation matrices, ``s`` in [0, 1]."""
+
+    def __init__(self, mat_a, mat_b):
+        self._slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([mat_a, mat_b])))
+
+    def __call__(self, s: float) -> np.ndarray:
+        return self._slerp(float(np.clip(s, 0.0, 1.0))).as_matrix()
 
 
 # -- the hand body and the grip site ----------------------------------------------------------

@@ -15,15 +15,9 @@ import torch
 
 import keypose
 from keypose import DatasetError, KeyposeError, cli
+from keypose.geometry import quat_to_matrix, r6d_to_matrix, rotation_angle_deg
 from keypose.predictor import Predictor, TorchPredictor, load_training_data
-from keypose.predictor.evaluate import (
-    SQUARE_MODE_HEADINGS,
-    assess_predictor,
-    classify_modes,
-    quat_to_matrix,
-    r6d_to_matrix,
-    rotation_angle_deg,
-)
+from keypose.predictor.evaluate import SQUARE_MODE_HEADINGS, assess_predictor, classify_modes
 from keypose.predictor.model import KeyposeConsistencyModel, PredictorConfig
 from keypose.predictor.training import (
     TrainConfig,

@@ -13,11 +13,11 @@ import pytest
 pytest.importorskip("robosuite")
 
 from keypose.errors import KeyposeError  # noqa: E402
+from keypose.geometry import rotvec_to_mat  # noqa: E402
 from keypose.sim import env as simenv  # noqa: E402
 from keypose.sim.episode import Recorder  # noqa: E402
 from keypose.sim.expert import ExpertConfig  # noqa: E402
 from keypose.sim.generate import generate  # noqa: E402
-from keypose.sim.rotations import rotvec_to_mat  # noqa: E402
 
 OBS_DIMS = {
     "object": 14,
@@ -170,10 +170,11 @@ def test_retry_has_a_missed_grasp():
 
 
 def test_parallel_workers_write_the_same_file(tmp_path):
-    """The command with two workers writes exactly what one worker writes."""
+    """The command with two workers (and its default preset, ph) writes exactly what one worker
+    writes."""
     serial = tmp_path / "serial.hdf5"
     parallel = tmp_path / "parallel.hdf5"
-    generate("can", 2, seed=11, out=serial, workers=1, progress=False)
+    generate("can", 2, seed=11, out=serial, workers=1, progress=False, config=ExpertConfig.preset("ph"))
     result = subprocess.run(
         [
             sys.executable,

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from keypose.errors import KeyposeError
+from keypose.geometry import mat_to_quat, wrap_angle
 from keypose.geometry import quat_to_matrix as quat_to_mat
 from keypose.sim.expert import ExpertConfig, Tremor, crawl, minimum_jerk
 from keypose.sim.groundtruth import ground_truth
 from keypose.sim.render import sample_frames
-from keypose.sim.rotations import mat_to_quat, wrap_angle
 from keypose.sim.writer import split_names
 
 

@@ -145,7 +145,7 @@ def _pose_distance(p_a, yaw_a, p_b, yaw_b):
     """|dp| / distance threshold + |d heading| / angle threshold (the filter's mode scale); 1 or
     less in both terms means the same mode."""
     from .. import _core
-    from ..predictor.evaluate import wrap
+    from ..geometry import wrap
 
     scale = _core.FILTER_DEFAULTS  # the filter's own thresholds (keypose::select::FilterOptions)
     dp = np.linalg.norm(np.asarray(p_a) - np.asarray(p_b), axis=-1)
@@ -158,7 +158,7 @@ def _pose_distance(p_a, yaw_a, p_b, yaw_b):
 def _mode_keyposes(data, stage: int) -> dict[int, np.ndarray] | None:
     """Per insertion mode, the training keypose of `stage` nearest the mode's median position;
     None unless every two modes are more than a mode threshold apart (position or heading)."""
-    from ..predictor.evaluate import heading
+    from ..geometry import heading
 
     by_mode: dict[int, list[np.ndarray]] = {}
     for name in data.train:
@@ -198,8 +198,7 @@ def _mode_keyposes(data, stage: int) -> dict[int, np.ndarray] | None:
 def _mode_following(
     policy: Policy, data, names: list[str], max_states: int, seed: int, sampler: str, steps: int
 ) -> dict | None:
-    from ..geometry import r6d_hand_to_site
-    from ..predictor.evaluate import heading
+    from ..geometry import heading, r6d_hand_to_site
 
     to = policy.n_obs_steps
     stage_modes, candidates = {}, []

@@ -31,20 +31,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import KeyposeError
-from ..geometry import quat_to_matrix, r6d_to_matrix, rotation_angle_deg  # noqa: F401 (re-exported)
+from ..geometry import heading, quat_to_matrix, r6d_to_matrix, rotation_angle_deg, wrap
 from ..layout import EEF_QUAT, OBJECT_QUAT, POS, R6D
 from ..progress import iterate
 
 #: Handle headings (radians) of the Square insertion modes (keypose.sim.modes.SQUARE_MODES).
 SQUARE_MODE_HEADINGS = {0: math.pi, 1: 0.5 * math.pi, 2: -0.5 * math.pi}
-
-
-def heading(r: np.ndarray) -> np.ndarray:
-    return np.arctan2(r[..., 1, 0], r[..., 0, 0])
-
-
-def wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def classify_modes(candidate_rot: np.ndarray, obs: np.ndarray) -> np.ndarray:

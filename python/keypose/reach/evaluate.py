@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from ..geometry import mat_to_quat
 from .map import ReachMap
 from .mjcf import ReachError
 from .model import RobotModel
@@ -41,19 +42,10 @@ def sample_poses(bounds, n: int, *, seed: int = 0, orientations: str = "uniform"
         y0 = np.cross(z_axis, x0)
         c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
         x_axis, y_axis = c * x0 + s * y0, -s * x0 + c * y0
-        q = _matrix_to_quat_xyzw(np.stack([x_axis, y_axis, z_axis], axis=2))
+        q = mat_to_quat(np.stack([x_axis, y_axis, z_axis], axis=2), positive_w=True)
     else:
         raise ReachError(f"orientations must be one of {', '.join(ORIENTATION_SETS)}, got {orientations!r}")
     return pos, q
-
-
-def _matrix_to_quat_xyzw(r: np.ndarray) -> np.ndarray:
-    """Rotation matrices (n, 3, 3) to xyzw quaternions (w >= 0)."""
-    from scipy.spatial.transform import Rotation
-
-    q = Rotation.from_matrix(r).as_quat()  # scipy: xyzw
-    q[q[:, 3] < 0] *= -1
-    return q
 
 
 def confusion(truth: np.ndarray, predicted: np.ndarray) -> dict:

@@ -7,11 +7,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry import quat_to_r6d
+from ..geometry import mat_to_quat, mat_to_rotvec, quat_to_r6d
 from . import env as simenv
 from .expert import EXPERTS, Abort, ExpertConfig
 from .groundtruth import ground_truth
-from .rotations import mat_to_quat, mat_to_rotvec
 from .scene import Scene
 
 

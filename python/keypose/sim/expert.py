@@ -29,9 +29,9 @@ from typing import Iterator
 
 import numpy as np
 
+from ..geometry import RotationPath, angle_between, rotz, wrap_angle, yaw_of
 from .env import DT, SimError
 from .modes import EXPERT_PRESETS, GRASP_SIDES, SQUARE_MODE_PROBS, SQUARE_MODES
-from .rotations import RotationPath, angle_between, rotz, wrap_angle, yaw_of
 from .scene import Scene
 
 #: Comfortable heading changes of the closing axis from the home pose, degrees (low, high), per
