@@ -79,6 +79,11 @@ def run_assess(args: argparse.Namespace) -> int:
         check_hash=not args.no_hash_check,
         progress=not args.quiet,
     )
+    return _report(result, args)
+
+
+def _report(result, args: argparse.Namespace) -> int:
+    """Prints an assessment's table and writes its JSON where --json asks."""
     print(result.table())
     if args.json:
         write_text(args.json, result.to_json() + "\n")
@@ -102,11 +107,7 @@ def run_assess_policy(args: argparse.Namespace) -> int:
         check_hash=not args.no_hash_check,
         progress=not args.quiet,
     )
-    print(result.table())
     if args.plot:
         result.plot(args.plot)
         print(f"wrote {args.plot}")
-    if args.json:
-        write_text(args.json, result.to_json() + "\n")
-        print(f"wrote {args.json}")
-    return 0
+    return _report(result, args)
