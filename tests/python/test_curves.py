@@ -57,6 +57,8 @@ def test_curves_join_records_and_logs_on_hashes(tmp_path, capsys):
     assert panda[0]["cpu_hours"] == pytest.approx(36.0 * 10 * 2 / 3600)  # 2 threads for 360 s
     assert curves[1]["points"] == [{**panda[1], "success": 0.5, "episodes": 2}]
     assert (tmp_path / "curves.png").stat().st_size > 1000
+    table = (tmp_path / "curves.md").read_text()
+    assert "| square | Panda | DP | 3 | 10 | 1,000 | 0.20 | 0.1000 | 1 / 4 |" in table
     assert "1.0k: 25 %" in capsys.readouterr().out
 
 
@@ -69,3 +71,29 @@ def test_curves_need_records_and_logs(tmp_path, capsys):
             log.unlink()
     assert cli.main(["experiment", "curves", str(tmp_path)]) != 0
     assert "no episode log ran a kept checkpoint" in capsys.readouterr().err
+
+
+def test_grasp_summary_medians_by_outcome():
+    from keypose.transfer.report import grasp_summary
+
+    def row(outcome, step, offset, angle, lift):
+        facts = {
+            "close_step": step,
+            "close_offset": offset,
+            "close_angle_deg": angle,
+            "lift_step": lift,
+            "max_abs_obs": 1.0,
+        }
+        return {"outcome": outcome, "grasp": facts}
+
+    rows = [
+        row("success", 50, 0.01, 2.0, 60),
+        row("not lifted", 40, 0.05, 40.0, None),
+        row("not lifted", None, None, None, None),
+        row("not lifted", 45, 0.03, 20.0, None),
+    ]
+    g = grasp_summary(rows)
+    assert g["closed"] == 0.75 and g["close_offset"] == 0.03 and g["close_angle_deg"] == 20.0
+    assert g["lift_step"] == 60 and g["by_outcome"]["not lifted"]["close_angle_deg"] == 30.0
+    assert g["by_outcome"]["lifted, not placed"]["episodes"] == 0
+    assert grasp_summary([{"outcome": "success"}]) == {}  # logs written before the probe

@@ -58,7 +58,8 @@ def register(subparsers) -> None:
         help="learning curves: success of the kept checkpoints against steps and CPU-hours",
         description="Join the training records (RUN/policy/*.json, written beside each checkpoint) with the "
         "episode logs (RUN/eval/*.jsonl) on the weight files' sha256 and write RUN/curves.json and "
-        "RUN/curves.png: success against gradient steps and CPU-hours per run and method.",
+        "RUN/curves.png: success against gradient steps and CPU-hours per run and method, and RUN/curves.md "
+        "with the tables (success and failure classes per checkpoint).",
     )
     c.add_argument("run", help="experiment folder (or any folder with policy/*.json and eval/*.jsonl)")
     c.set_defaults(func=run_curves)
@@ -117,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
 def run_curves(args: argparse.Namespace) -> int:
     from ..errors import KeyposeError
     from ..outputs import write_text
-    from ..transfer.curves import learning_curves, plot_curves
+    from ..transfer.curves import learning_curves, markdown_curves, plot_curves
 
     root = Path(args.run)
     records, logs = sorted(root.glob("policy/*.json")), sorted(root.glob("eval/*.jsonl"))
@@ -131,8 +132,9 @@ def run_curves(args: argparse.Namespace) -> int:
         raise KeyposeError(f"{root}: no episode log ran a kept checkpoint of these training records")
     write_text(root / "curves.json", json.dumps(curves, indent=1) + "\n")
     plot_curves(curves, root / "curves.png")
+    write_text(root / "curves.md", markdown_curves(curves))
     for curve in curves:
         points = ", ".join(f"{p['step'] / 1000:.1f}k: {100 * p['success']:.0f} %" for p in curve["points"])
         print(f"{curve['task']} {curve['robot']} {curve['method']} seed {curve['seed']}: {points}")
-    print(f"wrote {root / 'curves.json'} and {root / 'curves.png'}")
+    print(f"wrote {root / 'curves.json'}, {root / 'curves.md'} and {root / 'curves.png'}")
     return 0

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .report import read_logs
+from .report import grasp_summary, read_logs
 
 _KEPT = re.compile(r"\.e(\d+)\.kpw$")
 
@@ -24,7 +24,8 @@ _KEPT = re.compile(r"\.e(\d+)\.kpw$")
 def learning_curves(records, logs) -> list[dict]:
     """One curve per (training record, task, robot, method) that has evaluated checkpoints:
     ``points`` of epoch, step, CPU-hours (wall seconds x PyTorch threads, so an upper bound on
-    a busy machine), episodes and success rate, in epoch order."""
+    a busy machine), validation loss, episodes, success rate and the failure classes
+    (:func:`keypose.transfer.report.grasp_summary`), in epoch order."""
     by_policy: dict = {}
     for row in read_logs(logs):
         if row.get("policy_sha256"):
@@ -41,9 +42,7 @@ def learning_curves(records, logs) -> list[dict]:
                 continue
             epoch = int(kept.group(1))
             for row in by_policy.get(sha, []):
-                cells.setdefault((row["task"], row["robot"], row["method"]), {}).setdefault(epoch, []).append(
-                    row["success"]
-                )
+                cells.setdefault((row["task"], row["robot"], row["method"]), {}).setdefault(epoch, []).append(row)
         for (task, robot, method), by_epoch in sorted(cells.items()):
             points = [
                 {
@@ -51,10 +50,11 @@ def learning_curves(records, logs) -> list[dict]:
                     "step": history[e]["step"],
                     "cpu_hours": history[e]["seconds"] * threads / 3600.0,
                     "valid_loss": history[e]["valid_loss"],
-                    "episodes": len(s),
-                    "success": float(np.mean(s)),
+                    "episodes": len(rows),
+                    "success": float(np.mean([r["success"] for r in rows])),
+                    "grasp": grasp_summary(rows),
                 }
-                for e, s in sorted(by_epoch.items())
+                for e, rows in sorted(by_epoch.items())
             ]
             curves.append(
                 {
@@ -100,3 +100,38 @@ def plot_curves(curves: list[dict], path) -> Path:
     out = save_figure(fig, path, dpi=120)
     plt.close(fig)
     return out
+
+
+def _fmt(value, scale: float = 1.0, digits: int = 1) -> str:
+    return "-" if value is None else f"{scale * value:.{digits}f}"
+
+
+def markdown_curves(curves: list[dict]) -> str:
+    """Two Markdown tables of the curves: success per checkpoint, and the failure classes."""
+    lines = [
+        "| task | robot | method | seed | epoch | steps | CPU-hours | held-out loss | success |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c in curves:
+        for p in c["points"]:
+            lines.append(
+                f"| {c['task']} | {c['robot']} | {c['method'].upper()} | {c['seed']} | {p['epoch']} | "
+                f"{p['step']:,} | {p['cpu_hours']:.2f} | {p['valid_loss']:.4f} | "
+                f"{round(p['success'] * p['episodes'])} / {p['episodes']} |"
+            )
+    lines += [
+        "",
+        "| method | epoch | closed | offset from the handle (cm) | angle to the handle (deg) | first lift (step) | "
+        "max abs normalised obs |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for c in curves:
+        for p in c["points"]:
+            g = p["grasp"]
+            if g:
+                lines.append(
+                    f"| {c['method'].upper()} | {p['epoch']} | {100 * g['closed']:.0f} % | "
+                    f"{_fmt(g['close_offset'], 100)} | {_fmt(g['close_angle_deg'])} | "
+                    f"{_fmt(g['lift_step'], digits=0)} | {_fmt(g['max_abs_obs'], digits=2)} |"
+                )
+    return "\n".join(lines) + "\n"
