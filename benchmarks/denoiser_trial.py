@@ -8,6 +8,8 @@ at checkpoints along the way, in PyTorch (the candidate has no C++ engine yet).
         --arch mlp --minutes 30 --eval-every 2500 --episodes 20 -o runs/ph/trial_mlp.json
 
 Writes a JSON record: settings, machine, the loss curve and the success at each checkpoint.
+`python benchmarks/denoiser_trial.py --table RECORD...` prints the records' evaluations as a
+Markdown table (docs/policy.md).
 """
 
 from __future__ import annotations
@@ -70,7 +72,32 @@ def evaluate(model, config, data, task: str, episodes: int) -> dict:
     }
 
 
+def markdown(records: list[dict]) -> str:
+    """The trials' evaluations as a Markdown table (success and failure classes per checkpoint)."""
+    from keypose.transfer.report import grasp_summary
+
+    lines = [
+        "| task | denoiser | parameters | steps | training minutes | success | closed | offset (cm) | angle (deg) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in records:
+        for e in r["evaluations"]:
+            g = grasp_summary([{"grasp": f, "outcome": o} for f, o in zip(e["grasp"], e["outcomes"])])
+            wins = round(e["success"] * len(e["outcomes"]))
+            lines.append(
+                f"| {r['settings']['task']} | {r['arch']} | {r['parameters'] / 1e6:.1f} M | {e['step']:,} | "
+                f"{e['train_seconds'] / 60:.1f} | {wins} / {len(e['outcomes'])} | {100 * g['closed']:.0f} % | "
+                f"{100 * g['close_offset']:.1f} | "
+                + ("-" if g["close_angle_deg"] is None else f"{g['close_angle_deg']:.1f}")
+                + " |"
+            )
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--table":  # the table of existing records
+        print(markdown([json.loads(Path(p).read_text()) for p in sys.argv[2:]]), end="")
+        return
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("labels")
     parser.add_argument("--task", required=True, choices=("can", "square"))
