@@ -10,7 +10,7 @@ import numpy as np
 
 from .. import _core
 from .mjcf import ReachError, ReachModelError
-from .model import PoseError, RobotModel, _poses, _translate
+from .model import EXACT_DEFAULTS, PoseError, RobotModel, _poses, _translate
 
 #: Suffix of map files (any name works).
 MAP_SUFFIX = ".kpreach"
@@ -19,9 +19,6 @@ MAP_SUFFIX = ".kpreach"
 #: Rules of :meth:`ReachMap.query`: "exact" (the default) asks IK for poses in reached cells;
 #: "any" and "centre" are one lookup each.
 CELL_RULES = ("exact", "any", "centre")
-#: Warm starts per pose, IK iterations and the neighbours' stall ratio of the exact rule: the
-#: C++ core's defaults (reach.hpp, ExactOptions), read from the binding.
-EXACT_DEFAULTS = _core.ReachMapCore.exact_defaults()
 #: Largest cell score value (bits 0-6 of a cell); bit 7 marks a reachable centre.
 SCORE_MAX = 127
 CENTRE_BIT = 0x80

@@ -21,6 +21,9 @@ from .mjcf import (
     compose,
 )
 
+#: Warm starts per pose, IK iterations, tolerances and the neighbours' stall ratio of the exact
+#: rule: the C++ core's defaults (reach.hpp, ExactOptions), read from the binding.
+EXACT_DEFAULTS = _core.ReachMapCore.exact_defaults()
 #: Tasks with a robosuite arena to place the robot in.
 TASKS = tuple(TASK_ENVS)
 
@@ -213,8 +216,6 @@ class RobotModel:
         site), placed at the pose, penetrates the table, a bin or the arm's base deeper than
         any pose within the tolerances (default: the exact rule's, 1 mm and 0.01 rad) could
         move it. False says nothing about reachability."""
-        from .map import EXACT_DEFAULTS
-
         p, w, batch = _poses(pos, quat)
         tp = EXACT_DEFAULTS["position_tolerance"] if position_tolerance is None else float(position_tolerance)
         tr = EXACT_DEFAULTS["orientation_tolerance"] if orientation_tolerance is None else float(orientation_tolerance)
