@@ -153,6 +153,11 @@ void register_label(py::module_& m) {
   m.attr("PRIMITIVES") = py::tuple(primitives);
   m.def("label_config_defaults", &label_config_defaults,
         "Defaults of every labelling parameter, by keypose.LabelConfig's field names (the C++ structs').");
+  m.def(
+      "label_config_problem",
+      [](const py::dict& config) { return keypose::label_config_problem(label_config_from_dict(config)); },
+      py::arg("config"),
+      "The first range problem of a labelling configuration (keypose.LabelConfig.to_dict()), or ''.");
   m.def("label_config_choices", &label_config_choices,
         "The names of the values of the enum parameters (rules, matching), in the core's order.");
 
@@ -162,6 +167,9 @@ void register_label(py::module_& m) {
          const std::optional<std::vector<std::tuple<int, int, int, bool>>>& workflow_events,
          int reference_length, const py::dict& config, int threads) {
         const keypose::LabelConfig c = label_config_from_dict(config);
+        if (const std::string problem = keypose::label_config_problem(c); !problem.empty()) {
+          throw py::value_error("label config: " + problem);
+        }
         std::vector<keypose::DemoInput> inputs;
         std::vector<Array> owners;  // keeps every mapped array alive while labelling
         inputs.reserve(demos.size());

@@ -99,6 +99,12 @@ py::dict header_dict(const kr::MapHeader& h, const kr::OrientationGrid& g) {
 
 void register_reach(py::module_& m) {
   py::register_exception<kr::ReachError>(m, "ReachError", PyExc_ValueError);
+  const kr::IkOptions reference = kr::reference_ik_defaults();  // written once, in reach.hpp
+  py::dict ik_defaults;
+  ik_defaults["max_iterations"] = reference.max_iterations;
+  ik_defaults["position_tolerance"] = reference.position_tolerance;
+  ik_defaults["orientation_tolerance"] = reference.orientation_tolerance;
+  m.attr("IK_DEFAULTS") = ik_defaults;
 
   py::class_<kr::RobotModel, std::shared_ptr<kr::RobotModel>>(m, "ReachRobot")
       .def(py::init(
@@ -224,8 +230,10 @@ void register_reach(py::module_& m) {
             return py::make_tuple(ok, q);
           },
           py::arg("pos"), py::arg("quat"), py::arg("seeds") = py::none(), py::arg("restarts") = 8,
-          py::arg("seed") = 0, py::arg("max_iterations") = 100, py::arg("position_tolerance") = 1e-3,
-          py::arg("orientation_tolerance") = 0.01, py::arg("check_collision") = true)
+          py::arg("seed") = 0, py::arg("max_iterations") = reference.max_iterations,
+          py::arg("position_tolerance") = reference.position_tolerance,
+          py::arg("orientation_tolerance") = reference.orientation_tolerance,
+          py::arg("check_collision") = true)
       .def(
           "ground_truth",
           [](const kr::RobotModel& r, const F64& pos, const F64& quat, int restarts, std::uint64_t seed,
@@ -248,8 +256,10 @@ void register_reach(py::module_& m) {
             return out;
           },
           py::arg("pos"), py::arg("quat"), py::arg("restarts") = 64, py::arg("seed") = 0,
-          py::arg("max_iterations") = 100, py::arg("position_tolerance") = 1e-3,
-          py::arg("orientation_tolerance") = 0.01, py::arg("progress") = py::none());
+          py::arg("max_iterations") = reference.max_iterations,
+          py::arg("position_tolerance") = reference.position_tolerance,
+          py::arg("orientation_tolerance") = reference.orientation_tolerance,
+          py::arg("progress") = py::none());
 
   py::class_<kr::ReachMap, std::shared_ptr<kr::ReachMap>>(m, "ReachMapCore")
       .def_static(

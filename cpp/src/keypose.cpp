@@ -7,18 +7,6 @@
 
 namespace keypose {
 
-Eigen::Matrix3d quat_to_matrix(const Eigen::Vector4d& xyzw) {
-  const Eigen::Quaterniond q(xyzw[3], xyzw[0], xyzw[1], xyzw[2]);
-  return q.normalized().toRotationMatrix();
-}
-
-Eigen::Vector4d matrix_to_quat(const Eigen::Matrix3d& rotation) {
-  Eigen::Quaterniond q(rotation);
-  q.normalize();
-  if (q.w() < 0) q.coeffs() *= -1.0;
-  return {q.x(), q.y(), q.z(), q.w()};
-}
-
 Eigen::Matrix<double, 6, 1> matrix_to_r6d(const Eigen::Matrix3d& rotation) {
   Eigen::Matrix<double, 6, 1> r6d;
   r6d << rotation.col(0), rotation.col(1);

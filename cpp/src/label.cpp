@@ -5,6 +5,7 @@
 #include <omp.h>
 
 #include <cmath>
+#include <charconv>
 #include <exception>
 #include <string>
 #include <utility>
@@ -96,6 +97,99 @@ DemoInput demo_input(const Trajectory3& eef_pos, const QuatMatrix& eef_quat, con
   new (&d.joint_pos) Eigen::Map<const RowMatrix>(joint_pos.data(), joint_pos.rows(), joint_pos.cols());
   d.gripper_command = std::move(gripper_command);
   return d;
+}
+
+namespace {
+
+//! A value as Python's repr prints a float (the shortest round trip, "1.0" for 1), so that the
+//! messages read the same from C++ and from Python.
+std::string number(double v) {
+  char buffer[64];
+  const auto end = std::to_chars(buffer, buffer + sizeof(buffer), v).ptr;
+  std::string out(buffer, end);
+  if (out.find_first_of(".eni") == std::string::npos) out += ".0";
+  return out;
+}
+
+}  // namespace
+
+std::string label_config_problem(const LabelConfig& c) {
+  const SegmentConfig& s = c.segment;
+  const GripperConfig& g = c.gripper;
+  const AlignConfig& a = c.align;
+  const EventConfig& e = c.events;
+  const bool authors = c.rules == Rules::Authors;
+  if (s.window < 1) return "window must be >= 1 frame, got " + std::to_string(s.window);
+  // The Savitzky-Golay window is used as given (shorter only on short demos); the authors'
+  // labeller lengthens an even one by a frame, so reference mode accepts it.
+  if (s.window % 2 == 0 && !authors) {
+    return "window must be odd (a Savitzky-Golay window), got " + std::to_string(s.window);
+  }
+  if (s.polyorder < 0 || s.polyorder >= 10)
+    return "polyorder must be in [0, 10), got " + std::to_string(s.polyorder);
+  // A window below 3 frames turns the smoothing off (docs/labelling.md, step 1).
+  if (s.window >= 3 && s.polyorder >= s.window) {
+    return "polyorder must be below the window, got " + std::to_string(s.polyorder) + " for window " +
+           std::to_string(s.window);
+  }
+  for (double t : s.theta) {
+    if (!(t >= 0)) {
+      return "theta must be 3 non-negative velocities, got (" + number(s.theta[0]) + ", " +
+             number(s.theta[1]) + ", " + number(s.theta[2]) + ")";
+    }
+  }
+  if (!(s.velocity_interval > 0))
+    return "velocity_interval must be > 0 s, got " + number(s.velocity_interval);
+  if (s.onset_window < 1) return "onset_window must be >= 1 frame, got " + std::to_string(s.onset_window);
+  if (!(s.frame_interval > 0)) return "frame_interval must be > 0 s, got " + number(s.frame_interval);
+  const std::pair<const char*, int> counts[] = {
+      {"min_segment", s.min_segment},
+      {"min_boundary_gap", s.min_boundary_gap},
+      {"subtle_half_window", s.subtle_half_window},
+      {"fill_gap", g.fill_gap},
+      {"min_closing", g.min_closing},
+      {"correction_window", g.correction_window},
+      {"correction_min_moving", g.correction_min_moving},
+      {"hiccup_max_open", g.hiccup_max_open},
+      {"idle_gap_max", g.idle_gap_max},
+      {"object_rise_frames", e.object_rise_frames},
+  };
+  for (const auto& [name, value] : counts) {
+    if (value < 0) return std::string(name) + " must be >= 0, got " + std::to_string(value);
+  }
+  if (!(s.stable_fraction >= 0.0 && s.stable_fraction <= 1.0)) {
+    return "stable_fraction must be in [0, 1], got " + number(s.stable_fraction);
+  }
+  const std::pair<const char*, double> amounts[] = {
+      {"subtle_range_fraction", s.subtle_range_fraction},
+      {"change_threshold", g.change_threshold},
+      {"moving_speed", g.moving_speed},
+      {"onset_speed", e.onset_speed},
+      {"closed_width", g.closed_width},
+      {"idle_reversal_max", g.idle_reversal_max},
+      {"large_short_min_travel", g.large_short_min_travel},
+      {"min_travel", g.min_travel},
+      {"object_lift", e.object_lift},
+      {"object_rise", e.object_rise},
+      {"object_rest_tolerance", e.object_rest_tolerance},
+      {"goal_height", e.goal_height},
+      {"goal_radius", e.goal_radius},
+      {"object_half_x", e.object_half_x},
+      {"object_half_y", e.object_half_y},
+      {"object_half_z", e.object_half_z},
+      {"align_anchor_weight", a.anchor_weight},
+      {"align_state_cost", a.state_cost},
+      {"align_miss_cost", a.miss_cost},
+      {"align_skip_cost", a.skip_cost},
+      {"align_empty_width", a.empty_width},
+      {"align_empty_cost", a.empty_cost},
+  };
+  for (const auto& [name, value] : amounts) {
+    if (!(value >= 0)) return std::string(name) + " must be >= 0, got " + number(value);
+  }
+  if (!(a.time_constant > 0)) return "align_time_constant must be > 0 frames, got " + number(a.time_constant);
+  if (!(a.max_stretch >= 1)) return "align_max_stretch must be >= 1, got " + number(a.max_stretch);
+  return {};
 }
 
 DemoLabels label_demo(const DemoInput& demo, const Workflow* workflow, const LabelConfig& config) {

@@ -149,79 +149,17 @@ class LabelConfig:
                 raise ConfigError(f"label config: {f.name} must be {expected}, got {value!r}")
 
     def validate(self) -> None:
-        def need(condition: bool, message: str) -> None:
-            if not condition:
-                raise ConfigError(f"label config: {message}")
-
-        need(self.window >= 1, f"window must be >= 1 frame, got {self.window}")
-        # The Savitzky-Golay window is used as given (shorter only on short demos); the authors'
-        # labeller lengthens an even one by a frame, so reference mode accepts it.
-        need(
-            self.window % 2 == 1 or self.rules == "authors",
-            f"window must be odd (a Savitzky-Golay window), got {self.window}",
-        )
-        need(0 <= self.polyorder < 10, f"polyorder must be in [0, 10), got {self.polyorder}")
-        # A window below 3 frames turns the smoothing off (docs/labelling.md, step 1).
-        need(
-            self.window < 3 or self.polyorder < self.window,
-            f"polyorder must be below the window, got {self.polyorder} for window {self.window}",
-        )
-        need(
-            len(self.theta) == 3 and all(t >= 0 for t in self.theta),
-            f"theta must be 3 non-negative velocities, got {self.theta}",
-        )
-        need(self.velocity_interval > 0, f"velocity_interval must be > 0 s, got {self.velocity_interval}")
-        need(self.onset_window >= 1, f"onset_window must be >= 1 frame, got {self.onset_window}")
-        need(self.frame_interval > 0, f"frame_interval must be > 0 s, got {self.frame_interval}")
-        for name in (
-            "min_segment",
-            "min_boundary_gap",
-            "subtle_half_window",
-            "fill_gap",
-            "min_closing",
-            "correction_window",
-            "correction_min_moving",
-            "hiccup_max_open",
-            "idle_gap_max",
-            "object_rise_frames",
-        ):
-            need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
-        need(0.0 <= self.stable_fraction <= 1.0, f"stable_fraction must be in [0, 1], got {self.stable_fraction}")
-        for name in (
-            "subtle_range_fraction",
-            "change_threshold",
-            "moving_speed",
-            "onset_speed",
-            "closed_width",
-            "idle_reversal_max",
-            "large_short_min_travel",
-            "min_travel",
-            "object_lift",
-            "object_rise",
-            "object_rest_tolerance",
-            "goal_height",
-            "goal_radius",
-            "object_half_x",
-            "object_half_y",
-            "object_half_z",
-        ):
-            need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
-        need(self.rules in RULES, f"rules must be one of {', '.join(RULES)}, got {self.rules!r}")
-        need(
-            self.matching in MATCHING_MODES,
-            f"matching must be one of {', '.join(MATCHING_MODES)}, got {self.matching!r}",
-        )
-        need(self.align_time_constant > 0, f"align_time_constant must be > 0 frames, got {self.align_time_constant}")
-        for name in (
-            "align_anchor_weight",
-            "align_state_cost",
-            "align_miss_cost",
-            "align_skip_cost",
-            "align_empty_width",
-            "align_empty_cost",
-        ):
-            need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
-        need(self.align_max_stretch >= 1, f"align_max_stretch must be >= 1, got {self.align_max_stretch}")
+        """The range checks live in the core (``keypose::label_config_problem``), so that C++
+        callers check the same; the names of the enum values are checked here first."""
+        if self.rules not in RULES:
+            raise ConfigError(f"label config: rules must be one of {', '.join(RULES)}, got {self.rules!r}")
+        if self.matching not in MATCHING_MODES:
+            raise ConfigError(
+                f"label config: matching must be one of {', '.join(MATCHING_MODES)}, got {self.matching!r}"
+            )
+        problem = _core.label_config_problem(self.to_dict())
+        if problem:
+            raise ConfigError(f"label config: {problem}")
 
     def replace(self, **overrides) -> "LabelConfig":
         """A copy with some fields changed; an unknown name is an error."""

@@ -119,3 +119,29 @@ TEST_SUITE("authors") {
     }
   }
 }
+
+TEST_SUITE("label config") {
+  TEST_CASE("the range checks name the parameter, as Python prints its value") {
+    LabelConfig c;
+    CHECK(label_config_problem(c).empty());
+    c.segment.window = 40;
+    CHECK(label_config_problem(c) == "window must be odd (a Savitzky-Golay window), got 40");
+    c.rules = Rules::Authors;  // the authors lengthen an even window themselves
+    CHECK(label_config_problem(c).empty());
+    c = LabelConfig{};
+    c.segment.theta[1] = -0.5;
+    CHECK(label_config_problem(c) == "theta must be 3 non-negative velocities, got (0.035, -0.5, 0.03)");
+    c = LabelConfig{};
+    c.segment.stable_fraction = 1.5;
+    CHECK(label_config_problem(c) == "stable_fraction must be in [0, 1], got 1.5");
+    c = LabelConfig{};
+    c.gripper.moving_speed = -1.0;
+    CHECK(label_config_problem(c) == "moving_speed must be >= 0, got -1.0");
+    c = LabelConfig{};
+    c.align.time_constant = 0.0;
+    CHECK(label_config_problem(c) == "align_time_constant must be > 0 frames, got 0.0");
+    c = LabelConfig{};
+    c.events.object_rise_frames = -2;
+    CHECK(label_config_problem(c) == "object_rise_frames must be >= 0, got -2");
+  }
+}

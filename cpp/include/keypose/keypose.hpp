@@ -5,6 +5,7 @@
 
 #include "keypose/gripper.hpp"
 #include "keypose/minmax.hpp"
+#include "keypose/rotation.hpp"
 #include "keypose/segment.hpp"
 
 #include <Eigen/Core>
@@ -24,10 +25,6 @@ using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::R
 using QuatView = Eigen::Ref<const QuatMatrix>;
 using RowMatrixView = Eigen::Ref<const RowMatrix>;
 
-//! Rotation matrix of a unit quaternion (x, y, z, w); the quaternion is normalised first.
-Eigen::Matrix3d quat_to_matrix(const Eigen::Vector4d& xyzw);
-//! Unit quaternion (x, y, z, w) with w >= 0 of a rotation matrix.
-Eigen::Vector4d matrix_to_quat(const Eigen::Matrix3d& rotation);
 //! 6-D rotation [R[:,0]; R[:,1]].
 Eigen::Matrix<double, 6, 1> matrix_to_r6d(const Eigen::Matrix3d& rotation);
 //! Rotation matrix from a 6-D rotation by Gram-Schmidt; the columns need not be unit or

@@ -52,6 +52,12 @@ struct DemoLabels {
   bool labelled = false;              //!< false: the input was unusable, nothing else is set
 };
 
+//! The first range problem of a configuration, by the parameters' API names (keypose.LabelConfig's
+//! fields), e.g. "window must be odd (a Savitzky-Golay window), got 40"; empty when it is valid.
+//! label_demo assumes a valid configuration: callers check it first (Python does, on every
+//! LabelConfig).
+std::string label_config_problem(const LabelConfig& config);
+
 //! Labels one demo. workflow == nullptr is auto mode. Never throws for bad data: unusable
 //! input (empty, non-finite, mismatched lengths) gives labelled == false and a problem.
 DemoLabels label_demo(const DemoInput& demo, const Workflow* workflow, const LabelConfig& config);

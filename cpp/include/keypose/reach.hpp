@@ -321,6 +321,14 @@ struct CellSeeds {
 //! once its error stalls (stall_ratio): an unreachable pose then costs a few iterations per
 //! seed instead of max_iterations (measured: the same answers as running the cell's own seed
 //! to max_iterations, with a quarter fewer iterations; docs/reach.md, "Exact queries").
+//! IK options of the careful solvers (RobotModel's solve and ground truth, the reference the maps
+//! are measured against): more iterations than a plain IkOptions.
+inline IkOptions reference_ik_defaults() {
+  IkOptions o;
+  o.max_iterations = 100;
+  return o;
+}
+
 inline IkOptions exact_ik_defaults() {
   IkOptions o;
   o.max_iterations = 25;
@@ -447,9 +455,10 @@ inline std::uint64_t pose_rng_seed(std::uint64_t seed, std::size_t i) {
   return seed * 0x9E3779B97F4A7C15ull + i;
 }
 
-//! Rotation matrix of an xyzw quaternion (any non-zero norm) and back (unit, w >= 0).
-Mat3 quat_to_matrix(const double* q_xyzw);
-void matrix_to_quat(const Mat3& R, double* q_xyzw);
+// The core's rotation helpers (keypose/rotation.hpp), by their names here too.
+using keypose::matrix_to_quat;
+using keypose::quat_to_matrix;
+using keypose::quat_wxyz_to_matrix;
 //! The frame of a pose: position (3, m) and xyzw quaternion (any non-zero norm).
 inline Frame pose_frame(const double* pos, const double* quat_xyzw) {
   Frame f;

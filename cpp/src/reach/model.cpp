@@ -30,11 +30,6 @@ std::mutex& mujoco_mutex() {
   return m;
 }
 
-Mat3 quat_wxyz_to_matrix(const double* q) {
-  const Eigen::Quaterniond e(q[0], q[1], q[2], q[3]);
-  return e.normalized().toRotationMatrix();
-}
-
 //! A rotation that takes the z axis to the unit vector w.
 Mat3 z_to(const Vec3& w) {
   return Eigen::Quaterniond::FromTwoVectors(Vec3::UnitZ(), w).toRotationMatrix();
@@ -705,20 +700,6 @@ bool RobotModel::in_collision_reference(const double* q, double depth) const {
   }
   mj_deleteData(data);
   return hit;
-}
-
-Mat3 quat_to_matrix(const double* q) {
-  return Eigen::Quaterniond(q[3], q[0], q[1], q[2]).normalized().toRotationMatrix();
-}
-
-void matrix_to_quat(const Mat3& R, double* q) {
-  Eigen::Quaterniond e(R);
-  e.normalize();
-  if (e.w() < 0) e.coeffs() *= -1;
-  q[0] = e.x();
-  q[1] = e.y();
-  q[2] = e.z();
-  q[3] = e.w();
 }
 
 }  // namespace keypose::reach

@@ -24,6 +24,9 @@ from .mjcf import (
 #: Warm starts per pose, IK iterations, tolerances and the neighbours' stall ratio of the exact
 #: rule: the C++ core's defaults (reach.hpp, ExactOptions), read from the binding.
 EXACT_DEFAULTS = _core.ReachMapCore.exact_defaults()
+#: Iterations and tolerances of the careful IK (``ik``, ``ground_truth``): the core's
+#: (reach.hpp, reference_ik_defaults), read from the binding.
+IK_DEFAULTS = _core.IK_DEFAULTS
 #: Tasks with a robosuite arena to place the robot in.
 TASKS = tuple(TASK_ENVS)
 
@@ -233,9 +236,9 @@ class RobotModel:
         seeds=None,
         restarts: int = 8,
         seed: int = 0,
-        max_iterations: int = 100,
-        position_tolerance: float = 1e-3,
-        orientation_tolerance: float = 0.01,
+        max_iterations: int = IK_DEFAULTS["max_iterations"],
+        position_tolerance: float = IK_DEFAULTS["position_tolerance"],
+        orientation_tolerance: float = IK_DEFAULTS["orientation_tolerance"],
         check_collision: bool = True,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Multi-start damped-least-squares IK to site poses: (success (...), q (..., dof)).
@@ -266,9 +269,9 @@ class RobotModel:
         *,
         restarts: int = 64,
         seed: int = 0,
-        max_iterations: int = 100,
-        position_tolerance: float = 1e-3,
-        orientation_tolerance: float = 0.01,
+        max_iterations: int = IK_DEFAULTS["max_iterations"],
+        position_tolerance: float = IK_DEFAULTS["position_tolerance"],
+        orientation_tolerance: float = IK_DEFAULTS["orientation_tolerance"],
         progress: bool = False,
     ) -> np.ndarray:
         """Careful reachability of each pose: collision-free IK within joint limits from
