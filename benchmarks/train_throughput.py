@@ -75,7 +75,7 @@ class UnetDenoiser(nn.Module):
 
     def __init__(self, config: PolicyConfig, widths=(64, 128, 256)):
         super().__init__()
-        c = config
+        self.config = c = config
         cond = c.n_obs_steps * c.cond_dim + 128
         w0, w1, w2 = widths
         self.down0 = _ResBlock1d(c.action_dim, w0, cond)
