@@ -367,8 +367,8 @@ def test_experiment_stages_create_their_output_folders(tmp_path):
 
 def test_grasp_probe_on_the_experts_own_actions():
     """The probe on a scripted Square demo replayed from its seed: the fingers count as closed
-    where the recorded opening first fell 1 cm below the start (a few steps after the closing
-    command), on the handle and across it; the lift comes after the demo's true detach; no
+    where the recorded opening first fell 1 cm below the widest so far (a few steps after the
+    closing command), on the handle and across it; the lift comes after the demo's true detach; no
     observation lies outside the demo's own range."""
     from keypose.layout import GRIPPER_QPOS, OBJECT_Z
     from keypose.nn import MinMax
@@ -392,7 +392,8 @@ def test_grasp_probe_on_the_experts_own_actions():
     np.testing.assert_allclose(np.stack(rows), recorded, atol=1e-9)  # the replay is the demo
     facts = probe.facts()
     width = recorded[:, GRIPPER_QPOS][:, 0] - recorded[:, GRIPPER_QPOS][:, 1]
-    closed = int(np.flatnonzero(width <= width[0] - CLOSED_BY)[0])  # row r follows step r - 1
+    widest = np.maximum.accumulate(width)
+    closed = int(np.flatnonzero(width <= widest - CLOSED_BY)[0])  # row r follows step r - 1
     assert facts["close_step"] == closed - 1
     command = int(np.flatnonzero(demo.actions[:, -1] > 0)[0])
     assert command <= facts["close_step"] <= command + 10

@@ -174,9 +174,13 @@ class EpisodeResult:
 #: above its start (grasp missed or lost at once), or it did but the task was not completed.
 OUTCOMES = ("success", "not lifted", "lifted, not placed")
 LIFTED_M = 0.03
-#: The fingers count as closed once their opening is this much (m) below the episode's start:
-#: a Panda closing on the can (6.6 cm) from 8 cm narrows by 1.4 cm, on the nut's handle by more.
+#: The fingers count as closed once their opening is this much (m) below the widest it has been
+#: in the episode (robosuite resets the Panda's fingers half closed, 4.2 cm, and they open to 8 cm;
+#: holding the can they stay 5 cm apart, on the nut's handle 3 cm).
 CLOSED_BY = 0.01
+#: The rule's name in every episode's grasp record (logs written before it say nothing: they
+#: counted from the opening at the reset instead of the widest).
+CLOSED_RULE = "1 cm below the widest opening so far"
 
 
 def outcome_of(success: bool, object_lift: float) -> str:
@@ -187,7 +191,7 @@ def outcome_of(success: bool, object_lift: float) -> str:
 
 class GraspProbe:
     """What an episode's failure class rests on: where the fingers first closed (the first step
-    at which their opening is CLOSED_BY less than at the start), as the distance from the grip
+    at which their opening is CLOSED_BY less than the widest so far), as the distance from the grip
     site to the grasp point (the can's centre, or the middle of the nut's handle) and, on
     Square, the angle between the closing axis and the handle's cross axis (folded to [0, 90]
     degrees); the step of the first lift by LIFTED_M; and the largest absolute normalised
@@ -199,7 +203,7 @@ class GraspProbe:
         self.scene = Scene(env, task)
         self.half = obs_norm.half_range
         self.centre = obs_norm.centre
-        self.open_width = None
+        self.open_width = 0.0  # the widest opening so far (m)
         self.close_step = self.lift_step = None
         self.offset = self.angle = None
         self.max_abs_obs = 0.0
@@ -217,8 +221,7 @@ class GraspProbe:
         self.max_abs_obs = max(self.max_abs_obs, float(np.max(np.abs((obs - self.centre) / self.half))))
         fingers = obs[GRIPPER_QPOS]
         width = float(fingers[0] - fingers[-1])
-        if self.open_width is None:
-            self.open_width = width
+        self.open_width = max(self.open_width, width)
         if self.close_step is None and width <= self.open_width - CLOSED_BY:
             self.close_step = step
             site, site_rot = self.scene.site_pose()
@@ -234,6 +237,7 @@ class GraspProbe:
 
     def facts(self) -> dict:
         return {
+            "closed_rule": CLOSED_RULE,
             "close_step": self.close_step,
             "close_offset": self.offset,
             "close_angle_deg": self.angle,
