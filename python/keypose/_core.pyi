@@ -12,6 +12,9 @@ import numpy.typing
 
 __all__: list[str] = [
     "DiffusionPolicy",
+    "FILTER_DEFAULTS",
+    "IK_DEFAULTS",
+    "KEYPOSE_DIM",
     "KeyposePredictor",
     "LabelledDemo",
     "NoiseSchedule",
@@ -26,6 +29,7 @@ __all__: list[str] = [
     "label_axes",
     "label_config_choices",
     "label_config_defaults",
+    "label_config_problem",
     "label_demos",
     "merge_boundaries",
     "minmax_scale",
@@ -365,6 +369,11 @@ def label_config_defaults() -> dict:
     Defaults of every labelling parameter, by keypose.LabelConfig's field names (the C++ structs').
     """
 
+def label_config_problem(config: dict) -> str:
+    """
+    The first range problem of a labelling configuration (keypose.LabelConfig.to_dict()), or ''.
+    """
+
 def label_demos(
     demos: list,
     workflow: collections.abc.Sequence[
@@ -475,5 +484,8 @@ def segment_signatures(
     Step 1.7: (bounds (S, 2), signatures (S, 3)) of the segments.
     """
 
+FILTER_DEFAULTS: dict = {"max_modes": 3, "angle_threshold": 0.3490658503988659, "distance_threshold": 0.05}
+IK_DEFAULTS: dict = {"max_iterations": 100, "position_tolerance": 0.001, "orientation_tolerance": 0.01}
+KEYPOSE_DIM: int = 11
 PRIMITIVES: tuple = ("grasp", "release", "detach", "interact", "land")
 with_reach: bool = True

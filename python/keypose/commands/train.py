@@ -181,9 +181,8 @@ def run_train(args: argparse.Namespace) -> int:
 
 
 def _register_train_policy(sub) -> None:
-    from ..policy.config import PRESETS
+    from ..policy.config import PRECISIONS, PRESETS
     from ..policy.dataset import OBS_NORMS
-    from ..policy.training import PRECISIONS
 
     t = sub.add_parser(
         "policy",

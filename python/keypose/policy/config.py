@@ -12,6 +12,8 @@ from dataclasses import asdict, dataclass, fields
 from ..layout import ACTION_DIM, KEYPOSE_DIM, OBS_DIM
 
 KINDS = ("dp", "kp")
+#: Training arithmetic: fp32, or bf16 autocast (PolicyTrainConfig.precision).
+PRECISIONS = ("fp32", "bf16")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 
 

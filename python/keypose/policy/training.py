@@ -31,11 +31,10 @@ from torch.nn import functional as F
 from ..errors import KeyposeError
 from ..nn import read_checkpoint, resolve_device, save_checkpoint
 from ..progress import progress as progress_bar
-from .config import PolicyConfig
+from .config import PRECISIONS, PolicyConfig
 from .dataset import OBS_NORMS, PolicyDataset, fit_obs_norm
 from .model import DiffusionTransformer
 
-PRECISIONS = ("fp32", "bf16")
 CHECKPOINT_FORMAT = "keypose-policy-checkpoint"
 CHECKPOINT_VERSION = 1
 
