@@ -72,13 +72,9 @@ def evaluate(model, config, data, task: str, episodes: int) -> dict:
     }
 
 
-def _fmt(value, scale: float = 1.0) -> str:
-    return "-" if value is None else f"{scale * value:.1f}"
-
-
 def markdown(records: list[dict]) -> str:
     """The trials' evaluations as a Markdown table (success and failure classes per checkpoint)."""
-    from keypose.transfer.report import grasp_summary
+    from keypose.transfer.report import format_number, grasp_summary
 
     lines = [
         "| task | denoiser | parameters | steps | training minutes | success | closed | offset (cm) | angle (deg) |",
@@ -91,7 +87,7 @@ def markdown(records: list[dict]) -> str:
             lines.append(
                 f"| {r['settings']['task']} | {r['arch']} | {r['parameters'] / 1e6:.1f} M | {e['step']:,} | "
                 f"{e['train_seconds'] / 60:.1f} | {wins} / {len(e['outcomes'])} | {100 * g['closed']:.0f} % | "
-                f"{_fmt(g['close_offset'], 100)} | {_fmt(g['close_angle_deg'])} |"
+                f"{format_number(g['close_offset'], 100)} | {format_number(g['close_angle_deg'])} |"
             )
     return "\n".join(lines) + "\n"
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .report import grasp_summary, read_logs
+from .report import format_number, grasp_summary, read_logs
 
 _KEPT = re.compile(r"\.e(\d+)\.kpw$")
 
@@ -102,10 +102,6 @@ def plot_curves(curves: list[dict], path) -> Path:
     return out
 
 
-def _fmt(value, scale: float = 1.0, digits: int = 1) -> str:
-    return "-" if value is None else f"{scale * value:.{digits}f}"
-
-
 def markdown_curves(curves: list[dict]) -> str:
     """Two Markdown tables of the curves: success per checkpoint, and the failure classes."""
     lines = [
@@ -131,7 +127,7 @@ def markdown_curves(curves: list[dict]) -> str:
             if g:
                 lines.append(
                     f"| {c['method'].upper()} | {p['epoch']} | {100 * g['closed']:.0f} % | "
-                    f"{_fmt(g['close_offset'], 100)} | {_fmt(g['close_angle_deg'])} | "
-                    f"{_fmt(g['lift_step'], digits=0)} | {_fmt(g['max_abs_obs'], digits=2)} |"
+                    f"{format_number(g['close_offset'], 100)} | {format_number(g['close_angle_deg'])} | "
+                    f"{format_number(g['lift_step'], digits=0)} | {format_number(g['max_abs_obs'], digits=2)} |"
                 )
     return "\n".join(lines) + "\n"

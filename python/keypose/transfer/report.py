@@ -174,13 +174,14 @@ def markdown(table: dict) -> str:
                     continue
                 lines.append(
                     f"| {task} | {robot} | {m} | {outcome} | {f['episodes']} | {100 * f['closed']:.0f} % | "
-                    f"{_fmt(f['close_offset'], 100)} | {_fmt(f['close_angle_deg'])} | "
-                    f"{_fmt(f['lift_step'], digits=0)} | {_fmt(f['max_abs_obs'])} |"
+                    f"{format_number(f['close_offset'], 100)} | {format_number(f['close_angle_deg'])} | "
+                    f"{format_number(f['lift_step'], digits=0)} | {format_number(f['max_abs_obs'])} |"
                 )
     return "\n".join(lines) + "\n"
 
 
-def _fmt(value, scale: float = 1.0, digits: int = 1) -> str:
+def format_number(value, scale: float = 1.0, digits: int = 1) -> str:
+    """``value`` x ``scale`` with ``digits`` decimals for a table; "-" for a missing value."""
     return "-" if value is None else f"{scale * value:.{digits}f}"
 
 
