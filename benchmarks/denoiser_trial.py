@@ -28,8 +28,9 @@ from torch.nn import functional as F
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from train_throughput import MlpDenoiser, UnetDenoiser  # noqa: E402
 
+from keypose.nn import machine_record  # noqa: E402
 from keypose.policy import PolicyConfig, load_policy_dataset  # noqa: E402
-from keypose.policy.training import ema_decay, machine_record  # noqa: E402
+from keypose.policy.training import ema_decay  # noqa: E402
 
 ARCHS = {"mlp": MlpDenoiser, "unet": UnetDenoiser}
 

@@ -24,10 +24,10 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from keypose.nn import machine_record
 from keypose.policy import DiffusionTransformer, PolicyConfig
 from keypose.policy.config import PRESETS
 from keypose.policy.model import time_embedding
-from keypose.policy.training import machine_record
 
 
 class MlpDenoiser(nn.Module):

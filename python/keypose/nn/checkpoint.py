@@ -1,6 +1,6 @@
 """Checkpoints of the PyTorch trainers (written atomically, checked by format and version on
-read) and the training device. torch is imported when called: the engines and the labeller
-run without it."""
+read), the training device and the machine a run names in its record. torch is imported when
+called: the engines and the labeller run without it."""
 
 from __future__ import annotations
 
@@ -46,3 +46,31 @@ def resolve_device(name: str) -> "torch.device":  # noqa: F821 (imported when ca
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise KeyposeError(f"device {name!r} requested but CUDA is not available")
     return torch.device(name)
+
+
+def machine_record() -> dict:
+    """The machine a run trained on, as the record names it: CPU model, the instruction set of
+    the engine's kernels, cores, PyTorch's version and threads."""
+    import os
+    import platform
+
+    import torch
+
+    from .. import _core
+
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu": model,
+        "simd": _core.nn_simd_level(),
+        "cores": os.cpu_count(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+    }

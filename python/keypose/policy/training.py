@@ -29,7 +29,7 @@ import torch
 from torch.nn import functional as F
 
 from ..errors import KeyposeError
-from ..nn import read_checkpoint, resolve_device, save_checkpoint
+from ..nn import machine_record, read_checkpoint, resolve_device, save_checkpoint
 from ..progress import progress as progress_bar
 from .config import PRECISIONS, PolicyConfig
 from .dataset import OBS_NORMS, PolicyDataset, fit_obs_norm
@@ -102,32 +102,6 @@ def kept_weight_path(checkpoint: str | Path, epoch: int) -> Path:
 def record_path(checkpoint: str | Path) -> Path:
     """The training record beside a checkpoint (``run.ckpt`` -> ``run.json``)."""
     return Path(checkpoint).with_suffix(".json")
-
-
-def machine_record() -> dict:
-    """The machine a run trained on, as the record names it: CPU model, the instruction set of
-    the engine's kernels, cores, PyTorch's version and threads."""
-    import os
-    import platform
-
-    from .. import _core
-
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "cpu": model,
-        "simd": _core.nn_simd_level(),
-        "cores": os.cpu_count(),
-        "torch": torch.__version__,
-        "torch_threads": torch.get_num_threads(),
-        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-    }
 
 
 def write_training_record(checkpoint: str | Path, state: dict, weights=()) -> Path:
